@@ -1,0 +1,1 @@
+"""Proposal generation: the policy / world-model / narrator protocols and the interleaved loop."""

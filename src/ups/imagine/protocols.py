@@ -1,0 +1,103 @@
+"""The three swappable stages in front of the verifier: policy, world model, narrator.
+
+Each is a small protocol so that a user can bring their own (a VLA instead of the diffusion
+policy, a video world model instead of the latent one, a VLM narrator) without touching the rest
+of the pipeline. Randomness always comes in as an explicit ``numpy.random.Generator``: K samples
+drawn twice with equally seeded generators are identical, whatever framework sits behind.
+
+Array conventions (numpy, float32 or float64):
+- an observation vector has shape ``(D,)``; an observation history ``(To, D)``, oldest first;
+- an action chunk has shape ``(Ha, A)``; a plan of T steps ``(T, A)``;
+- a leading ``B`` or ``K`` axis batches independent samples.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the robot perceives at one time step.
+
+    ``low_dim`` is the flat vector policies and world models consume (its layout is defined by
+    the task). ``sim_state`` is the simulator's full state when the observation comes from a
+    simulator (used by the simulator-as-world-model); ``images`` maps camera names to HxWx3
+    uint8 frames when cameras are enabled.
+    """
+
+    low_dim: np.ndarray
+    sim_state: np.ndarray | None = None
+    images: Mapping[str, np.ndarray] = field(default_factory=dict, hash=False)
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """A generative policy over action chunks (diffusion policy, VLA, ...)."""
+
+    @property
+    def obs_horizon(self) -> int:
+        """Number of past observations ``To`` the policy conditions on."""
+        ...
+
+    @property
+    def action_horizon(self) -> int:
+        """Number of actions ``Ha`` of each chunk that are meant to be executed."""
+        ...
+
+    def sample(self, obs_history: np.ndarray, k: int, generator: np.random.Generator) -> np.ndarray:
+        """Draw ``k`` action chunks per observation history, in one batched call.
+
+        ``obs_history`` has shape ``(B, To, D)``; the result has shape ``(B, k, Ha, A)``.
+        """
+        ...
+
+
+class WorldState(Protocol):
+    """Opaque, batched state of a world model between two imagined chunks."""
+
+    @property
+    def batch_size(self) -> int: ...
+
+
+@runtime_checkable
+class WorldModel(Protocol):
+    """Predicts the outcome of action chunks, batched over K independent samples."""
+
+    def start(self, obs_history: list[Observation], k: int) -> WorldState:
+        """Belief state for ``k`` parallel imaginations from the real observation history."""
+        ...
+
+    def imagine(
+        self, state: WorldState, actions: np.ndarray, generator: np.random.Generator
+    ) -> tuple[WorldState, np.ndarray]:
+        """Roll ``actions`` (shape ``(K, H, A)``) forward from ``state``.
+
+        Returns the state after the chunk and the imagined low-dimensional observations, shape
+        ``(K, H, D)``: row ``t`` is the observation after action ``t``.
+        """
+        ...
+
+
+@dataclass(frozen=True)
+class ImaginedOutcome:
+    """One proposal's imagined (or real) future, as the narrator sees it."""
+
+    observations: np.ndarray
+    """Low-dimensional observations, shape ``(T, D)``, from the first step of the phase."""
+    actions: np.ndarray
+    """The plan that produced them, shape ``(T, A)``."""
+    frames: Mapping[str, np.ndarray] = field(default_factory=dict, hash=False)
+    """Optional rendered frames per camera, shape ``(T', H, W, 3)``."""
+    info: Mapping[str, Any] = field(default_factory=dict, hash=False)
+
+
+@runtime_checkable
+class Narrator(Protocol):
+    """Turns an imagined outcome into one sentence for the verifier."""
+
+    def narrate(self, outcome: ImaginedOutcome, phase: str) -> str: ...
