@@ -1,0 +1,1 @@
+"""Tasks: environments, scripted experts, narrators, instructions and outcome templates."""
