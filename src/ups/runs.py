@@ -34,7 +34,7 @@ TRACKED_PACKAGES = (
 )
 
 
-class RunDirMismatch(RuntimeError):
+class RunDirMismatchError(RuntimeError):
     """A run directory already holds an experiment with a different configuration."""
 
 
@@ -90,7 +90,7 @@ class RunDir:
     ) -> RunDir:
         """Create the run directory, or reopen it to resume the same experiment.
 
-        Reopening with a different ``kind`` or ``config`` raises :class:`RunDirMismatch`:
+        Reopening with a different ``kind`` or ``config`` raises :class:`RunDirMismatchError`:
         appending results of another configuration would silently corrupt the experiment.
         """
         root = Path(path)
@@ -101,13 +101,13 @@ class RunDir:
         if manifest_path.exists():
             manifest = json.loads(manifest_path.read_text())
             if manifest.get("kind") != kind or manifest.get("config") != stored_config:
-                raise RunDirMismatch(
+                raise RunDirMismatchError(
                     f"{root} already holds a '{manifest.get('kind')}' run with another "
                     f"configuration ({manifest.get('config')}); pass a new run directory to "
                     "start a different experiment, or delete this one to start over"
                 )
             if manifest.get("seeds") != stored_seeds:
-                raise RunDirMismatch(
+                raise RunDirMismatchError(
                     f"{root} was started with seeds {manifest.get('seeds')}, not {stored_seeds}"
                 )
             manifest.setdefault("resumed", []).append(_now())
