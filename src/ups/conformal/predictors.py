@@ -44,12 +44,12 @@ class SetPredictor(ABC):
     name: str = "predictor"
 
     def fit(self, episodes: Sequence[ScoredEpisode]) -> Self:
-        """Calibrate on scored episodes (a no-op for uncalibrated baselines)."""
-        return self.fit_batch(EpisodeBatch.from_episodes(episodes))
+        """Calibrate on scored episodes; uncalibrated baselines ignore them."""
+        return self
 
-    @abstractmethod
     def fit_batch(self, batch: EpisodeBatch) -> Self:
         """Calibrate on episodes already packed into arrays (the fast path)."""
+        return self
 
     @abstractmethod
     def set_masks(self, probs: npt.ArrayLike, option_mask: MaskLike = None) -> BoolArray:
@@ -76,6 +76,9 @@ class CalibratedPredictor(SetPredictor):
     @abstractmethod
     def calibration_scores(self, batch: EpisodeBatch) -> FloatArray:
         """Sequence-level non-conformity scores of the calibration episodes."""
+
+    def fit(self, episodes: Sequence[ScoredEpisode]) -> Self:
+        return self.fit_batch(EpisodeBatch.from_episodes(episodes))
 
     def fit_batch(self, batch: EpisodeBatch) -> Self:
         scores = self.calibration_scores(batch)
@@ -161,9 +164,6 @@ class SimpleSetPredictor(SetPredictor):
     def __init__(self, epsilon: float) -> None:
         self.epsilon = check_epsilon(epsilon)
 
-    def fit_batch(self, batch: EpisodeBatch) -> Self:
-        return self
-
     def set_masks(self, probs: npt.ArrayLike, option_mask: MaskLike = None) -> BoolArray:
         return simple_set_mask(probs, self.epsilon, option_mask)
 
@@ -175,9 +175,6 @@ class ForewarnPredictor(SetPredictor):
     """
 
     name = "Forewarn"
-
-    def fit_batch(self, batch: EpisodeBatch) -> Self:
-        return self
 
     def set_masks(self, probs: npt.ArrayLike, option_mask: MaskLike = None) -> BoolArray:
         p = np.asarray(probs, dtype=np.float64)

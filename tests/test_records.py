@@ -1,0 +1,37 @@
+"""Append-only records survive interruption and refuse corruption."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from ups.records import append_record, read_records
+
+
+def test_round_trip(tmp_path: Path) -> None:
+    path = tmp_path / "out" / "results.jsonl"
+    append_record(path, {"id": 1, "value": [0.5, 0.5]})
+    append_record(path, {"id": 2})
+    assert list(read_records(path)) == [{"id": 1, "value": [0.5, 0.5]}, {"id": 2}]
+
+
+def test_torn_last_line_is_dropped_and_appending_continues(tmp_path: Path) -> None:
+    path = tmp_path / "results.jsonl"
+    append_record(path, {"id": 1})
+    with path.open("a") as handle:
+        handle.write('{"id": 2, "val')  # the process died mid-write
+    assert list(read_records(path)) == [{"id": 1}]
+    append_record(path, {"id": 2})
+    assert list(read_records(path)) == [{"id": 1}, {"id": 2}]
+
+
+def test_corruption_in_the_middle_is_an_error(tmp_path: Path) -> None:
+    path = tmp_path / "results.jsonl"
+    path.write_text('{"id": 1}\nnot json\n{"id": 3}\n')
+    with pytest.raises(ValueError, match=r"results.jsonl:2"):
+        list(read_records(path))
+
+
+def test_missing_file_has_no_records(tmp_path: Path) -> None:
+    assert list(read_records(tmp_path / "absent.jsonl")) == []
