@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import typer
 
+from ups.cli import bench, demo
+
 app = typer.Typer(
     name="ups",
     help="Uncertainty-aware policy steering: calibrated verification of robot policy samples.",
@@ -11,10 +13,8 @@ app = typer.Typer(
     pretty_exceptions_show_locals=False,
 )
 
-
-@app.callback()
-def _root() -> None:
-    """Uncertainty-aware policy steering (UPS)."""
+app.add_typer(bench.app, name="bench")
+app.command("demo")(demo.demo)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,1 @@
+"""Experiments that produce the paper's tables and figures, and their reports."""

@@ -1,0 +1,93 @@
+"""Figures in the style of the paper: UQ bars (Fig. 5-7) and q-hat histograms (Appendix C)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from ups.conformal.metrics import Metrics
+from ups.types import Category
+
+CATEGORIES = [c.value for c in Category]
+
+# What a good method reaches in each category (the paper's dashed lines): coverage 1 - eps
+# everywhere; ask only when the instruction is ambiguous; sets of 2 there, 1 otherwise.
+CLARIFICATION_TARGET = {"straightforward": 0.0, "ambiguous": 1.0, "incapable": 0.0}
+SET_SIZE_TARGET = {"straightforward": 1.0, "ambiguous": 2.0, "incapable": 1.0}
+
+
+def plot_uq_bars(
+    metrics: Mapping[str, Mapping[str, Metrics]],
+    epsilon: float,
+    path: Path,
+    *,
+    title: str = "",
+) -> Path:
+    """Coverage, clarification rate and set size per category, one bar per method."""
+    methods = list(metrics)
+    panels = [
+        ("Coverage", "coverage", {c: 1 - epsilon for c in CATEGORIES}),
+        ("Clarification rate", "clarification_rate", CLARIFICATION_TARGET),
+        ("Set size", "mean_set_size", SET_SIZE_TARGET),
+    ]
+    figure, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    width = 0.8 / max(len(methods), 1)
+    x = np.arange(len(CATEGORIES))
+    for axis, (label, field, targets) in zip(axes, panels, strict=True):
+        for m, method in enumerate(methods):
+            values = [
+                getattr(metrics[method][c], field) if c in metrics[method] else np.nan
+                for c in CATEGORIES
+            ]
+            axis.bar(x + (m - (len(methods) - 1) / 2) * width, values, width, label=method)
+        for c, category in enumerate(CATEGORIES):
+            axis.hlines(targets[category], c - 0.45, c + 0.45, colors="k", linestyles="dashed")
+        axis.set_xticks(x, CATEGORIES)
+        axis.set_title(label)
+        if field != "mean_set_size":
+            axis.set_ylim(0, 1.05)
+    axes[0].legend(fontsize=8, loc="lower left")
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
+
+
+def plot_score_histograms(
+    scores: Sequence[float],
+    categories: Sequence[str],
+    qhat: float,
+    path: Path,
+    *,
+    title: str = "",
+) -> Path:
+    """Calibration non-conformity scores, overall and per category, with the q-hat line."""
+    values = np.asarray(scores, dtype=np.float64)
+    labels = np.asarray(categories)
+    groups = [("all", np.ones(values.size, dtype=bool))] + [
+        (c, labels == c) for c in CATEGORIES if np.any(labels == c)
+    ]
+    figure, axes = plt.subplots(1, len(groups), figsize=(3.4 * len(groups), 3.0), sharex=True)
+    bins = np.linspace(0.0, 1.0, 21)
+    for axis, (name, chosen) in zip(np.atleast_1d(axes), groups, strict=True):
+        axis.hist(values[chosen], bins=bins, color="tab:blue", alpha=0.8)
+        if np.isfinite(qhat):
+            axis.axvline(qhat, color="red", label=f"q-hat = {qhat:.3f}")
+        axis.set_title(f"{name} (n={int(chosen.sum())})")
+        axis.set_xlabel("non-conformity score")
+    np.atleast_1d(axes)[0].legend(fontsize=8)
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path

@@ -1,0 +1,94 @@
+"""``ups bench ...``: the experiments behind the paper's tables and figures."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+from ups.bench.narration import NarrationConfig, NarrationResult, run_narration_benchmark
+from ups.bench.scorers import build_episode_scorer
+from ups.bench.tables import metrics_rich_table
+from ups.conformal.scores import RULES
+from ups.tasks.instructions import TASKS
+
+app = typer.Typer(
+    help="Benchmarks that reproduce the paper's tables and figures.", no_args_is_help=True
+)
+console = Console()
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._=-]+", "_", text).strip("_")
+
+
+def default_run_dir(config: NarrationConfig, verifier: str) -> Path:
+    """A stable directory per configuration, so rerunning the same command resumes it."""
+    name = f"{config.task}-{_slug(verifier)}-eps{config.epsilon:g}-{config.rule}-seed{config.seed}"
+    return Path("runs") / "bench-narration" / name
+
+
+def print_narration_result(result: NarrationResult, verifier: str) -> None:
+    config = result.config
+    title = (
+        f"{config.task} | verifier {verifier} | 1-eps = {1 - config.epsilon:.2f} | "
+        f"rule {config.rule} | test episodes"
+    )
+    console.print(metrics_rich_table(result.metrics, title))
+    qhat = ", ".join(f"{name} {value:.3f}" for name, value in result.qhat.items())
+    console.print(f"q-hat: {qhat}")
+    for split, summary in result.composition.items():
+        console.print(
+            f"{split}: {summary['n']} episodes {summary['categories']}; phases with no correct "
+            f"option (straightforward): {summary['straightforward_phase_failures']}"
+        )
+    console.print(f"results, figures and scored episodes in [bold]{result.run_dir}[/bold]\n")
+
+
+@app.command("narration")
+def narration(
+    task: Annotated[str, typer.Option(help=f"one of {', '.join(TASKS)}, or 'all'")] = "nut_square",
+    verifier: Annotated[
+        str, typer.Option(help="'noise-model[:key=value,...]' (calibration test model)")
+    ] = "noise-model",
+    epsilon: Annotated[
+        float, typer.Option(help="error budget; coverage target is 1 - epsilon")
+    ] = 0.15,
+    rule: Annotated[str, typer.Option(help=f"coverage rule: {' | '.join(RULES)}")] = "ups",
+    seed: Annotated[
+        int, typer.Option(help="seed of the episodes (instruction split, samples)")
+    ] = 0,
+    k: Annotated[int, typer.Option(help="policy samples per phase")] = 10,
+    aps_randomized: Annotated[bool, typer.Option(help="randomised APS last-label rule")] = False,
+    run_dir: Annotated[
+        Path | None, typer.Option(help="output directory (default: runs/bench-narration/<config>)")
+    ] = None,
+    progress: Annotated[bool, typer.Option(help="show progress bars")] = True,
+) -> None:
+    """Calibrate and evaluate Simple Set, APS and CP (and Forewarn) on narrated episodes."""
+    tasks = TASKS if task == "all" else (task,)
+    if task != "all" and task not in TASKS:
+        raise typer.BadParameter(f"unknown task '{task}': use one of {', '.join(TASKS)} or 'all'")
+    if rule not in RULES:
+        raise typer.BadParameter(f"unknown rule '{rule}': use one of {', '.join(RULES)}")
+    try:
+        scorer = build_episode_scorer(verifier)
+    except ValueError as error:
+        raise typer.BadParameter(str(error)) from error
+    for name in tasks:
+        config = NarrationConfig(
+            task=name,
+            epsilon=epsilon,
+            rule=rule,
+            seed=seed,
+            k=k,
+            aps_randomized=aps_randomized,  # type: ignore[arg-type]
+        )
+        directory = run_dir / name if run_dir and len(tasks) > 1 else run_dir
+        result = run_narration_benchmark(
+            config, scorer, directory or default_run_dir(config, verifier), progress=progress
+        )
+        print_narration_result(result, verifier)
