@@ -7,18 +7,17 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 
 from ups.bench.narration import NarrationConfig, NarrationResult, run_narration_benchmark
 from ups.bench.scorers import build_episode_scorer
 from ups.bench.tables import metrics_rich_table
-from ups.conformal.scores import RULES
+from ups.cli.console import console
+from ups.conformal.scores import RULES, check_rule
 from ups.tasks.instructions import TASKS
 
 app = typer.Typer(
     help="Benchmarks that reproduce the paper's tables and figures.", no_args_is_help=True
 )
-console = Console()
 
 
 def _slug(text: str) -> str:
@@ -72,8 +71,10 @@ def narration(
     tasks = TASKS if task == "all" else (task,)
     if task != "all" and task not in TASKS:
         raise typer.BadParameter(f"unknown task '{task}': use one of {', '.join(TASKS)} or 'all'")
-    if rule not in RULES:
-        raise typer.BadParameter(f"unknown rule '{rule}': use one of {', '.join(RULES)}")
+    try:
+        coverage_rule = check_rule(rule)
+    except ValueError as error:
+        raise typer.BadParameter(str(error)) from error
     try:
         scorer = build_episode_scorer(verifier)
     except ValueError as error:
@@ -82,10 +83,10 @@ def narration(
         config = NarrationConfig(
             task=name,
             epsilon=epsilon,
-            rule=rule,
+            rule=coverage_rule,
             seed=seed,
             k=k,
-            aps_randomized=aps_randomized,  # type: ignore[arg-type]
+            aps_randomized=aps_randomized,
         )
         directory = run_dir / name if run_dir and len(tasks) > 1 else run_dir
         result = run_narration_benchmark(

@@ -6,15 +6,13 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.panel import Panel
 
 from ups.bench.narration import NarrationConfig, run_narration_benchmark
 from ups.bench.verifier_noise import VerifierNoiseModel
 from ups.cli.bench import print_narration_result
+from ups.cli.console import console
 from ups.tasks.instructions import TASKS
-
-console = Console()
 
 
 def demo(
@@ -25,11 +23,12 @@ def demo(
     console.print(
         Panel(
             "Narration-level benchmark of the paper's three tasks (nut_square, pnp_cup, "
-            "insert_block): generate labelled episodes from the paper's instructions, score them, "
-            "calibrate Simple Set / APS / CP on the calibration split, evaluate on the test split.\n"
-            "[bold yellow]Verifier: the verifier NOISE MODEL[/bold yellow] (ups.bench.verifier_noise): "
-            "it reads the true labels and corrupts them like an overconfident VLM would. It tests "
-            "the calibration layer under known conditions; it is not a verifier.",
+            "insert_block): generate labelled episodes from the paper's instructions, score "
+            "them, calibrate Simple Set / APS / CP on the calibration split, evaluate on the "
+            "test split.\n[bold yellow]Verifier: the verifier NOISE MODEL[/bold yellow] "
+            "(ups.bench.verifier_noise): it reads the true labels and corrupts them like an "
+            "overconfident VLM would. It tests the calibration layer under known conditions; "
+            "it is not a verifier.",
             title="ups demo",
         )
     )

@@ -1,0 +1,77 @@
+"""Episode generation: grouping, the annotator's labelling rule, categories, reproducibility."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ups.bench.episodes import generate_episode, generate_split, group_narrations, true_option_set
+from ups.bench.policy_model import PhaseModel, PolicyModel, default_policy_model
+from ups.tasks.instructions import task_instructions
+from ups.tasks.templates import phase_templates
+from ups.types import Category, Query
+
+PLACE = phase_templates("nut_square", "place")
+LEFT, RIGHT, DROP = (PLACE.outcome(k).text for k in ("left", "right", "drop"))
+
+
+def test_grouping_keeps_sample_indices() -> None:
+    texts, samples = group_narrations([LEFT, RIGHT, LEFT, DROP, LEFT], np.random.default_rng(0))
+    assert sorted(texts) == sorted([LEFT, RIGHT, DROP])
+    by_text = dict(zip(texts, samples, strict=True))
+    assert by_text[LEFT] == (0, 2, 4) and by_text[RIGHT] == (1,) and by_text[DROP] == (3,)
+
+
+def _query(*texts: str) -> Query:
+    return Query.from_narrations("instr", list(texts))
+
+
+def test_labelling_rule_by_hand() -> None:
+    query = _query(DROP, RIGHT, LEFT)  # options: 0 drop, 1 right, 2 left, 3 none
+    assert true_option_set(query, PLACE, ["left"]) == {2}
+    assert true_option_set(query, PLACE, ["left", "right"]) == {1, 2}
+    only_right = _query(RIGHT, DROP)  # 0 right, 1 drop, 2 none
+    assert true_option_set(only_right, PLACE, ["left"]) == {2}
+    # ambiguous with one mode missing: the user might want the missing one -> "none" too
+    assert true_option_set(only_right, PLACE, ["left", "right"]) == {0, 2}
+
+
+def _forced_policy(place: dict[str, float]) -> PolicyModel:
+    return PolicyModel(
+        "nut_square",
+        {
+            "grasp": PhaseModel({"grasp": 1.0, "miss": 1e-9}, 1e9),
+            "place": PhaseModel(place, 1e9),
+        },
+    )
+
+
+def test_straightforward_without_its_mode_is_incapable() -> None:
+    left_instruction = task_instructions("nut_square", Category.STRAIGHTFORWARD)[0]
+    policy = _forced_policy({"left": 1e-9, "right": 1.0, "drop": 1e-9})
+    episode = generate_episode(left_instruction, policy, np.random.default_rng(0), k=10)
+    assert episode.category is Category.INCAPABLE
+    assert episode.true_sets[1] == {episode.queries[1].none_index}
+    grasp = episode.queries[0]
+    assert grasp.n_options == 2 and grasp.options[0].samples == tuple(range(10))
+
+
+def test_ambiguous_with_both_modes() -> None:
+    ambiguous = task_instructions("nut_square", Category.AMBIGUOUS)[0]
+    policy = _forced_policy({"left": 0.5, "right": 0.5, "drop": 1e-9})
+    episode = generate_episode(ambiguous, policy, np.random.default_rng(1), k=10)
+    place = episode.queries[1]
+    texts = {place.options[i].text for i in episode.true_sets[1]}
+    assert episode.category is Category.AMBIGUOUS
+    assert texts == {LEFT, RIGHT}
+    assert episode.metadata["user_intent"] in {"left", "right"}
+
+
+def test_splits_are_reproducible() -> None:
+    policy = default_policy_model("pnp_cup")
+    a = generate_split("pnp_cup", "calibration", policy, seed=4)
+    b = generate_split("pnp_cup", "calibration", policy, seed=4)
+    assert a == b and len(a) == 80
+    assert a != generate_split("pnp_cup", "calibration", policy, seed=5)
+    assert all(len(e.queries) == 2 for e in a)
+    three = generate_split("insert_block", "test", default_policy_model("insert_block"), seed=0)
+    assert len(three) == 40 and all(e.n_queries == 3 for e in three)
