@@ -42,3 +42,54 @@ def test_demo_runs_every_task_and_says_what_the_verifier_is(tmp_path: Path) -> N
     assert result.exit_code == 0, result.output
     assert "NOISE MODEL" in result.output
     assert sorted(p.name for p in tmp_path.iterdir()) == ["insert_block", "nut_square", "pnp_cup"]
+
+
+def test_audit_on_synthetic_and_on_scored_episodes(tmp_path: Path) -> None:
+    result = runner.invoke(
+        app,
+        [
+            "bench",
+            "audit",
+            "--n",
+            "30",
+            "--epsilon",
+            "0.1,0.2",
+            "--rule",
+            "ups,knowno",
+            "--splits",
+            "300",
+            "--out",
+            str(tmp_path / "synthetic"),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    cells = json.loads((tmp_path / "synthetic" / "audit.json").read_text())
+    assert len(cells) == 4 and all(c["within_bounds"] for c in cells)
+    assert (tmp_path / "synthetic" / "audit.png").stat().st_size > 0
+
+    runner.invoke(app, ["bench", "narration", "--run-dir", str(tmp_path / "run"), "--no-progress"])
+    scored = [str(tmp_path / "run" / "scored" / f"{s}.jsonl") for s in ("calibration", "test")]
+    result = runner.invoke(
+        app,
+        [
+            "bench",
+            "audit",
+            "--n",
+            "60",
+            "--epsilon",
+            "0.15",
+            "--rule",
+            "ups",
+            "--splits",
+            "200",
+            "--scored",
+            scored[0],
+            "--scored",
+            scored[1],
+            "--out",
+            str(tmp_path / "scored"),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    (cell,) = json.loads((tmp_path / "scored" / "audit.json").read_text())
+    assert cell["n_calibration"] == 60 and cell["n_test"] == 60

@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from ups.bench.audit import AuditGrid, audit_table, load_scored_pool, run_audit_grid, write_audit
 from ups.bench.narration import NarrationConfig, NarrationResult, run_narration_benchmark
 from ups.bench.scorers import build_episode_scorer
 from ups.bench.tables import metrics_rich_table
@@ -93,3 +94,47 @@ def narration(
             config, scorer, directory or default_run_dir(config, verifier), progress=progress
         )
         print_narration_result(result, verifier)
+
+
+def _numbers(text: str, kind: type[float] | type[int]) -> list[float] | list[int]:
+    try:
+        return [kind(item) for item in text.split(",") if item.strip()]
+    except ValueError:
+        raise typer.BadParameter(f"expected comma-separated numbers, got '{text}'") from None
+
+
+@app.command("audit")
+def audit(
+    n: Annotated[str, typer.Option(help="calibration sizes, comma-separated")] = "20,80,300",
+    epsilon: Annotated[str, typer.Option(help="error budgets, comma-separated")] = "0.05,0.15,0.3",
+    rule: Annotated[str, typer.Option(help="coverage rules, comma-separated")] = "ups,knowno",
+    splits: Annotated[int, typer.Option(help="random calibration/test splits per cell")] = 1000,
+    n_test: Annotated[int, typer.Option(help="test episodes per split")] = 400,
+    scored: Annotated[
+        list[Path] | None,
+        typer.Option(help="JSONL of scored episodes to audit (default: synthetic i.i.d. data)"),
+    ] = None,
+    seed: Annotated[int, typer.Option()] = 0,
+    out: Annotated[Path, typer.Option(help="directory for audit.json and audit.png")] = Path(
+        "runs/audit"
+    ),
+) -> None:
+    """Audit CP's test coverage over random splits against the conformal theorem's bounds."""
+    try:
+        rules = [check_rule(r.strip()) for r in rule.split(",") if r.strip()]
+    except ValueError as error:
+        raise typer.BadParameter(str(error)) from error
+    grid = AuditGrid(
+        n_calibration=[int(v) for v in _numbers(n, int)],
+        epsilons=[float(v) for v in _numbers(epsilon, float)],
+        rules=rules,
+        n_splits=splits,
+        n_test=n_test,
+        seed=seed,
+    )
+    pool = load_scored_pool(scored) if scored else None
+    audits = run_audit_grid(grid, pool)
+    source = "scored episodes" if scored else "synthetic exchangeable episodes"
+    console.print(audit_table(audits, f"coverage audit on {source}, {splits} splits per cell"))
+    json_path, png_path = write_audit(audits, out)
+    console.print(f"wrote {json_path} and {png_path}")
