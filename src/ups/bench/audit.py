@@ -21,6 +21,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from rich.table import Table
 
+from ups.bench.figures import save_figure
 from ups.conformal.audit import CoverageAudit, coverage_audit
 from ups.conformal.batch import EpisodeBatch
 from ups.conformal.predictors import SequenceConformalPredictor
@@ -121,8 +122,4 @@ def write_audit(audits: Sequence[CoverageAudit], directory: Path) -> tuple[Path,
     )
     axis.set_ylabel("test coverage")
     axis.set_title("coverage audit: black 1-eps, red 1-eps+1/(n+1)")
-    figure.tight_layout()
-    png_path = directory / "audit.png"
-    figure.savefig(png_path, dpi=120)
-    plt.close(figure)
-    return json_path, png_path
+    return json_path, save_figure(figure, directory / "audit.png")

@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 from ups.conformal.metrics import Metrics
 from ups.types import Category
@@ -21,6 +22,16 @@ CATEGORIES = [c.value for c in Category]
 # everywhere; ask only when the instruction is ambiguous; sets of 2 there, 1 otherwise.
 CLARIFICATION_TARGET = {"straightforward": 0.0, "ambiguous": 1.0, "incapable": 0.0}
 SET_SIZE_TARGET = {"straightforward": 1.0, "ambiguous": 2.0, "incapable": 1.0}
+
+
+def save_figure(figure: Figure, path: Path, title: str = "") -> Path:
+    """Title, lay out, write and release a figure (pyplot keeps every open figure alive)."""
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
 
 
 def plot_uq_bars(
@@ -54,12 +65,7 @@ def plot_uq_bars(
         if field != "mean_set_size":
             axis.set_ylim(0, 1.05)
     axes[0].legend(fontsize=8, loc="lower left")
-    if title:
-        figure.suptitle(title)
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path, title)
 
 
 def plot_score_histograms(
@@ -85,9 +91,4 @@ def plot_score_histograms(
         axis.set_title(f"{name} (n={int(chosen.sum())})")
         axis.set_xlabel("non-conformity score")
     np.atleast_1d(axes)[0].legend(fontsize=8)
-    if title:
-        figure.suptitle(title)
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path, title)
