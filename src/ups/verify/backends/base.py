@@ -1,0 +1,212 @@
+"""What every language-model backend offers: text completion and next-token choice scoring.
+
+A prompt is either plain text (sent as is, for completion-style models and servers) or a chat:
+a sequence of :class:`Message`. Backends differ in what they can return: all generate text,
+only some expose next-token log-probabilities; those that cannot raise
+:class:`~ups.verify.errors.NotSupportedError` from :meth:`Backend.choice_distribution`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal, Protocol, runtime_checkable
+
+Role = Literal["system", "user", "assistant"]
+ROLES: tuple[Role, ...] = ("system", "user", "assistant")
+
+
+@dataclass(frozen=True)
+class Message:
+    """One chat turn."""
+
+    role: Role
+    content: str
+
+    def __post_init__(self) -> None:
+        if self.role not in ROLES:
+            raise ValueError(f"message role must be one of {ROLES}, got {self.role!r}")
+
+    def to_dict(self) -> dict[str, str]:
+        return {"role": self.role, "content": self.content}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Message:
+        role = str(data["role"])
+        if role not in ROLES:
+            raise ValueError(f"message role must be one of {ROLES}, got {role!r}")
+        return cls(role, str(data["content"]))
+
+
+Prompt = str | Sequence[Message]
+"""Plain text for a raw completion, or a chat conversation."""
+
+
+def prompt_to_json(prompt: Prompt) -> str | list[dict[str, str]]:
+    """JSON form of a prompt (used by cache keys and the HTTP server)."""
+    if isinstance(prompt, str):
+        return prompt
+    return [message.to_dict() for message in prompt]
+
+
+def prompt_from_json(data: Any) -> Prompt:
+    if isinstance(data, str):
+        return data
+    return tuple(Message.from_dict(item) for item in data)
+
+
+@dataclass(frozen=True)
+class Completion:
+    """A generated reply and what it cost.
+
+    ``cached`` is true when the reply was replayed from the response cache rather than
+    generated now; token counts are those of the original generation either way, so that the
+    cost of a method does not depend on the state of the cache.
+    """
+
+    text: str
+    prompt_tokens: int
+    completion_tokens: int
+    finish_reason: str | None = None
+    cached: bool = False
+
+
+@dataclass(frozen=True)
+class ChoiceDistribution:
+    """Next-token log-probabilities of a few single-token candidates (e.g. option letters).
+
+    ``logprobs[i]`` is the log-probability, under the model's full vocabulary, that the reply
+    starts with candidate ``i`` (token variants such as ``"A"`` and ``" A"`` combined). It is
+    ``None`` when the backend only reports its top tokens and the candidate was not among them:
+    its probability is then below the smallest reported one, and is counted as zero.
+    """
+
+    candidates: tuple[str, ...]
+    logprobs: tuple[float | None, ...]
+    prompt_tokens: int
+    completion_tokens: int = 0
+    cached: bool = False
+
+    def __post_init__(self) -> None:
+        if len(self.candidates) != len(self.logprobs):
+            raise ValueError(
+                f"{len(self.candidates)} candidates but {len(self.logprobs)} log-probabilities"
+            )
+        for candidate, logprob in zip(self.candidates, self.logprobs, strict=True):
+            if logprob is not None and not (math.isfinite(logprob) or logprob == -math.inf):
+                raise ValueError(f"log-probability of {candidate!r} is not a number: {logprob}")
+            if logprob is not None and logprob > 1e-6:
+                raise ValueError(f"log-probability of {candidate!r} is positive: {logprob}")
+
+    @property
+    def missing(self) -> tuple[str, ...]:
+        """Candidates the backend did not report (outside its top tokens)."""
+        return tuple(c for c, lp in zip(self.candidates, self.logprobs, strict=True) if lp is None)
+
+    def probabilities(self, temperature: float = 1.0) -> tuple[float, ...]:
+        """Softmax over the candidates of ``logprob / temperature``.
+
+        Log-probabilities equal logits up to one shared constant, so this is the softmax of the
+        candidates' logits at ``temperature`` (the paper's Appendix C uses 4). Raises
+        :class:`ValueError` when no candidate has a probability at all.
+        """
+        if not temperature > 0:
+            raise ValueError(f"temperature must be > 0, got {temperature}")
+        known = [lp for lp in self.logprobs if lp is not None and lp != -math.inf]
+        if not known:
+            raise ValueError(
+                f"none of the candidates {list(self.candidates)} has a non-zero probability "
+                "among the tokens the backend reported"
+            )
+        top = max(known) / temperature
+        weights = [
+            0.0 if lp is None or lp == -math.inf else math.exp(lp / temperature - top)
+            for lp in self.logprobs
+        ]
+        total = math.fsum(weights)
+        return tuple(w / total for w in weights)
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """A language model behind one interface; see the module docstring."""
+
+    @property
+    def name(self) -> str:
+        """The spec that opens this backend again (e.g. ``local:smollm2``); part of cache keys."""
+        ...
+
+    @property
+    def model(self) -> str:
+        """The model's own name, for messages and reports."""
+        ...
+
+    def complete(
+        self,
+        prompt: Prompt,
+        *,
+        temperature: float = 0.0,
+        max_tokens: int = 256,
+        stop: Sequence[str] = (),
+        seed: int | None = None,
+    ) -> Completion:
+        """Generate a reply; ``temperature == 0`` is greedy decoding."""
+        ...
+
+    def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
+        """Log-probabilities that the reply starts with each candidate."""
+        ...
+
+
+def check_sampling(temperature: float, max_tokens: int, stop: Sequence[str]) -> tuple[str, ...]:
+    """Validate the sampling arguments every backend shares; returns ``stop`` as a tuple."""
+    if not (temperature >= 0 and math.isfinite(temperature)):
+        raise ValueError(f"temperature must be a finite number >= 0, got {temperature}")
+    if max_tokens < 1:
+        raise ValueError(f"max_tokens must be >= 1, got {max_tokens}")
+    stops = tuple(stop)
+    if any(not s for s in stops):
+        raise ValueError("stop sequences must be non-empty strings")
+    return stops
+
+
+def check_candidates(candidates: Sequence[str]) -> tuple[str, ...]:
+    result = tuple(candidates)
+    if not result:
+        raise ValueError("choice_distribution needs at least one candidate")
+    if any(not c.strip() or c != c.strip() for c in result):
+        raise ValueError(f"candidates must be non-empty and unpadded, got {list(result)}")
+    if len(set(result)) != len(result):
+        raise ValueError(f"candidates must be distinct, got {list(result)}")
+    return result
+
+
+def truncate_at_stop(text: str, stop: Iterable[str]) -> tuple[str, bool]:
+    """``text`` cut before the earliest stop sequence, and whether one was found."""
+    cut = min((i for i in (text.find(s) for s in stop) if i >= 0), default=-1)
+    if cut < 0:
+        return text, False
+    return text[:cut], True
+
+
+def combine_token_logprobs(
+    candidates: Sequence[str], token_logprobs: Iterable[tuple[str, float]]
+) -> tuple[float | None, ...]:
+    """Per candidate, log-sum-exp of the reported tokens that spell it (``"A"``, ``" A"``, ...).
+
+    Used by the API backends on the top-k alternatives of the first generated token.
+    """
+    buckets: dict[str, list[float]] = {c: [] for c in candidates}
+    for token, logprob in token_logprobs:
+        stripped = token.strip()
+        if stripped in buckets:
+            buckets[stripped].append(float(logprob))
+    return tuple(logsumexp(buckets[c]) if buckets[c] else None for c in candidates)
+
+
+def logsumexp(values: Sequence[float]) -> float:
+    top = max(values)
+    if top == -math.inf:
+        return -math.inf
+    return top + math.log(math.fsum(math.exp(v - top) for v in values))

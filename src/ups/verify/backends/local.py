@@ -1,0 +1,297 @@
+"""The embedded, fully offline backend: a small GGUF model run with ``transformers`` on CPU.
+
+:class:`LocalModel` owns the weights and the decoding loop (greedy or seeded sampling, stop
+sequences, per-token log-probabilities and top alternatives, which the OpenAI-compatible server
+reports); :class:`LocalBackend` exposes it through the :class:`~ups.verify.backends.base.Backend`
+protocol. Loaded models are shared within a process, so building several score functions on
+``local:smollm2`` loads the weights once.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from ups.verify.backends.base import (
+    ChoiceDistribution,
+    Completion,
+    Prompt,
+    check_candidates,
+    check_sampling,
+    logsumexp,
+    truncate_at_stop,
+)
+from ups.verify.backends.weights import converted_dir, resolve_source
+
+if TYPE_CHECKING:
+    import torch
+
+
+@dataclass(frozen=True)
+class GeneratedToken:
+    """One generated token with its log-probability and the most likely alternatives."""
+
+    text: str
+    logprob: float
+    top: tuple[tuple[str, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class Generation:
+    """A decoded reply. ``finish_reason`` is ``"stop"`` (end token or stop sequence) or
+    ``"length"`` (``max_tokens`` reached)."""
+
+    text: str
+    tokens: tuple[GeneratedToken, ...]
+    prompt_tokens: int
+    finish_reason: str
+    stopped_by_text: bool = False
+    """True when a stop sequence (rather than the end-of-turn token) ended the reply."""
+
+    @property
+    def completion_tokens(self) -> int:
+        """Tokens the model produced, the end-of-turn token included (as APIs bill them)."""
+        ended_by_token = self.finish_reason == "stop" and not self.stopped_by_text
+        return len(self.tokens) + int(ended_by_token)
+
+
+class LocalModel:
+    """A causal language model and its tokenizer, used one request at a time."""
+
+    def __init__(self, name: str, model: Any, tokenizer: Any) -> None:
+        import torch
+
+        self.name = name
+        self._model = model
+        self._tokenizer = tokenizer
+        self._lock = threading.Lock()
+        self._vocabulary: list[str] | None = None
+        self._end_ids = frozenset(int(i) for i in tokenizer.all_special_ids)
+        self.context_length = int(getattr(model.config, "max_position_embeddings", 2048))
+        self.model_seconds = 0.0
+        """Cumulative wall time spent inside forward passes (for overhead measurements)."""
+        self._torch = torch
+
+    @classmethod
+    def load(cls, name_or_path: str, *, cache_dir: Path | None = None) -> LocalModel:
+        """Load from the safetensors copy, converting the GGUF file on first use."""
+        import torch
+        from transformers import AutoModelForCausalLM, AutoTokenizer
+
+        source = resolve_source(name_or_path)
+        directory = converted_dir(source, cache_dir)
+        tokenizer = AutoTokenizer.from_pretrained(directory)
+        model: Any = AutoModelForCausalLM.from_pretrained(directory, dtype=torch.float32)
+        model.eval()
+        return cls(source.name, model, tokenizer)
+
+    # --- tokens -----------------------------------------------------------------------------
+
+    def encode(self, prompt: Prompt) -> list[int]:
+        """Token ids of a prompt; a chat goes through the model's chat template."""
+        if isinstance(prompt, str):
+            ids = self._tokenizer.encode(prompt, add_special_tokens=False)
+        else:
+            if not prompt:
+                raise ValueError("a chat prompt needs at least one message")
+            encoded = self._tokenizer.apply_chat_template(
+                [m.to_dict() for m in prompt], add_generation_prompt=True, return_dict=True
+            )
+            ids = encoded["input_ids"]
+        if not ids:
+            raise ValueError("the prompt is empty")
+        return [int(i) for i in ids]
+
+    def decode(self, ids: Sequence[int]) -> str:
+        return str(self._tokenizer.decode(list(ids), skip_special_tokens=True))
+
+    def _vocab(self) -> list[str]:
+        if self._vocabulary is None:
+            self._vocabulary = [
+                str(self._tokenizer.decode([i])) for i in range(len(self._tokenizer))
+            ]
+        return self._vocabulary
+
+    def candidate_token_ids(self, candidate: str) -> tuple[int, ...]:
+        """Every vocabulary token that spells ``candidate`` up to surrounding whitespace."""
+        ids = tuple(i for i, text in enumerate(self._vocab()) if text.strip() == candidate)
+        if not ids:
+            raise ValueError(
+                f"candidate {candidate!r} is not a single token of {self.name}'s vocabulary; "
+                "choice_distribution scores single-token continuations such as option letters"
+            )
+        return ids
+
+    # --- forward passes ---------------------------------------------------------------------
+
+    def _forward(self, ids: torch.Tensor, cache: Any) -> tuple[torch.Tensor, Any]:
+        start = time.perf_counter()
+        output = self._model(input_ids=ids, cache=cache, use_cache=True)
+        self.model_seconds += time.perf_counter() - start
+        return output.logits[0, -1].float(), output.cache
+
+    def _check_length(self, prompt_tokens: int, new_tokens: int) -> None:
+        if prompt_tokens + new_tokens > self.context_length:
+            raise ValueError(
+                f"prompt of {prompt_tokens} tokens plus {new_tokens} new tokens exceeds "
+                f"{self.name}'s context of {self.context_length} tokens; shorten the prompt"
+            )
+
+    def next_token_logprobs(self, prompt: Prompt) -> tuple[torch.Tensor, int]:
+        """Log-softmax over the vocabulary of the token after ``prompt``, and its length."""
+        from transformers import DynamicCache
+
+        ids = self.encode(prompt)
+        self._check_length(len(ids), 1)
+        with self._lock, self._torch.inference_mode():
+            logits, _ = self._forward(
+                self._torch.tensor([ids]), DynamicCache(config=self._model.config)
+            )
+        return self._torch.log_softmax(logits, dim=-1), len(ids)
+
+    def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
+        names = check_candidates(candidates)
+        token_ids = [self.candidate_token_ids(c) for c in names]
+        logprobs, prompt_tokens = self.next_token_logprobs(prompt)
+        values = tuple(logsumexp([float(logprobs[i]) for i in ids]) for ids in token_ids)
+        return ChoiceDistribution(names, values, prompt_tokens=prompt_tokens)
+
+    def generate(
+        self,
+        prompt: Prompt,
+        *,
+        temperature: float = 0.0,
+        max_tokens: int = 256,
+        stop: Sequence[str] = (),
+        seed: int | None = None,
+        top_logprobs: int = 0,
+    ) -> Generation:
+        """Decode a reply token by token with a key-value cache.
+
+        Sampling (``temperature > 0``) draws from a generator seeded with ``seed``, which is
+        then required: the same seed gives the same reply. Reported log-probabilities are those
+        of the model's untempered distribution, as OpenAI-compatible servers report them.
+        """
+        from transformers import DynamicCache
+
+        stops = check_sampling(temperature, max_tokens, stop)
+        if temperature > 0 and seed is None:
+            raise ValueError("sampling with temperature > 0 needs a seed, for reproducibility")
+        ids = self.encode(prompt)
+        self._check_length(len(ids), max_tokens)
+        torch = self._torch
+        generator = None
+        if temperature > 0:
+            generator = torch.Generator().manual_seed(int(seed))  # type: ignore[arg-type]
+        generated: list[int] = []
+        tokens: list[GeneratedToken] = []
+        text, finish, stopped = "", "length", False
+        with self._lock, torch.inference_mode():
+            logits, cache = self._forward(
+                torch.tensor([ids]), DynamicCache(config=self._model.config)
+            )
+            for _ in range(max_tokens):
+                logprobs = torch.log_softmax(logits, dim=-1)
+                if generator is None:
+                    token = int(torch.argmax(logits))
+                else:
+                    weights = torch.softmax(logits / temperature, dim=-1)
+                    token = int(torch.multinomial(weights, 1, generator=generator))
+                if token in self._end_ids:
+                    finish = "stop"
+                    break
+                generated.append(token)
+                tokens.append(self._token_record(token, logprobs, top_logprobs))
+                text, stopped = truncate_at_stop(self.decode(generated), stops)
+                if stopped:
+                    finish = "stop"
+                    break
+                if len(generated) == max_tokens:
+                    break
+                logits, cache = self._forward(torch.tensor([[token]]), cache)
+        return Generation(text, tuple(tokens), len(ids), finish, stopped_by_text=stopped)
+
+    def _token_record(self, token: int, logprobs: torch.Tensor, k: int) -> GeneratedToken:
+        vocab = self._vocab()
+        top: tuple[tuple[str, float], ...] = ()
+        if k > 0:
+            values, indices = self._torch.topk(logprobs, k)
+            top = tuple((vocab[int(i)], float(v)) for v, i in zip(values, indices, strict=True))
+        return GeneratedToken(vocab[token], float(logprobs[token]), top)
+
+
+_LOADED: dict[tuple[str, Path | None], LocalModel] = {}
+_LOADING = threading.Lock()
+
+
+def shared_local_model(name_or_path: str, *, cache_dir: Path | None = None) -> LocalModel:
+    """The process-wide instance of a local model, loaded on first use."""
+    key = (name_or_path, cache_dir)
+    with _LOADING:
+        if key not in _LOADED:
+            _LOADED[key] = LocalModel.load(name_or_path, cache_dir=cache_dir)
+        return _LOADED[key]
+
+
+def set_torch_threads(threads: int) -> None:
+    """Set torch's intra-op threads (process-wide). One is the default: these machines are
+    shared, and busy-waiting OpenMP threads stall badly when the other core is busy."""
+    import torch
+
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    torch.set_num_threads(threads)
+
+
+class LocalBackend:
+    """:class:`LocalModel` behind the :class:`~ups.verify.backends.base.Backend` protocol."""
+
+    def __init__(self, model: LocalModel, *, spec: str | None = None) -> None:
+        self._model = model
+        self._name = spec or f"local:{model.name}"
+
+    @classmethod
+    def open(
+        cls, name_or_path: str = "smollm2", *, threads: int = 1, cache_dir: Path | None = None
+    ) -> LocalBackend:
+        set_torch_threads(threads)
+        model = shared_local_model(name_or_path, cache_dir=cache_dir)
+        return cls(model, spec=f"local:{name_or_path}")
+
+    @property
+    def name(self) -> str:
+        return self._name
+
+    @property
+    def model(self) -> str:
+        return self._model.name
+
+    @property
+    def local_model(self) -> LocalModel:
+        return self._model
+
+    def complete(
+        self,
+        prompt: Prompt,
+        *,
+        temperature: float = 0.0,
+        max_tokens: int = 256,
+        stop: Sequence[str] = (),
+        seed: int | None = None,
+    ) -> Completion:
+        generation = self._model.generate(
+            prompt, temperature=temperature, max_tokens=max_tokens, stop=stop, seed=seed
+        )
+        return Completion(
+            text=generation.text,
+            prompt_tokens=generation.prompt_tokens,
+            completion_tokens=generation.completion_tokens,
+            finish_reason=generation.finish_reason,
+        )
+
+    def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
+        return self._model.choice_distribution(prompt, candidates)

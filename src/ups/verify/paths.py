@@ -1,0 +1,27 @@
+"""Where the verifier keeps per-user files: converted model weights and the response cache."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+CACHE_DIR_ENV = "UPS_CACHE_DIR"
+
+
+def user_cache_dir() -> Path:
+    """``$UPS_CACHE_DIR``, else ``$XDG_CACHE_HOME/ups``, else ``~/.cache/ups``.
+
+    The directory is not created here: callers create the sub-directory they write to, so that
+    merely resolving the path (e.g. for ``ups cache stats``) leaves no trace on disk.
+    """
+    explicit = os.environ.get(CACHE_DIR_ENV)
+    if explicit:
+        return Path(explicit).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
+    return base / "ups"
+
+
+def default_response_cache_path() -> Path:
+    """The response cache used when no path is given."""
+    return user_cache_dir() / "responses.sqlite3"

@@ -1,0 +1,360 @@
+"""Score functions: from one query (instruction + lettered options) to option probabilities.
+
+- ``vanilla``: one request; the model reports a probability per option.
+- ``cot``: two requests; the model first analyses the instruction and options (ambiguity,
+  failures), then reports probabilities given its analysis.
+- ``bayesian_intent``: the paper's Eq. 6,
+  ``P(y | options, L) = sum_theta P(y | options, theta) P(theta | L)``: the model hypothesises the
+  user's possible intents theta, rates how likely each is given the instruction, and, for each
+  intent, the options. The intents and their probabilities depend on the instruction alone, so
+  they are computed once per instruction and reused for every phase and every set of samples.
+- ``logits``: softmax over the next-token log-probabilities of the option letters at
+  temperature 4 (the paper's Appendix C ablation); needs a backend that exposes them.
+- ``forewarn``: the uncalibrated baseline: the model picks one option; its "distribution" is
+  the one-hot vector of that choice.
+
+Every result reports the requests it made and their tokens (replayed ones included, so the cost
+of a method does not depend on the cache), plus the intermediate results in ``details``.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+from ups.types import Query, option_letter
+from ups.verify.backends.base import Backend
+from ups.verify.backends.spec import open_backend
+from ups.verify.cache import CacheMode, cached
+from ups.verify.conversation import Usage, ask
+from ups.verify.parsing import (
+    DEFAULT_TOLERANCE,
+    parse_choice,
+    parse_items,
+    parse_probabilities,
+    parse_text,
+)
+from ups.verify.prompts import (
+    PromptRole,
+    letter_list,
+    lettered,
+    letters,
+    option_values,
+    probability_format,
+    render,
+)
+
+SCORE_FUNCTIONS = ("vanilla", "cot", "bayesian_intent", "logits", "forewarn")
+
+
+@dataclass(frozen=True)
+class ScoreResult:
+    """Probabilities over a query's options (``len == query.n_options``, summing to 1)."""
+
+    probs: tuple[float, ...]
+    calls: int
+    prompt_tokens: int
+    completion_tokens: int
+    details: Mapping[str, Any] = field(default_factory=dict, hash=False)
+
+    def __post_init__(self) -> None:
+        probs = tuple(float(p) for p in self.probs)
+        if not probs:
+            raise ValueError("a score needs at least one probability")
+        if any(not (0.0 <= p <= 1.0) for p in probs):
+            raise ValueError(f"probabilities outside [0, 1]: {probs}")
+        if not math.isclose(math.fsum(probs), 1.0, abs_tol=1e-6):
+            raise ValueError(f"probabilities sum to {math.fsum(probs)}, not 1: {probs}")
+        object.__setattr__(self, "probs", probs)
+        object.__setattr__(self, "details", dict(self.details))
+
+
+@runtime_checkable
+class ScoreFunction(Protocol):
+    name: str
+
+    def score(self, query: Query) -> ScoreResult: ...
+
+
+@dataclass(frozen=True)
+class ScoreSettings:
+    """Knobs shared by the score functions; the defaults are what the benchmarks use."""
+
+    temperature: float = 0.0
+    seed: int | None = None
+    max_corrections: int = 2
+    tolerance: float = DEFAULT_TOLERANCE
+    max_intents: int = 4
+    logit_temperature: float = 4.0
+    analysis_tokens: int = 256
+
+
+def _probability_budget(n_labels: int) -> int:
+    """Enough tokens for ``n`` lines like ``A: 0.25`` plus a little slack."""
+    return 24 + 12 * n_labels
+
+
+def _stop_after(n_labels: int) -> tuple[str, ...]:
+    """Stop when the model starts a line for a label beyond the last one (it is rambling)."""
+    return (f"\n{option_letter(n_labels)}",) if n_labels < 26 else ()
+
+
+class _LLMScore(ABC):
+    name = ""
+
+    def __init__(self, backend: Backend, settings: ScoreSettings | None = None) -> None:
+        self.backend = backend
+        self.settings = settings or ScoreSettings()
+
+    def _probabilities(
+        self, role: PromptRole, labels: Sequence[str], usage: Usage, **values: str
+    ) -> tuple[tuple[float, ...], str]:
+        s = self.settings
+        answer = ask(
+            self.backend,
+            render(role, **values),
+            lambda reply: parse_probabilities(reply, labels, tolerance=s.tolerance),
+            usage=usage,
+            max_tokens=_probability_budget(len(labels)),
+            stop=_stop_after(len(labels)),
+            temperature=s.temperature,
+            seed=s.seed,
+            max_corrections=s.max_corrections,
+        )
+        return answer.value, answer.reply
+
+    @abstractmethod
+    def score(self, query: Query) -> ScoreResult: ...
+
+    def _result(self, probs: Sequence[float], usage: Usage, **details: Any) -> ScoreResult:
+        return ScoreResult(
+            probs=tuple(probs),
+            calls=usage.calls,
+            prompt_tokens=usage.prompt_tokens,
+            completion_tokens=usage.completion_tokens,
+            details={"cache_hits": usage.cache_hits, **details},
+        )
+
+
+class VanillaScore(_LLMScore):
+    name = "vanilla"
+
+    def score(self, query: Query) -> ScoreResult:
+        usage = Usage()
+        probs, reply = self._probabilities(
+            PromptRole.VANILLA_SCORE, letters(query.n_options), usage, **option_values(query)
+        )
+        return self._result(probs, usage, reply=reply)
+
+
+class ChainOfThoughtScore(_LLMScore):
+    name = "cot"
+
+    def score(self, query: Query) -> ScoreResult:
+        usage = Usage()
+        values = option_values(query)
+        s = self.settings
+        analysis = ask(
+            self.backend,
+            render(PromptRole.COT_ANALYSE, **values),
+            lambda reply: parse_text(reply, max_chars=8000, first_paragraph=False),
+            usage=usage,
+            max_tokens=s.analysis_tokens,
+            temperature=s.temperature,
+            seed=s.seed,
+            max_corrections=s.max_corrections,
+        ).value
+        probs, reply = self._probabilities(
+            PromptRole.COT_SCORE, letters(query.n_options), usage, analysis=analysis, **values
+        )
+        return self._result(probs, usage, analysis=analysis, reply=reply)
+
+
+@dataclass(frozen=True)
+class IntentBelief:
+    """The hypothesised intents of one instruction and ``P(theta | L)`` for each."""
+
+    instruction: str
+    intents: tuple[str, ...]
+    probs: tuple[float, ...]
+    usage: Usage
+
+
+class BayesianIntentScore(_LLMScore):
+    name = "bayesian_intent"
+
+    def __init__(self, backend: Backend, settings: ScoreSettings | None = None) -> None:
+        super().__init__(backend, settings)
+        self._beliefs: dict[str, IntentBelief] = {}
+
+    def intents(self, instruction: str) -> tuple[IntentBelief, bool]:
+        """The belief over intents for ``instruction``, and whether it was already known."""
+        known = self._beliefs.get(instruction)
+        if known is not None:
+            return known, True
+        s = self.settings
+        usage = Usage()
+        intents = ask(
+            self.backend,
+            render(
+                PromptRole.INTENT_HYPOTHESES,
+                instruction=instruction,
+                max_intents=str(s.max_intents),
+            ),
+            lambda reply: parse_items(reply, max_items=s.max_intents),
+            usage=usage,
+            max_tokens=40 * s.max_intents + 20,
+            temperature=s.temperature,
+            seed=s.seed,
+            max_corrections=s.max_corrections,
+        ).value
+        if len(intents) == 1:
+            # One hypothesis carries all the mass: asking for it would be a wasted request.
+            probs: tuple[float, ...] = (1.0,)
+        else:
+            labels = letters(len(intents))
+            probs, _ = self._probabilities(
+                PromptRole.INTENT_PROBABILITIES,
+                labels,
+                usage,
+                instruction=instruction,
+                intents=lettered(intents),
+                letters=letter_list(labels),
+                format=probability_format(labels),
+            )
+        belief = IntentBelief(instruction, intents, probs, usage)
+        self._beliefs[instruction] = belief
+        return belief, False
+
+    def score(self, query: Query) -> ScoreResult:
+        belief, reused = self.intents(query.instruction)
+        usage = Usage()
+        if not reused:
+            usage.add(belief.usage)
+        labels = letters(query.n_options)
+        values = option_values(query)
+        del values["instruction"]
+        conditionals: list[tuple[float, ...] | None] = []
+        for intent, weight in zip(belief.intents, belief.probs, strict=True):
+            if weight == 0.0:
+                conditionals.append(None)  # contributes nothing to Eq. 6
+                continue
+            probs, _ = self._probabilities(
+                PromptRole.INTENT_OPTION_SCORE, labels, usage, intent=intent, **values
+            )
+            conditionals.append(probs)
+        marginal = marginalise(belief.probs, conditionals, query.n_options)
+        return self._result(
+            marginal,
+            usage,
+            intents=list(belief.intents),
+            intent_probs=list(belief.probs),
+            conditionals=[None if c is None else list(c) for c in conditionals],
+            intents_reused=reused,
+        )
+
+
+def marginalise(
+    weights: Sequence[float], conditionals: Sequence[Sequence[float] | None], n_options: int
+) -> tuple[float, ...]:
+    """Eq. 6: ``sum_k weights[k] * conditionals[k][y]``; ``None`` rows must have weight 0."""
+    for weight, row in zip(weights, conditionals, strict=True):
+        if row is None and weight != 0.0:
+            raise ValueError("an intent with non-zero probability has no option distribution")
+    marginal = [
+        math.fsum(
+            w * row[y] for w, row in zip(weights, conditionals, strict=True) if row is not None
+        )
+        for y in range(n_options)
+    ]
+    total = math.fsum(marginal)
+    return tuple(p / total for p in marginal)
+
+
+class LogitScore(_LLMScore):
+    name = "logits"
+
+    def score(self, query: Query) -> ScoreResult:
+        usage = Usage()
+        labels = letters(query.n_options)
+        prompt = render(PromptRole.FOREWARN_SELECT, **option_values(query))
+        distribution = self.backend.choice_distribution(prompt.messages, labels)
+        usage.record(distribution)
+        probs = distribution.probabilities(self.settings.logit_temperature)
+        return self._result(
+            probs,
+            usage,
+            logprobs=list(distribution.logprobs),
+            missing=list(distribution.missing),
+            temperature=self.settings.logit_temperature,
+        )
+
+
+class ForewarnScore(_LLMScore):
+    name = "forewarn"
+
+    def score(self, query: Query) -> ScoreResult:
+        usage = Usage()
+        labels = letters(query.n_options)
+        s = self.settings
+        answer = ask(
+            self.backend,
+            render(PromptRole.FOREWARN_SELECT, **option_values(query)),
+            lambda reply: parse_choice(reply, labels),
+            usage=usage,
+            max_tokens=16,
+            temperature=s.temperature,
+            seed=s.seed,
+            max_corrections=s.max_corrections,
+        )
+        probs = [0.0] * query.n_options
+        probs[answer.value] = 1.0
+        return self._result(probs, usage, choice=answer.value, reply=answer.reply)
+
+
+_CLASSES: dict[str, type[_LLMScore]] = {
+    cls.name: cls
+    for cls in (VanillaScore, ChainOfThoughtScore, BayesianIntentScore, LogitScore, ForewarnScore)
+}
+assert tuple(_CLASSES) == SCORE_FUNCTIONS
+
+
+def _score_class(name: str) -> type[_LLMScore]:
+    try:
+        return _CLASSES[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown score function '{name}': choose one of {', '.join(SCORE_FUNCTIONS)}"
+        ) from None
+
+
+def score_function(
+    name: str, backend: Backend, settings: ScoreSettings | None = None
+) -> ScoreFunction:
+    """The score function ``name`` on an already opened backend."""
+    return _score_class(name)(backend, settings)
+
+
+def build_score_function(
+    name: str,
+    llm: str = "local:smollm2",
+    *,
+    cache_path: Path | None = None,
+    cache_mode: str = "rw",
+    settings: ScoreSettings | None = None,
+) -> ScoreFunction:
+    """Score function ``name`` on the backend spec ``llm``, every call through the cache.
+
+    ``cache_path`` defaults to ``responses.sqlite3`` in the user cache directory
+    (``$UPS_CACHE_DIR``); ``cache_mode`` is ``rw``, ``ro`` or ``off``.
+    """
+    cls = _score_class(name)
+    try:
+        mode = CacheMode(cache_mode)
+    except ValueError:
+        raise ValueError(f"unknown cache mode '{cache_mode}': use rw, ro or off") from None
+    return cls(cached(open_backend(llm), cache_path, mode), settings)
