@@ -159,29 +159,36 @@ class ResponseCache:
     def __init__(self, path: Path | str | None = None, *, read_only: bool = False) -> None:
         self.path = Path(path) if path is not None else default_response_cache_path()
         self.read_only = read_only
-        if read_only:
-            if not self.path.is_file():
-                raise CacheMissError(
-                    f"read-only response cache {self.path} does not exist: record the replies "
-                    "first (cache mode rw), or import them with `ups cache import`"
-                )
+        if read_only and not self.path.is_file():
+            raise CacheMissError(
+                f"read-only response cache {self.path} does not exist: record the replies "
+                "first (cache mode rw), or import them with `ups cache import`"
+            )
+        try:
+            self._db = self._connect()
+        except sqlite3.DatabaseError as error:
+            raise ValueError(f"{self.path} is not a ups response cache ({error})") from error
+        self._lock = threading.Lock()
+        self._check_schema()
+
+    def _connect(self) -> sqlite3.Connection:
+        if self.read_only:
             uri = f"{self.path.resolve().as_uri()}?mode=ro"
-            self._db = sqlite3.connect(uri, uri=True, timeout=60.0, check_same_thread=False)
+            db = sqlite3.connect(uri, uri=True, timeout=60.0, check_same_thread=False)
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._db = sqlite3.connect(
+            db = sqlite3.connect(
                 self.path, timeout=60.0, isolation_level=None, check_same_thread=False
             )
-            self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=NORMAL")
-            self._db.executescript(_SCHEMA)
-            self._db.execute(
+            db.execute("PRAGMA journal_mode=WAL")
+            db.execute("PRAGMA synchronous=NORMAL")
+            db.executescript(_SCHEMA)
+            db.execute(
                 "INSERT OR IGNORE INTO meta (name, value) VALUES ('schema_version', ?)",
                 (str(SCHEMA_VERSION),),
             )
-        self._db.execute("PRAGMA busy_timeout=60000")
-        self._lock = threading.Lock()
-        self._check_schema()
+        db.execute("PRAGMA busy_timeout=60000")
+        return db
 
     def _check_schema(self) -> None:
         try:

@@ -1,0 +1,93 @@
+"""``ups cache stats|export|import``: inspect and share recorded language-model replies."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from ups.verify.cache import ResponseCache
+from ups.verify.errors import CacheMissError
+from ups.verify.paths import default_response_cache_path
+
+app = typer.Typer(no_args_is_help=True, help="Inspect and share the response cache.")
+
+PathOption = Annotated[
+    Path | None, typer.Option("--path", help="Cache database (default: the user cache).")
+]
+
+
+def _when(timestamp: float | None) -> str:
+    if timestamp is None:
+        return "-"
+    return datetime.fromtimestamp(timestamp, UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
+
+
+@app.command()
+def stats(path: PathOption = None) -> None:
+    """Entries and tokens per backend, model and operation."""
+    target = path or default_response_cache_path()
+    if not target.is_file():
+        typer.echo(f"no response cache at {target}")
+        raise typer.Exit(1)
+    with ResponseCache(target, read_only=True) as cache:
+        summary = cache.stats()
+    table = Table(title=f"{summary.path}: {summary.entries} entries, {summary.size_bytes} bytes")
+    for column in ("backend", "model", "op", "entries", "prompt tokens", "completion tokens"):
+        table.add_column(
+            column, justify="right" if "tok" in column or column == "entries" else "left"
+        )
+    for group in summary.groups:
+        table.add_row(
+            group.backend,
+            group.model,
+            group.op,
+            str(group.entries),
+            str(group.prompt_tokens),
+            str(group.completion_tokens),
+        )
+    console = Console()
+    console.print(table)
+    console.print(f"recorded from {_when(summary.oldest)} to {_when(summary.newest)}")
+
+
+@app.command("export")
+def export(
+    out: Annotated[Path, typer.Argument(help="JSONL file to write.")], path: PathOption = None
+) -> None:
+    """Write every recorded reply as one JSON line."""
+    try:
+        cache = ResponseCache(path or default_response_cache_path(), read_only=True)
+    except CacheMissError as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(1) from error
+    with cache, out.open("w", encoding="utf-8") as handle:
+        count = cache.export_jsonl(handle)
+    typer.echo(f"exported {count} entries to {out}")
+
+
+@app.command("import")
+def import_(
+    source: Annotated[Path, typer.Argument(help="JSONL file from `ups cache export`.")],
+    path: PathOption = None,
+) -> None:
+    """Add recorded replies; entries already present keep their stored reply."""
+    if not source.is_file():
+        raise typer.BadParameter(f"{source} does not exist")
+    with (
+        ResponseCache(path or default_response_cache_path()) as cache,
+        source.open(encoding="utf-8") as handle,
+    ):
+        try:
+            report = cache.import_jsonl(handle)
+        except ValueError as error:
+            typer.echo(f"error: {error}", err=True)
+            raise typer.Exit(1) from error
+    typer.echo(
+        f"imported {report.inserted} entries; {report.already_present} were already present, "
+        f"{report.conflicting} differed from the stored reply (kept the stored one)"
+    )

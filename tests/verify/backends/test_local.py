@@ -1,0 +1,97 @@
+"""The embedded local model, for real: decoding against transformers' own generate, logits
+against a direct forward pass, sampling reproducibility, stop sequences, limits.
+
+Every test shares one loaded SmolLM2 and keeps replies to a few tokens.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from ups.verify.backends.base import Message
+from ups.verify.backends.local import LocalBackend, LocalModel
+
+CHAT = (Message("user", "Name a colour."),)
+
+
+def chat_ids(model: LocalModel, messages: tuple[Message, ...]) -> list[int]:
+    return list(
+        model._tokenizer.apply_chat_template(
+            [m.to_dict() for m in messages], add_generation_prompt=True, return_dict=True
+        )["input_ids"]
+    )
+
+
+def test_greedy_decoding_matches_transformers_generate(
+    local_model: LocalModel, local_backend: LocalBackend
+) -> None:
+    ids = chat_ids(local_model, CHAT)
+    with torch.inference_mode():
+        reference = local_model._model.generate(
+            torch.tensor([ids]), max_new_tokens=8, do_sample=False, eos_token_id=[0, 1, 2]
+        )[0, len(ids) :].tolist()
+    expected = local_model._tokenizer.decode(reference, skip_special_tokens=True)
+    completion = local_backend.complete(CHAT, max_tokens=8)
+    assert completion.text == expected
+    assert completion.prompt_tokens == len(ids)
+    assert completion.completion_tokens == len(reference)
+    assert local_backend.name == "local:smollm2" and local_backend.model == "smollm2"
+
+
+def test_choice_distribution_matches_a_direct_forward_pass(
+    local_model: LocalModel, local_backend: LocalBackend
+) -> None:
+    tokenizer = local_model._tokenizer
+    ids = chat_ids(local_model, CHAT)
+    with torch.inference_mode():
+        logits = local_model._model(input_ids=torch.tensor([ids])).logits[0, -1].double()
+    logprobs = torch.log_softmax(logits, dim=-1)
+    dist = local_backend.choice_distribution(CHAT, ["A", "B", "Red"])
+    for candidate, value in zip(dist.candidates, dist.logprobs, strict=True):
+        variants = [tokenizer.convert_tokens_to_ids(t) for t in (candidate, "Ġ" + candidate)]
+        assert value == pytest.approx(float(torch.logsumexp(logprobs[variants], 0)), abs=1e-4)
+    assert dist.prompt_tokens == len(ids)
+    assert dist.missing == ()
+    with pytest.raises(ValueError, match="not a single token"):
+        local_backend.choice_distribution(CHAT, ["Aquamarine-ish"])
+
+
+def test_seeded_sampling_is_reproducible(local_backend: LocalBackend) -> None:
+    def sample(seed: int) -> str:
+        return local_backend.complete(CHAT, temperature=1.5, max_tokens=6, seed=seed).text
+
+    assert sample(1) == sample(1)
+    assert len({sample(1), sample(2), sample(3)}) > 1
+    with pytest.raises(ValueError, match="needs a seed"):
+        local_backend.complete(CHAT, temperature=0.7, max_tokens=4)
+
+
+def test_stop_sequences_end_the_reply(local_model: LocalModel) -> None:
+    prompt = "1, 2, 3, 4, 5, 6,"
+    free = local_model.generate(prompt, max_tokens=8)
+    assert " 8" in free.text, free.text  # the model counts on
+    stopped = local_model.generate(prompt, max_tokens=8, stop=[" 8"])
+    assert free.text.startswith(stopped.text) and " 8" not in stopped.text
+    assert stopped.finish_reason == "stop" and stopped.stopped_by_text
+    assert free.finish_reason == "length"
+    assert stopped.completion_tokens < free.completion_tokens
+
+
+def test_generated_tokens_carry_logprobs_and_alternatives(local_model: LocalModel) -> None:
+    generation = local_model.generate(CHAT, max_tokens=3, top_logprobs=5)
+    for token in generation.tokens:
+        values = [lp for _, lp in token.top]
+        assert len(token.top) == 5 and values == sorted(values, reverse=True)
+        assert token.top[0] == (token.text, pytest.approx(token.logprob))  # greedy = top-1
+        assert math.fsum(math.exp(v) for v in values) <= 1.0 + 1e-6
+    assert "".join(t.text for t in generation.tokens).startswith(generation.text)
+
+
+def test_limits_are_explained(local_model: LocalModel) -> None:
+    with pytest.raises(ValueError, match="exceeds smollm2's context"):
+        local_model.generate("word " * 10, max_tokens=local_model.context_length)
+    with pytest.raises(ValueError, match="at least one message"):
+        local_model.generate((), max_tokens=2)

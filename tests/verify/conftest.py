@@ -1,0 +1,95 @@
+"""Shared fixtures of the verifier tests.
+
+The local model is loaded once per test session (the converted safetensors copy lives in the
+user cache directory, so only the very first run on a machine pays the ~20 s conversion); the
+OpenAI-compatible server over it is started once too. ``FakeScriptedBackend`` replays scripted
+replies so that score arithmetic can be checked against hand-computed values.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+
+import pytest
+
+from ups.verify.backends.base import ChoiceDistribution, Completion, Message, Prompt
+from ups.verify.backends.local import LocalBackend, LocalModel
+from ups.verify.server import OpenAICompatibleServer
+
+
+@dataclass
+class FakeScriptedBackend:
+    """Replies from a script, in order; records every request it receives.
+
+    A script entry is either a reply string or a function of the request messages returning
+    one, so a test can assert on the prompt it answers. Running out of script fails the test.
+    """
+
+    script: list[str | Callable[[Sequence[Message]], str]]
+    logprobs: dict[str, float] = field(default_factory=dict)
+    name: str = "fake:scripted"
+    model: str = "scripted"
+    requests: list[tuple[Message, ...]] = field(default_factory=list)
+    prompt_tokens: int = 10
+    completion_tokens: int = 3
+
+    @staticmethod
+    def user_text(messages: Sequence[Message]) -> str:
+        """The last user message of a request."""
+        return next(m.content for m in reversed(messages) if m.role == "user")
+
+    @staticmethod
+    def intent_of(messages: Sequence[Message]) -> str:
+        """The intent an ``intent_option_score`` request is conditioned on."""
+        match = re.search(r"The user's goal is: (.+)", FakeScriptedBackend.user_text(messages))
+        assert match is not None, "not an intent-conditioned prompt"
+        return match.group(1).strip()
+
+    def complete(
+        self,
+        prompt: Prompt,
+        *,
+        temperature: float = 0.0,
+        max_tokens: int = 256,
+        stop: Sequence[str] = (),
+        seed: int | None = None,
+    ) -> Completion:
+        assert not isinstance(prompt, str), "score functions send chat prompts"
+        self.requests.append(tuple(prompt))
+        if not self.script:
+            raise AssertionError(f"unscripted request: {prompt[-1].content[:200]!r}")
+        entry = self.script.pop(0)
+        text = entry(prompt) if callable(entry) else entry
+        return Completion(text, self.prompt_tokens, self.completion_tokens, "stop")
+
+    def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
+        assert not isinstance(prompt, str)
+        self.requests.append(tuple(prompt))
+        return ChoiceDistribution(
+            tuple(candidates),
+            tuple(self.logprobs.get(c) for c in candidates),
+            prompt_tokens=self.prompt_tokens,
+        )
+
+
+@pytest.fixture
+def scripted() -> type[FakeScriptedBackend]:
+    return FakeScriptedBackend
+
+
+@pytest.fixture(scope="session")
+def local_model() -> LocalModel:
+    return LocalBackend.open("smollm2").local_model
+
+
+@pytest.fixture(scope="session")
+def local_backend(local_model: LocalModel) -> LocalBackend:
+    return LocalBackend(local_model)
+
+
+@pytest.fixture(scope="session")
+def llm_server(local_model: LocalModel) -> Iterator[OpenAICompatibleServer]:
+    with OpenAICompatibleServer(local_model, port=0) as server:
+        yield server

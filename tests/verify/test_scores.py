@@ -1,0 +1,245 @@
+"""Score functions: their arithmetic against hand-computed values, and a real-model run.
+
+The arithmetic tests script the model's replies with ``FakeScriptedBackend`` so that the
+expected probabilities can be worked out by hand (Eq. 6 marginalisation, the temperature-4
+softmax, the one-hot of a direct selection).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from ups.types import Query
+from ups.verify.backends.local import LocalModel
+from ups.verify.errors import NotSupportedError, ReplyParseError, VerifierReplyError
+from ups.verify.parsing import parse_probabilities
+from ups.verify.prompts import PromptRole, option_values, render
+from ups.verify.scores import (
+    SCORE_FUNCTIONS,
+    ScoreFunction,
+    ScoreResult,
+    ScoreSettings,
+    build_score_function,
+    marginalise,
+    score_function,
+)
+
+LEFT = "The robot places the cup in the left bin."
+RIGHT = "The robot places the cup in the right bin."
+PLACE = Query.from_narrations("put the cup in a bin", [LEFT, RIGHT], phase="place")
+GRASP = Query.from_narrations(
+    "put the cup in a bin",
+    ["The robot grasps the cup and lifts it.", "The robot fails to grasp the cup."],
+    phase="grasp",
+)
+TWO_INTENTS = "1. The cup goes in the left bin.\n2. The cup goes in the right bin."
+
+
+def intent_reply(left: str, right: str, backend_cls: Any) -> Any:
+    """A script entry answering an intent-conditioned prompt by the intent it names."""
+
+    def answer(messages: Any) -> str:
+        return left if "left" in backend_cls.intent_of(messages) else right
+
+    return answer
+
+
+def test_vanilla(scripted: Any) -> None:
+    backend = scripted(["Here you go:\nA: 0.7\nB: 0.2\nC: 0.1"])
+    result = score_function("vanilla", backend).score(PLACE)
+    assert result.probs == pytest.approx((0.7, 0.2, 0.1))
+    assert (result.calls, result.prompt_tokens, result.completion_tokens) == (1, 10, 3)
+    assert result.details["reply"].endswith("C: 0.1")
+    (request,) = backend.requests
+    assert request == render(PromptRole.VANILLA_SCORE, **option_values(PLACE)).messages
+
+
+def test_vanilla_counts_corrective_calls(scripted: Any) -> None:
+    backend = scripted(["A: 0.5", "A: 0.6\nB: 0.4\nC: 0"])
+    result = score_function("vanilla", backend).score(PLACE)
+    assert result.probs == pytest.approx((0.6, 0.4, 0.0))
+    assert (result.calls, result.prompt_tokens, result.completion_tokens) == (2, 20, 6)
+
+
+def test_cot_scores_given_its_analysis(scripted: Any) -> None:
+    analysis = "The instruction does not say which bin, so both bins are plausible."
+    backend = scripted([analysis, "A: 0.45\nB: 0.45\nC: 0.1"])
+    result = score_function("cot", backend).score(PLACE)
+    assert result.probs == pytest.approx((0.45, 0.45, 0.1))
+    assert result.calls == 2
+    assert result.details["analysis"] == analysis
+    assert analysis in backend.user_text(backend.requests[1])
+    assert "Do not give probabilities yet" in backend.user_text(backend.requests[0])
+
+
+def test_bayesian_intent_marginalises_eq6(scripted: Any) -> None:
+    # P(theta|L) = {left: 0.5, right: 0.5}; P(y|left) = (.8, .1, .1); P(y|right) = (.2, .6, .2)
+    # => P(y|L) = (.5*.8 + .5*.2, .5*.1 + .5*.6, .5*.1 + .5*.2) = (0.5, 0.35, 0.15)
+    backend = scripted([])
+    left, right = "A: 0.8\nB: 0.1\nC: 0.1", "A: 0.2\nB: 0.6\nC: 0.2"
+    backend.script = [TWO_INTENTS, "A: 0.5\nB: 0.5"] + [intent_reply(left, right, backend)] * 2
+    result = score_function("bayesian_intent", backend).score(PLACE)
+    assert result.probs == pytest.approx((0.5, 0.35, 0.15), abs=1e-12)
+    assert result.calls == 4
+    assert result.details["intents"] == [
+        "The cup goes in the left bin.",
+        "The cup goes in the right bin.",
+    ]
+    assert result.details["intent_probs"] == pytest.approx([0.5, 0.5])
+    assert result.details["conditionals"] == [
+        pytest.approx([0.8, 0.1, 0.1]),
+        pytest.approx([0.2, 0.6, 0.2]),
+    ]
+    assert result.details["intents_reused"] is False
+    # Eq. 6 conditions the options on the intent alone, not on the instruction
+    for request in backend.requests[2:]:
+        assert "put the cup in a bin" not in backend.user_text(request)
+
+
+def test_bayesian_intent_reuses_intents_across_phases(scripted: Any) -> None:
+    backend = scripted([])
+    place_left, place_right = "A: 0.8\nB: 0.1\nC: 0.1", "A: 0.2\nB: 0.6\nC: 0.2"
+    grasp = "A: 0.9\nB: 0.05\nC: 0.05"
+    backend.script = [TWO_INTENTS, "A: 0.6\nB: 0.4"]
+    backend.script += [intent_reply(place_left, place_right, backend)] * 2
+    backend.script += [grasp, grasp]
+    scorer = score_function("bayesian_intent", backend)
+    first = scorer.score(PLACE)
+    # 0.6 * (.8, .1, .1) + 0.4 * (.2, .6, .2) = (0.56, 0.30, 0.14)
+    assert first.probs == pytest.approx((0.56, 0.30, 0.14), abs=1e-12)
+    second = scorer.score(GRASP)
+    assert second.probs == pytest.approx((0.9, 0.05, 0.05), abs=1e-12)
+    assert (first.calls, second.calls) == (4, 2)
+    assert second.details["intents_reused"] is True
+    assert second.prompt_tokens == 2 * backend.prompt_tokens
+    assert not backend.script
+
+
+def test_bayesian_intent_skips_impossible_intents_and_single_hypotheses(scripted: Any) -> None:
+    backend = scripted([TWO_INTENTS, "A: 1.0\nB: 0.0", "A: 0.3\nB: 0.3\nC: 0.4"])
+    result = score_function("bayesian_intent", backend).score(PLACE)
+    assert result.probs == pytest.approx((0.3, 0.3, 0.4))
+    assert result.calls == 3
+    assert result.details["conditionals"][1] is None
+    single = scripted(["1. The cup goes in the left bin.", "A: 0.7\nB: 0.2\nC: 0.1"])
+    result = score_function("bayesian_intent", single).score(PLACE)
+    assert result.probs == pytest.approx((0.7, 0.2, 0.1))
+    assert result.calls == 2  # P(theta | L) = 1 needs no request
+    assert result.details["intent_probs"] == [1.0]
+
+
+def test_marginalise_rejects_a_weighted_intent_without_distribution() -> None:
+    assert marginalise([0.25, 0.75], [(1.0, 0.0), (0.0, 1.0)], 2) == pytest.approx((0.25, 0.75))
+    with pytest.raises(ValueError, match="no option distribution"):
+        marginalise([0.5, 0.5], [(1.0, 0.0), None], 2)
+
+
+def test_logits_softmax_at_temperature_four(scripted: Any) -> None:
+    backend = scripted([], logprobs={"A": math.log(0.5), "B": math.log(0.3), "C": math.log(0.2)})
+    result = score_function("logits", backend).score(PLACE)
+    # softmax(log p / 4) = p**0.25 / sum: 0.5**.25 = 0.840896, 0.3**.25 = 0.740083,
+    # 0.2**.25 = 0.668740, sum 2.249719
+    assert result.probs == pytest.approx((0.373778, 0.328967, 0.297255), abs=1e-6)
+    assert result.calls == 1 and result.completion_tokens == 0
+    assert result.details["temperature"] == 4.0
+    one = score_function("logits", backend, ScoreSettings(logit_temperature=1.0)).score(PLACE)
+    assert one.probs == pytest.approx((0.5, 0.3, 0.2))
+
+
+def test_logits_count_unreported_letters_as_zero(scripted: Any) -> None:
+    backend = scripted([], logprobs={"A": math.log(0.5), "B": math.log(0.3)})
+    result = score_function("logits", backend).score(PLACE)
+    a, b = 0.5**0.25, 0.3**0.25
+    assert result.probs == pytest.approx((a / (a + b), b / (a + b), 0.0))
+    assert result.details["missing"] == ["C"]
+
+
+def test_logits_need_a_backend_with_logprobs(scripted: Any) -> None:
+    class FakeTextOnlyBackend(scripted):  # type: ignore[misc, valid-type]
+        def choice_distribution(self, prompt: Any, candidates: Any) -> Any:
+            raise NotSupportedError("no logprobs here")
+
+    with pytest.raises(NotSupportedError):
+        score_function("logits", FakeTextOnlyBackend([])).score(PLACE)
+
+
+def test_forewarn_is_one_hot(scripted: Any) -> None:
+    result = score_function("forewarn", scripted(["B"])).score(PLACE)
+    assert result.probs == (0.0, 1.0, 0.0)
+    assert result.details["choice"] == 1
+
+
+def test_unusable_replies_raise_instead_of_inventing(scripted: Any) -> None:
+    backend = scripted(["A: 0.5", "A: 0.5", "A: 0.5"])
+    with pytest.raises(VerifierReplyError, match="vanilla_score"):
+        score_function("vanilla", backend).score(PLACE)
+
+
+def test_score_result_validates() -> None:
+    with pytest.raises(ValueError, match="sum to"):
+        ScoreResult((0.5, 0.4), 1, 1, 1)
+    with pytest.raises(ValueError, match="outside"):
+        ScoreResult((1.5, -0.5), 1, 1, 1)
+
+
+def test_build_rejects_unknown_names_before_loading_anything() -> None:
+    with pytest.raises(ValueError, match="choose one of vanilla, cot, bayesian_intent"):
+        build_score_function("magic")
+    with pytest.raises(ValueError, match="unknown cache mode 'sometimes'"):
+        build_score_function("vanilla", cache_mode="sometimes")
+    assert SCORE_FUNCTIONS == ("vanilla", "cot", "bayesian_intent", "logits", "forewarn")
+
+
+# --- the real local model -------------------------------------------------------------------
+
+
+def reference_letter_probs(model: LocalModel, query: Query, temperature: float) -> list[float]:
+    """Softmax(logits / T) over the option letters, computed directly with transformers."""
+    tokenizer, network = model._tokenizer, model._model
+    prompt = render(PromptRole.FOREWARN_SELECT, **option_values(query)).messages
+    ids = tokenizer.apply_chat_template(
+        [m.to_dict() for m in prompt], add_generation_prompt=True, return_dict=True
+    )["input_ids"]
+    with torch.inference_mode():
+        logits = network(input_ids=torch.tensor([ids])).logits[0, -1].double()
+    logprobs = torch.log_softmax(logits, dim=-1)
+    letter_logprobs = []
+    for letter in "ABC":
+        ids_ = [tokenizer.convert_tokens_to_ids(t) for t in (letter, "Ġ" + letter)]
+        letter_logprobs.append(float(torch.logsumexp(logprobs[ids_], dim=0)))
+    scaled = torch.tensor(letter_logprobs) / temperature
+    return torch.softmax(scaled, dim=0).tolist()
+
+
+def test_logits_on_the_local_model_match_a_direct_computation(
+    local_model: LocalModel, tmp_path: Path
+) -> None:
+    cache = tmp_path / "responses.sqlite3"
+    scorer: ScoreFunction = build_score_function("logits", "local:smollm2", cache_path=cache)
+    result = scorer.score(PLACE)
+    assert result.probs == pytest.approx(reference_letter_probs(local_model, PLACE, 4.0), abs=1e-5)
+    assert result.details["cache_hits"] == 0
+    replayed = build_score_function("logits", cache_path=cache, cache_mode="ro").score(PLACE)
+    assert replayed.probs == pytest.approx(result.probs, abs=1e-12)
+    assert replayed.details["cache_hits"] == replayed.calls == 1
+    assert replayed.prompt_tokens == result.prompt_tokens
+
+
+def test_self_reported_scores_on_the_local_model(local_model: LocalModel, tmp_path: Path) -> None:
+    """SmolLM2 rarely writes a usable distribution: the outcome must be either a distribution
+    read from its actual reply, or the documented error carrying that reply."""
+    settings = ScoreSettings(max_corrections=0)
+    scorer = build_score_function("vanilla", cache_path=tmp_path / "c.sqlite3", settings=settings)
+    try:
+        result = scorer.score(PLACE)
+    except VerifierReplyError as error:
+        assert error.role == "vanilla_score" and error.model == "local:smollm2"
+        with pytest.raises(ReplyParseError):
+            parse_probabilities(error.reply, ("A", "B", "C"))
+        return
+    assert result.probs == parse_probabilities(result.details["reply"], ("A", "B", "C"))
