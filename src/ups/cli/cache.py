@@ -36,7 +36,7 @@ def stats(path: PathOption = None) -> None:
         raise typer.Exit(1)
     with ResponseCache(target, read_only=True) as cache:
         summary = cache.stats()
-    table = Table(title=f"{summary.path}: {summary.entries} entries, {summary.size_bytes} bytes")
+    table = Table()
     for column in ("backend", "model", "op", "entries", "prompt tokens", "completion tokens"):
         table.add_column(
             column, justify="right" if "tok" in column or column == "entries" else "left"
@@ -51,6 +51,9 @@ def stats(path: PathOption = None) -> None:
             str(group.completion_tokens),
         )
     console = Console()
+    console.print(
+        f"{summary.path}: {summary.entries} entries, {summary.size_bytes} bytes", soft_wrap=True
+    )
     console.print(table)
     console.print(f"recorded from {_when(summary.oldest)} to {_when(summary.newest)}")
 

@@ -46,13 +46,12 @@ def verify(
     try:
         query = Query.from_narrations(instruction, option)
         scorer = build_score_function(score, llm, cache_path=cache, cache_mode=cache_mode)
-    except ValueError as error:
-        raise typer.BadParameter(str(error)) from error
-    try:
         result = scorer.score(query)
     except VerifyError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(1) from error
+    except ValueError as error:
+        raise typer.BadParameter(str(error)) from error
     members = None if qhat is None else prediction_set(result.probs, qhat)
     decision = None
     if members is not None:

@@ -177,8 +177,8 @@ def _normalised(
         raise ReplyParseError(f"the probabilities sum to {_format(total)}, not 1")
     if missing:
         logger.warning("reply leaves out %s; taking them as 0", ", ".join(missing))
-    if abs(total - 1.0) > 1e-9:
-        logger.warning("probabilities sum to %s; renormalising to 1", _format(total))
+    if abs(total - 1.0) > 1e-6:
+        logger.warning("probabilities sum to %.6f; renormalising to 1", total)
     return tuple((v or 0.0) / total for v in values)
 
 

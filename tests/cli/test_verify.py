@@ -1,0 +1,88 @@
+"""The ``ups verify`` and ``ups cache`` commands, end to end on the local model."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from ups.cli.main import app
+
+runner = CliRunner()
+LEFT = "The robot places the cup in the left bin."
+RIGHT = "The robot places the cup in the right bin."
+
+
+def verify(cache: Path, *extra: str) -> list[str]:
+    return [
+        "verify",
+        "--instruction",
+        "put the cup in the left bin",
+        "--option",
+        LEFT,
+        "--option",
+        RIGHT,
+        "--score",
+        "logits",
+        "--cache",
+        str(cache),
+        *extra,
+    ]
+
+
+def test_verify_prints_probabilities_set_and_decision(tmp_path: Path) -> None:
+    cache = tmp_path / "responses.sqlite3"
+    result = runner.invoke(app, [*verify(cache, "--qhat", "0.65"), "--json"])
+    assert result.exit_code == 0, result.output
+    payload = json.loads(result.stdout)
+    probs = payload["probs"]
+    assert len(probs) == 3 and abs(sum(probs) - 1) < 1e-9
+    expected = sorted(y for y, p in enumerate(probs) if 1 - p <= 0.65)
+    assert payload["prediction_set"] == expected
+    kind = payload["decision"]["kind"]
+    if not expected:
+        assert kind == "intervene" and payload["decision"]["empty"]
+    elif expected == [2]:
+        assert kind == "intervene"
+    elif len(expected) == 1:
+        assert kind == "execute" and payload["decision"]["option"] == expected[0]
+    else:
+        assert kind == "clarify"
+    assert payload["calls"] == 1
+
+    table = runner.invoke(app, [*verify(cache, "--qhat", "1.0"), "--cache-mode", "ro"])
+    assert table.exit_code == 0, table.output
+    assert "prediction set (qhat=1.0): {A, B, C}" in table.output
+    assert "decision: clarify" in table.output
+    assert f"{probs[0]:.3f}" in table.output
+
+
+def test_verify_rejects_bad_arguments(tmp_path: Path) -> None:
+    result = runner.invoke(app, [*verify(tmp_path / "c.sqlite3"), "--score", "magic"])
+    assert result.exit_code == 2 and "unknown score function 'magic'" in result.output
+    missing = runner.invoke(app, [*verify(tmp_path / "absent.sqlite3"), "--cache-mode", "ro"])
+    assert missing.exit_code == 1 and "does not exist" in missing.output
+
+
+def test_cache_stats_export_import(tmp_path: Path) -> None:
+    cache = tmp_path / "a.sqlite3"
+    assert runner.invoke(app, verify(cache)).exit_code == 0
+    stats = runner.invoke(app, ["cache", "stats", "--path", str(cache)])
+    assert stats.exit_code == 0, stats.output
+    assert "1 entries" in stats.output and "local:smollm2" in stats.output
+    dump = tmp_path / "dump.jsonl"
+    exported = runner.invoke(app, ["cache", "export", str(dump), "--path", str(cache)])
+    assert exported.exit_code == 0 and "exported 1 entries" in exported.output
+    (line,) = dump.read_text().splitlines()
+    assert json.loads(line)["op"] == "choice"
+    other = tmp_path / "b.sqlite3"
+    imported = runner.invoke(app, ["cache", "import", str(dump), "--path", str(other)])
+    assert imported.exit_code == 0 and "imported 1 entries" in imported.output
+    again = runner.invoke(app, ["cache", "import", str(dump), "--path", str(other)])
+    assert "imported 0 entries; 1 were already present" in again.output
+    replay = runner.invoke(app, [*verify(other), "--cache-mode", "ro", "--json"])
+    assert replay.exit_code == 0, replay.output
+    assert json.loads(replay.stdout)["details"]["cache_hits"] == 1
+    absent = runner.invoke(app, ["cache", "stats", "--path", str(tmp_path / "none.sqlite3")])
+    assert absent.exit_code == 1 and "no response cache" in absent.output
