@@ -70,6 +70,7 @@ class LocalModel:
         self._tokenizer = tokenizer
         self._lock = threading.Lock()
         self._vocabulary: list[str] | None = None
+        self._spellings: dict[str, tuple[int, ...]] | None = None
         self._end_ids = frozenset(int(i) for i in tokenizer.all_special_ids)
         self.context_length = int(getattr(model.config, "max_position_embeddings", 2048))
         self.model_seconds = 0.0
@@ -110,6 +111,7 @@ class LocalModel:
         return str(self._tokenizer.decode(list(ids), skip_special_tokens=True))
 
     def _vocab(self) -> list[str]:
+        """The text of every token id, decoded once (about 0.1 s for a 50k vocabulary)."""
         if self._vocabulary is None:
             self._vocabulary = [
                 str(self._tokenizer.decode([i])) for i in range(len(self._tokenizer))
@@ -118,7 +120,12 @@ class LocalModel:
 
     def candidate_token_ids(self, candidate: str) -> tuple[int, ...]:
         """Every vocabulary token that spells ``candidate`` up to surrounding whitespace."""
-        ids = tuple(i for i, text in enumerate(self._vocab()) if text.strip() == candidate)
+        if self._spellings is None:
+            spellings: dict[str, list[int]] = {}
+            for index, text in enumerate(self._vocab()):
+                spellings.setdefault(text.strip(), []).append(index)
+            self._spellings = {text: tuple(ids) for text, ids in spellings.items()}
+        ids = self._spellings.get(candidate, ())
         if not ids:
             raise ValueError(
                 f"candidate {candidate!r} is not a single token of {self.name}'s vocabulary; "
