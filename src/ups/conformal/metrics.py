@@ -99,7 +99,9 @@ def _rate(values: np.ndarray) -> float:
 def compute_metrics(outcomes: SetOutcomes, episodes: npt.ArrayLike | None = None) -> Metrics:
     """Metrics over the selected episodes (a boolean mask or index array; all by default)."""
     select = (
-        np.ones(outcomes.size.shape[0], dtype=bool) if episodes is None else np.asarray(episodes)
+        np.ones(outcomes.size.shape[0], dtype=bool)
+        if episodes is None
+        else np.asarray(episodes)
     )
     real = outcomes.query_mask[select]
     sizes = outcomes.size[select][real]

@@ -77,7 +77,9 @@ def aps_set_mask(
     probability that makes coverage exact.
     """
     p = _as_probs(probs)
-    mask: BoolArray = (aps_scores(p, _valid(p, option_mask), rng) <= qhat) & _valid(p, option_mask)
+    mask: BoolArray = (aps_scores(p, _valid(p, option_mask), rng) <= qhat) & _valid(
+        p, option_mask
+    )
     return mask
 
 
