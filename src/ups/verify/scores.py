@@ -21,16 +21,16 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 from ups.types import Query, option_letter
 from ups.verify.backends.base import Backend
 from ups.verify.backends.spec import open_backend
 from ups.verify.cache import CacheMode, cached
-from ups.verify.conversation import Usage, ask
+from ups.verify.conversation import Answer, Usage, ask
 from ups.verify.parsing import (
     DEFAULT_TOLERANCE,
     parse_choice,
@@ -40,6 +40,7 @@ from ups.verify.parsing import (
 )
 from ups.verify.prompts import (
     PromptRole,
+    RenderedPrompt,
     letter_list,
     lettered,
     letters,
@@ -49,6 +50,7 @@ from ups.verify.prompts import (
 )
 
 SCORE_FUNCTIONS = ("vanilla", "cot", "bayesian_intent", "logits", "forewarn")
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -75,6 +77,8 @@ class ScoreResult:
 
 @runtime_checkable
 class ScoreFunction(Protocol):
+    """Anything that scores queries: one of :data:`SCORE_FUNCTIONS`, or a user's own."""
+
     name: str
 
     def score(self, query: Query) -> ScoreResult: ...
@@ -104,26 +108,46 @@ def _stop_after(n_labels: int) -> tuple[str, ...]:
 
 
 class _LLMScore(ABC):
+    """A score function that asks a language model (through ``backend``)."""
+
     name = ""
 
     def __init__(self, backend: Backend, settings: ScoreSettings | None = None) -> None:
         self.backend = backend
         self.settings = settings or ScoreSettings()
 
-    def _probabilities(
-        self, role: PromptRole, labels: Sequence[str], usage: Usage, **values: str
-    ) -> tuple[tuple[float, ...], str]:
+    def _ask(
+        self,
+        prompt: RenderedPrompt,
+        parse: Callable[[str], T],
+        usage: Usage,
+        *,
+        max_tokens: int,
+        stop: Sequence[str] = (),
+    ) -> Answer[T]:
         s = self.settings
-        answer = ask(
+        return ask(
             self.backend,
-            render(role, **values),
-            lambda reply: parse_probabilities(reply, labels, tolerance=s.tolerance),
+            prompt,
+            parse,
             usage=usage,
-            max_tokens=_probability_budget(len(labels)),
-            stop=_stop_after(len(labels)),
+            max_tokens=max_tokens,
+            stop=stop,
             temperature=s.temperature,
             seed=s.seed,
             max_corrections=s.max_corrections,
+        )
+
+    def _probabilities(
+        self, role: PromptRole, labels: Sequence[str], usage: Usage, **values: str
+    ) -> tuple[tuple[float, ...], str]:
+        tolerance = self.settings.tolerance
+        answer = self._ask(
+            render(role, **values),
+            lambda reply: parse_probabilities(reply, labels, tolerance=tolerance),
+            usage,
+            max_tokens=_probability_budget(len(labels)),
+            stop=_stop_after(len(labels)),
         )
         return answer.value, answer.reply
 
@@ -157,16 +181,11 @@ class ChainOfThoughtScore(_LLMScore):
     def score(self, query: Query) -> ScoreResult:
         usage = Usage()
         values = option_values(query)
-        s = self.settings
-        analysis = ask(
-            self.backend,
+        analysis = self._ask(
             render(PromptRole.COT_ANALYSE, **values),
             lambda reply: parse_text(reply, max_chars=8000, first_paragraph=False),
-            usage=usage,
-            max_tokens=s.analysis_tokens,
-            temperature=s.temperature,
-            seed=s.seed,
-            max_corrections=s.max_corrections,
+            usage,
+            max_tokens=self.settings.analysis_tokens,
         ).value
         probs, reply = self._probabilities(
             PromptRole.COT_SCORE, letters(query.n_options), usage, analysis=analysis, **values
@@ -196,21 +215,13 @@ class BayesianIntentScore(_LLMScore):
         known = self._beliefs.get(instruction)
         if known is not None:
             return known, True
-        s = self.settings
+        most = self.settings.max_intents
         usage = Usage()
-        intents = ask(
-            self.backend,
-            render(
-                PromptRole.INTENT_HYPOTHESES,
-                instruction=instruction,
-                max_intents=str(s.max_intents),
-            ),
-            lambda reply: parse_items(reply, max_items=s.max_intents),
-            usage=usage,
-            max_tokens=40 * s.max_intents + 20,
-            temperature=s.temperature,
-            seed=s.seed,
-            max_corrections=s.max_corrections,
+        intents = self._ask(
+            render(PromptRole.INTENT_HYPOTHESES, instruction=instruction, max_intents=str(most)),
+            lambda reply: parse_items(reply, max_items=most),
+            usage,
+            max_tokens=40 * most + 20,
         ).value
         if len(intents) == 1:
             # One hypothesis carries all the mass: asking for it would be a wasted request.
@@ -300,16 +311,11 @@ class ForewarnScore(_LLMScore):
     def score(self, query: Query) -> ScoreResult:
         usage = Usage()
         labels = letters(query.n_options)
-        s = self.settings
-        answer = ask(
-            self.backend,
+        answer = self._ask(
             render(PromptRole.FOREWARN_SELECT, **option_values(query)),
             lambda reply: parse_choice(reply, labels),
-            usage=usage,
+            usage,
             max_tokens=16,
-            temperature=s.temperature,
-            seed=s.seed,
-            max_corrections=s.max_corrections,
         )
         probs = [0.0] * query.n_options
         probs[answer.value] = 1.0
