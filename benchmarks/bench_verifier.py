@@ -1,13 +1,12 @@
 """Speed of the verifier's score functions on the local backend.
 
-For each score function, scores a two-phase episode of the PnP Cup task (grasp, then place,
-under one ambiguous instruction) ``--repeats`` times with a fresh score function and a fresh
-response cache, then replays it from the filled cache. Reports, per query: requests and tokens,
-the median latency, the latency when every reply comes from the cache, and the time spent
-outside the model's forward passes (prompt rendering, tokenisation, decoding, parsing, SQLite)
-as a share of the model's own time (target: under 10%). ``bayesian_intent`` is also shown split
-into the first query of an instruction (which hypothesises the intents) and a later one (which
-reuses them).
+For each score function, scores the two queries of a PnP Cup episode (grasp, then place, under
+one ambiguous instruction) ``--repeats`` times, each with a fresh score function and an empty
+response cache, then replays each from its filled cache. Reports, per query: requests and
+tokens, the median latency, the latency when every reply comes from the cache, and the time
+spent outside the model's forward passes (prompt rendering, tokenisation, decoding, parsing,
+SQLite) as a share of the model's own time (target: under 10%). For ``bayesian_intent`` a second
+row times a later query of the same instruction, which reuses the intents.
 
 Run:  .venv/bin/python benchmarks/bench_verifier.py [--repeats 3] [--scores vanilla,logits]
 """
@@ -33,7 +32,7 @@ from ups.verify.backends.base import ChoiceDistribution, Completion, Prompt
 from ups.verify.backends.local import LocalBackend
 from ups.verify.cache import cached
 from ups.verify.errors import VerifierReplyError
-from ups.verify.scores import SCORE_FUNCTIONS, score_function
+from ups.verify.scores import SCORE_FUNCTIONS, ScoreFunction, score_function
 
 INSTRUCTION = "put the cup away"
 GRASP, PLACE = phase_templates("pnp_cup", "grasp"), phase_templates("pnp_cup", "place")
@@ -87,44 +86,70 @@ class Row:
         return statistics.median(getattr(s, attribute) for s in self.cold)
 
 
-def score_episode(
+def timed_score(scorer: ScoreFunction, counter: CountingBackend, query: Query) -> Sample:
+    """Score one query, measuring wall time, model time and requests (replayed ones too)."""
+    local = counter.inner
+    before = (counter.calls, counter.prompt_tokens, counter.completion_tokens)
+    model_before = local.local_model.model_seconds
+    start = time.perf_counter()
+    failed = None
+    try:
+        scorer.score(query)
+    except VerifierReplyError as error:
+        failed = error.role
+    return Sample(
+        time.perf_counter() - start,
+        local.local_model.model_seconds - model_before,
+        counter.calls - before[0],
+        counter.prompt_tokens - before[1],
+        counter.completion_tokens - before[2],
+        failed,
+    )
+
+
+def fresh_scorer(
     name: str, local: LocalBackend, cache: Path
-) -> tuple[list[Sample], CountingBackend]:
+) -> tuple[ScoreFunction, CountingBackend]:
     counter = CountingBackend(local)
-    scorer = score_function(name, cached(counter, cache))  # type: ignore[arg-type]
-    samples = []
-    for query in EPISODE:
-        before = (counter.calls, counter.prompt_tokens, counter.completion_tokens)
-        model_before = local.local_model.model_seconds
-        start = time.perf_counter()
-        failed = None
-        try:
-            scorer.score(query)
-        except VerifierReplyError as error:
-            failed = error.role
-        seconds = time.perf_counter() - start
-        samples.append(
-            Sample(
-                seconds,
-                local.local_model.model_seconds - model_before,
-                counter.calls - before[0],
-                counter.prompt_tokens - before[1],
-                counter.completion_tokens - before[2],
-                failed,
-            )
-        )
-    return samples, counter
+    return score_function(name, cached(counter, cache)), counter  # type: ignore[arg-type]
 
 
-def replay_seconds(name: str, local: LocalBackend, cache: Path) -> list[float]:
+def replay_seconds(name: str, local: LocalBackend, cache: Path, query: Query) -> float:
     scorer = score_function(name, cached(local, cache, "ro"))
-    seconds = []
-    for query in EPISODE:
-        start = time.perf_counter()
-        with contextlib.suppress(VerifierReplyError):
-            scorer.score(query)  # an unusable reply replays (and fails) the same way
-        seconds.append(time.perf_counter() - start)
-    return seconds
+    start = time.perf_counter()
+    with contextlib.suppress(VerifierReplyError):
+        scorer.score(query)  # an unusable reply replays (and fails) the same way
+    return time.perf_counter() - start
+
+
+def measure(name: str, local: LocalBackend, scratch: Path, repeats: int, console: Console) -> Row:
+    """Each query of the episode on its own: fresh score function, empty cache."""
+    row = Row(name)
+    for repeat in range(repeats):
+        for index, query in enumerate(EPISODE):
+            cache = scratch / f"{name}-{repeat}-{index}.sqlite3"
+            scorer, counter = fresh_scorer(name, local, cache)
+            sample = timed_score(scorer, counter, query)
+            row.cold.append(sample)
+            row.hit_seconds.append(replay_seconds(name, local, cache, query))
+            failure = f" (unusable reply to {sample.failed})" if sample.failed else ""
+            console.print(f"{name} {query.phase} #{repeat + 1}: {sample.seconds:.2f} s{failure}")
+    return row
+
+
+def measure_reuse(local: LocalBackend, scratch: Path, repeats: int, console: Console) -> Row:
+    """The place query after the grasp query of the same instruction (intents reused)."""
+    row = Row("  later query, intents reused")
+    for repeat in range(repeats):
+        cache = scratch / f"reuse-{repeat}.sqlite3"
+        scorer, counter = fresh_scorer("bayesian_intent", local, cache)
+        first = timed_score(scorer, counter, EPISODE[0])
+        if first.failed:
+            console.print("bayesian_intent: the intents were unusable, so nothing can be reused")
+            return row
+        row.cold.append(timed_score(scorer, counter, EPISODE[1]))
+        row.hit_seconds.append(replay_seconds("bayesian_intent", local, cache, EPISODE[1]))
+    return row
 
 
 def main() -> None:
@@ -133,38 +158,18 @@ def main() -> None:
     parser.add_argument("--scores", default=",".join(SCORE_FUNCTIONS))
     parser.add_argument("--out", type=Path, help="also write the raw samples as JSON")
     args = parser.parse_args()
-    console = Console(width=120)
+    console = Console(width=120, markup=False, highlight=False)
     start = time.perf_counter()
     local = LocalBackend.open("smollm2")
     console.print(f"local model ready in {time.perf_counter() - start:.2f} s")
     rows: list[Row] = []
-    with tempfile.TemporaryDirectory() as scratch:
+    with tempfile.TemporaryDirectory() as tmp:
+        scratch = Path(tmp)
         for name in args.scores.split(","):
-            per_phase = [Row(name), Row(name)]
-            for repeat in range(args.repeats):
-                cache = Path(scratch) / f"{name}-{repeat}.sqlite3"
-                samples, _ = score_episode(name, local, cache)
-                for row, sample in zip(per_phase, samples, strict=True):
-                    row.cold.append(sample)
-                console.print(
-                    f"{name} repeat {repeat + 1}/{args.repeats}: "
-                    + ", ".join(f"{s.seconds:.2f} s" for s in samples)
-                    + "".join(f" [failed: {s.failed}]" for s in samples if s.failed)
-                )
-            for _ in range(args.repeats):
-                for row, seconds in zip(per_phase, replay_seconds(name, local, cache), strict=True):
-                    row.hit_seconds.append(seconds)
-            both = Row(
-                name,
-                per_phase[0].cold + per_phase[1].cold,
-                per_phase[0].hit_seconds + per_phase[1].hit_seconds,
-            )
-            rows.append(both)
+            rows.append(measure(name, local, scratch, args.repeats, console))
             if name == "bayesian_intent":
-                per_phase[0].name = "  first query (new instruction)"
-                per_phase[1].name = "  later query (intents reused)"
-                rows += per_phase
-    table = Table(title=f"score functions on local:smollm2, {args.repeats} repeats, per query")
+                rows.append(measure_reuse(local, scratch, args.repeats, console))
+    table = Table(title=f"score functions on local:smollm2, per query, median of {args.repeats}")
     for column in (
         "score",
         "calls",
@@ -173,12 +178,15 @@ def main() -> None:
         "latency s",
         "cache hit ms",
         "outside model",
-        "unparsed",
+        "unusable",
     ):
         table.add_column(column, justify="left" if column == "score" else "right")
     for row in rows:
+        if not row.cold:
+            table.add_row(row.name, *["n/a"] * 7)
+            continue
         model = row.median("model_seconds")
-        outside = (row.median("seconds") - model) / model if model > 0 else float("nan")
+        outside = (row.median("seconds") - model) / model
         failures = sum(s.failed is not None for s in row.cold)
         table.add_row(
             row.name,
@@ -192,9 +200,10 @@ def main() -> None:
         )
     console.print(table)
     console.print(
-        "'outside model' = (latency - time in forward passes) / time in forward passes; "
-        "'unparsed' = queries whose replies stayed unusable after the corrective follow-ups "
-        "(the score raised VerifierReplyError)"
+        "Each query is scored on its own (fresh score function, empty cache); calls and "
+        "tokens include corrective follow-ups. 'outside model' = (latency - time in forward "
+        "passes) / time in forward passes. 'unusable' = queries whose replies stayed unusable "
+        "after the corrective follow-ups (the score raised VerifierReplyError)."
     )
     if args.out:
         args.out.write_text(json.dumps([asdict(r) for r in rows], indent=1))

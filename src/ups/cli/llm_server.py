@@ -10,7 +10,7 @@ import typer
 from ups.verify.backends.local import set_torch_threads, shared_local_model
 from ups.verify.server import OpenAICompatibleServer
 
-app = typer.Typer()
+app = typer.Typer(subcommand_metavar="")
 
 
 @app.callback(invoke_without_command=True)

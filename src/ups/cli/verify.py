@@ -15,7 +15,7 @@ from ups.types import Decision, PredictionSet, Query
 from ups.verify.errors import VerifyError
 from ups.verify.scores import SCORE_FUNCTIONS, build_score_function
 
-app = typer.Typer(no_args_is_help=True)
+app = typer.Typer(no_args_is_help=True, subcommand_metavar="")
 
 
 @app.callback(invoke_without_command=True)
