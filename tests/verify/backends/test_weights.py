@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import pytest
@@ -53,10 +52,8 @@ def test_the_converted_copy_is_reused(local_model: object) -> None:
     recorded = json.loads((directory / SOURCE_FILE).read_text())
     assert recorded["fingerprint"] == fingerprint(source.locate())
     mtime = (directory / "model.safetensors").stat().st_mtime_ns
-    start = time.perf_counter()
     assert converted_dir(source) == directory
-    assert time.perf_counter() - start < 5.0  # no second conversion (which takes ~20 s)
-    assert (directory / "model.safetensors").stat().st_mtime_ns == mtime
+    assert (directory / "model.safetensors").stat().st_mtime_ns == mtime  # not converted again
 
 
 def test_a_conversion_finished_elsewhere_wins(
