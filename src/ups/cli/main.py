@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from ups.cli import bench, demo
+from ups.cli import bench, cache, demo, llm_server, verify
 
 app = typer.Typer(
     name="ups",
@@ -12,7 +12,9 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,
 )
-
+app.add_typer(verify.app, name="verify")
+app.add_typer(llm_server.app, name="serve-llm")
+app.add_typer(cache.app, name="cache")
 app.add_typer(bench.app, name="bench")
 app.command("demo")(demo.demo)
 

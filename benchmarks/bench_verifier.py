@@ -1,0 +1,213 @@
+"""Speed of the verifier's score functions on the local backend.
+
+For each score function, scores the two queries of a PnP Cup episode (grasp, then place, under
+one ambiguous instruction) ``--repeats`` times, each with a fresh score function and an empty
+response cache, then replays each from its filled cache. Reports, per query: requests and
+tokens, the median latency, the latency when every reply comes from the cache, and the time
+spent outside the model's forward passes (prompt rendering, tokenisation, decoding, parsing,
+SQLite) as a share of the model's own time (target: under 10%). For ``bayesian_intent`` a second
+row times a later query of the same instruction, which reuses the intents.
+
+Run:  .venv/bin/python benchmarks/bench_verifier.py [--repeats 3] [--scores vanilla,logits]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import statistics
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from ups.tasks.templates import phase_templates
+from ups.types import Query
+from ups.verify.backends.base import ChoiceDistribution, Completion, Prompt
+from ups.verify.backends.local import LocalBackend
+from ups.verify.cache import cached
+from ups.verify.errors import VerifierReplyError
+from ups.verify.scores import SCORE_FUNCTIONS, ScoreFunction, score_function
+
+INSTRUCTION = "put the cup away"
+GRASP, PLACE = phase_templates("pnp_cup", "grasp"), phase_templates("pnp_cup", "place")
+EPISODE = (
+    Query.from_narrations(INSTRUCTION, [o.text for o in GRASP.outcomes], phase="grasp"),
+    Query.from_narrations(INSTRUCTION, [o.text for o in PLACE.outcomes], phase="place"),
+)
+
+
+class CountingBackend:
+    """Forwards to a real backend and counts what it is asked, failed scores included."""
+
+    def __init__(self, inner: LocalBackend) -> None:
+        self.inner = inner
+        self.name, self.model = inner.name, inner.model
+        self.calls = self.prompt_tokens = self.completion_tokens = 0
+
+    def _count(self, result: Completion | ChoiceDistribution) -> None:
+        self.calls += 1
+        self.prompt_tokens += result.prompt_tokens
+        self.completion_tokens += result.completion_tokens
+
+    def complete(self, prompt: Prompt, **kwargs: object) -> Completion:
+        result = self.inner.complete(prompt, **kwargs)  # type: ignore[arg-type]
+        self._count(result)
+        return result
+
+    def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
+        result = self.inner.choice_distribution(prompt, candidates)
+        self._count(result)
+        return result
+
+
+@dataclass
+class Sample:
+    seconds: float
+    model_seconds: float
+    calls: int
+    prompt_tokens: int
+    completion_tokens: int
+    failed: str | None
+
+
+@dataclass
+class Row:
+    name: str
+    cold: list[Sample] = field(default_factory=list)
+    hit_seconds: list[float] = field(default_factory=list)
+
+    def median(self, attribute: str) -> float:
+        return statistics.median(getattr(s, attribute) for s in self.cold)
+
+
+def timed_score(scorer: ScoreFunction, counter: CountingBackend, query: Query) -> Sample:
+    """Score one query, measuring wall time, model time and requests (replayed ones too)."""
+    local = counter.inner
+    before = (counter.calls, counter.prompt_tokens, counter.completion_tokens)
+    model_before = local.local_model.model_seconds
+    start = time.perf_counter()
+    failed = None
+    try:
+        scorer.score(query)
+    except VerifierReplyError as error:
+        failed = error.role
+    return Sample(
+        time.perf_counter() - start,
+        local.local_model.model_seconds - model_before,
+        counter.calls - before[0],
+        counter.prompt_tokens - before[1],
+        counter.completion_tokens - before[2],
+        failed,
+    )
+
+
+def fresh_scorer(
+    name: str, local: LocalBackend, cache: Path
+) -> tuple[ScoreFunction, CountingBackend]:
+    counter = CountingBackend(local)
+    return score_function(name, cached(counter, cache)), counter  # type: ignore[arg-type]
+
+
+def replay_seconds(name: str, local: LocalBackend, cache: Path, query: Query) -> float:
+    scorer = score_function(name, cached(local, cache, "ro"))
+    start = time.perf_counter()
+    with contextlib.suppress(VerifierReplyError):
+        scorer.score(query)  # an unusable reply replays (and fails) the same way
+    return time.perf_counter() - start
+
+
+def measure(name: str, local: LocalBackend, scratch: Path, repeats: int, console: Console) -> Row:
+    """Each query of the episode on its own: fresh score function, empty cache."""
+    row = Row(name)
+    for repeat in range(repeats):
+        for index, query in enumerate(EPISODE):
+            cache = scratch / f"{name}-{repeat}-{index}.sqlite3"
+            scorer, counter = fresh_scorer(name, local, cache)
+            sample = timed_score(scorer, counter, query)
+            row.cold.append(sample)
+            row.hit_seconds.append(replay_seconds(name, local, cache, query))
+            failure = f" (unusable reply to {sample.failed})" if sample.failed else ""
+            console.print(f"{name} {query.phase} #{repeat + 1}: {sample.seconds:.2f} s{failure}")
+    return row
+
+
+def measure_reuse(local: LocalBackend, scratch: Path, repeats: int, console: Console) -> Row:
+    """The place query after the grasp query of the same instruction (intents reused)."""
+    row = Row("  later query, intents reused")
+    for repeat in range(repeats):
+        cache = scratch / f"reuse-{repeat}.sqlite3"
+        scorer, counter = fresh_scorer("bayesian_intent", local, cache)
+        first = timed_score(scorer, counter, EPISODE[0])
+        if first.failed:
+            console.print("bayesian_intent: the intents were unusable, so nothing can be reused")
+            return row
+        row.cold.append(timed_score(scorer, counter, EPISODE[1]))
+        row.hit_seconds.append(replay_seconds("bayesian_intent", local, cache, EPISODE[1]))
+    return row
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--scores", default=",".join(SCORE_FUNCTIONS))
+    parser.add_argument("--out", type=Path, help="also write the raw samples as JSON")
+    args = parser.parse_args()
+    console = Console(width=120, markup=False, highlight=False)
+    start = time.perf_counter()
+    local = LocalBackend.open("smollm2")
+    console.print(f"local model ready in {time.perf_counter() - start:.2f} s")
+    rows: list[Row] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        scratch = Path(tmp)
+        for name in args.scores.split(","):
+            rows.append(measure(name, local, scratch, args.repeats, console))
+            if name == "bayesian_intent":
+                rows.append(measure_reuse(local, scratch, args.repeats, console))
+    table = Table(title=f"score functions on local:smollm2, per query, median of {args.repeats}")
+    for column in (
+        "score",
+        "calls",
+        "prompt tok",
+        "compl. tok",
+        "latency s",
+        "cache hit ms",
+        "outside model",
+        "unusable",
+    ):
+        table.add_column(column, justify="left" if column == "score" else "right")
+    for row in rows:
+        if not row.cold:
+            table.add_row(row.name, *["n/a"] * 7)
+            continue
+        model = row.median("model_seconds")
+        outside = (row.median("seconds") - model) / model
+        failures = sum(s.failed is not None for s in row.cold)
+        table.add_row(
+            row.name,
+            f"{row.median('calls'):.1f}",
+            f"{row.median('prompt_tokens'):.0f}",
+            f"{row.median('completion_tokens'):.0f}",
+            f"{row.median('seconds'):.2f}",
+            f"{1000 * statistics.median(row.hit_seconds):.2f}",
+            f"{100 * outside:.1f}%",
+            f"{failures}/{len(row.cold)}",
+        )
+    console.print(table)
+    console.print(
+        "Each query is scored on its own (fresh score function, empty cache); calls and "
+        "tokens include corrective follow-ups. 'outside model' = (latency - time in forward "
+        "passes) / time in forward passes. 'unusable' = queries whose replies stayed unusable "
+        "after the corrective follow-ups (the score raised VerifierReplyError)."
+    )
+    if args.out:
+        args.out.write_text(json.dumps([asdict(r) for r in rows], indent=1))
+
+
+if __name__ == "__main__":
+    main()
