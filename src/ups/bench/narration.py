@@ -75,8 +75,9 @@ def make_predictors(config: NarrationConfig) -> dict[str, SetPredictor]:
     }
 
 
-def composition(episodes: list[ScoredEpisode]) -> dict[str, Any]:
-    """How many episodes of each category, and how often each phase had no correct option."""
+def composition(episodes: list[ScoredEpisode], unscorable: dict[str, str]) -> dict[str, Any]:
+    """What was scored: episodes per category, phases with no correct option, episodes the
+    verifier could not score, and the verifier's mean cost per query."""
     counts = {c.value: 0 for c in Category}
     phase_failures: dict[str, int] = {}
     for scored in episodes:
@@ -87,10 +88,17 @@ def composition(episodes: list[ScoredEpisode]) -> dict[str, Any]:
                 phase = query.phase or "?"
                 failed = labels == {query.none_index}
                 phase_failures[phase] = phase_failures.get(phase, 0) + int(failed)
+    queries = sum(s.episode.n_queries for s in episodes)
+    cost = {
+        key: sum(float(s.usage.get(key, 0.0)) for s in episodes) / queries if queries else 0.0
+        for key in ("calls", "prompt_tokens", "completion_tokens")
+    }
     return {
         "n": len(episodes),
         "categories": counts,
         "straightforward_phase_failures": phase_failures,
+        "unscorable": len(unscorable),
+        "per_query_cost": cost,
     }
 
 
@@ -109,15 +117,34 @@ def run_narration_benchmark(
     )
     policy = default_policy_model(config.task, config.k)
     scored: dict[Split, list[ScoredEpisode]] = {}
+    unscorable: dict[Split, dict[str, str]] = {}
     for split in SPLITS:
         episodes = generate_split(config.task, split, policy, config.seed, k=config.k)
-        scored[split] = score_episodes(
+        outcome = score_episodes(
             episodes,
             scorer,
             run.file(f"scored/{split}.jsonl"),
             progress=progress,
             description=f"{config.task} {split}",
         )
+        scored[split], unscorable[split] = outcome.scored, outcome.failures
+    summary: dict[str, dict[str, Any]] = {
+        split: composition(scored[split], unscorable[split]) for split in SPLITS
+    }
+    if not scored["calibration"] or not scored["test"]:
+        result = NarrationResult(config, run.path, {}, {}, summary, [], [])
+    else:
+        result = _calibrate_and_evaluate(config, run.path, scored, summary)
+    write_outputs(result, run, scorer.name)
+    return result
+
+
+def _calibrate_and_evaluate(
+    config: NarrationConfig,
+    run_dir: Path,
+    scored: dict[Split, list[ScoredEpisode]],
+    summary: dict[str, dict[str, Any]],
+) -> NarrationResult:
     calibration = EpisodeBatch.from_episodes(scored["calibration"])
     test = EpisodeBatch.from_episodes(scored["test"])
     metrics: dict[str, dict[str, Metrics]] = {}
@@ -130,17 +157,15 @@ def run_narration_benchmark(
         metrics[name] = metrics_by_category(evaluate_batch(predictor, test))
     cp = predictors["CP"]
     assert isinstance(cp, SequenceConformalPredictor) and cp.calibration_scores_ is not None
-    result = NarrationResult(
+    return NarrationResult(
         config=config,
-        run_dir=run.path,
+        run_dir=run_dir,
         metrics=metrics,
         qhat=qhat,
-        composition={split: composition(scored[split]) for split in SPLITS},
+        composition=summary,
         calibration_scores=cp.calibration_scores_.tolist(),
         calibration_categories=calibration.categories.tolist(),
     )
-    write_outputs(result, run, scorer.name)
-    return result
 
 
 def write_outputs(result: NarrationResult, run: RunDir, scorer_name: str) -> None:
@@ -159,21 +184,35 @@ def write_outputs(result: NarrationResult, run: RunDir, scorer_name: str) -> Non
         "calibration_categories": result.calibration_categories,
     }
     run.file("results.json").write_text(json.dumps(payload, indent=2) + "\n")
-    run.file("results.md").write_text(f"# {title}\n\n" + metrics_markdown(result.metrics))
-    plot_uq_bars(result.metrics, config.epsilon, run.file("uq_bars.png"), title=title)
-    plot_score_histograms(
-        result.calibration_scores,
-        result.calibration_categories,
-        result.qhat["CP"],
-        run.file("calibration_scores.png"),
-        title=f"{config.task}: calibration scores ({scorer_name})",
-    )
-    for name, description in {
+    outputs = {
         "scored/calibration.jsonl": "scored calibration episodes (one JSON per line)",
         "scored/test.jsonl": "scored test episodes",
         "results.json": "metrics per method and category, q-hat, dataset composition",
         "results.md": "the metrics table",
-        "uq_bars.png": "coverage / clarification rate / set size per category (Fig. 5 style)",
-        "calibration_scores.png": "calibration score histograms with q-hat (Appendix C style)",
-    }.items():
+    }
+    unscorable = {split: c["unscorable"] for split, c in result.composition.items()}
+    lines = [f"# {title}\n"]
+    if any(unscorable.values()):
+        lines.append(
+            f"Episodes the verifier could not score (left out, reasons in "
+            f"scored/<split>.failures.jsonl): {unscorable}\n"
+        )
+    if not result.metrics:
+        lines.append("No metrics: a split has no scored episode, so nothing can be calibrated.\n")
+        run.file("results.md").write_text("\n".join(lines))
+    else:
+        run.file("results.md").write_text(
+            "\n".join(lines) + "\n" + metrics_markdown(result.metrics)
+        )
+        plot_uq_bars(result.metrics, config.epsilon, run.file("uq_bars.png"), title=title)
+        plot_score_histograms(
+            result.calibration_scores,
+            result.calibration_categories,
+            result.qhat["CP"],
+            run.file("calibration_scores.png"),
+            title=f"{config.task}: calibration scores ({scorer_name})",
+        )
+        outputs["uq_bars.png"] = "coverage / clarification rate / set size per category (Fig. 5)"
+        outputs["calibration_scores.png"] = "calibration score histograms with q-hat (App. C)"
+    for name, description in outputs.items():
         run.record_output(name, description)

@@ -10,11 +10,12 @@ import typer
 
 from ups.bench.audit import AuditGrid, audit_table, load_scored_pool, run_audit_grid, write_audit
 from ups.bench.narration import NarrationConfig, NarrationResult, run_narration_benchmark
-from ups.bench.scorers import build_episode_scorer
+from ups.bench.scorers import LLM_PREFIX, build_episode_scorer
 from ups.bench.tables import metrics_rich_table
 from ups.cli.console import console
 from ups.conformal.scores import RULES, check_rule
 from ups.tasks.instructions import TASKS
+from ups.verify.scores import SCORE_FUNCTIONS
 
 app = typer.Typer(
     help="Benchmarks that reproduce the paper's tables and figures.", no_args_is_help=True
@@ -37,13 +38,23 @@ def print_narration_result(result: NarrationResult, verifier: str) -> None:
         f"{config.task} | verifier {verifier} | 1-eps = {1 - config.epsilon:.2f} | "
         f"rule {config.rule} | test episodes"
     )
-    console.print(metrics_rich_table(result.metrics, title))
-    qhat = ", ".join(f"{name} {value:.3f}" for name, value in result.qhat.items())
-    console.print(f"q-hat: {qhat}")
-    for split, summary in result.composition.items():
+    if result.metrics:
+        console.print(metrics_rich_table(result.metrics, title))
+        qhat = ", ".join(f"{name} {value:.3f}" for name, value in result.qhat.items())
+        console.print(f"q-hat: {qhat}")
+    else:
         console.print(
-            f"{split}: {summary['n']} episodes {summary['categories']}; phases with no correct "
-            f"option (straightforward): {summary['straightforward_phase_failures']}"
+            f"[bold red]{title}: no metrics[/bold red], the verifier could not score any "
+            "episode of a split (reasons in scored/<split>.failures.jsonl)"
+        )
+    for split, summary in result.composition.items():
+        cost = summary["per_query_cost"]
+        console.print(
+            f"{split}: {summary['n']} scored episodes {summary['categories']}, "
+            f"{summary['unscorable']} unscorable; phases with no correct option "
+            f"(straightforward): {summary['straightforward_phase_failures']}; per query "
+            f"{cost['calls']:.1f} calls, {cost['prompt_tokens']:.0f}+"
+            f"{cost['completion_tokens']:.0f} tokens"
         )
     console.print(f"results, figures and scored episodes in [bold]{result.run_dir}[/bold]\n")
 
@@ -52,8 +63,19 @@ def print_narration_result(result: NarrationResult, verifier: str) -> None:
 def narration(
     task: Annotated[str, typer.Option(help=f"one of {', '.join(TASKS)}, or 'all'")] = "nut_square",
     verifier: Annotated[
-        str, typer.Option(help="'noise-model[:key=value,...]' (calibration test model)")
+        str,
+        typer.Option(
+            help="'llm:<backend>' (e.g. llm:local:smollm2) for the language-model verifier, or "
+            "'noise-model[:key=value,...]', the calibration test model"
+        ),
     ] = "noise-model",
+    score: Annotated[
+        str, typer.Option(help=f"score function of an llm verifier: {' | '.join(SCORE_FUNCTIONS)}")
+    ] = "bayesian_intent",
+    cache: Annotated[
+        Path | None, typer.Option(help="response cache (default: $UPS_CACHE_DIR/responses.sqlite3)")
+    ] = None,
+    cache_mode: Annotated[str, typer.Option(help="rw | ro (misses are errors) | off")] = "rw",
     epsilon: Annotated[
         float, typer.Option(help="error budget; coverage target is 1 - epsilon")
     ] = 0.15,
@@ -77,7 +99,9 @@ def narration(
     except ValueError as error:
         raise typer.BadParameter(str(error)) from error
     try:
-        scorer = build_episode_scorer(verifier)
+        scorer = build_episode_scorer(
+            verifier, score=score, cache_path=cache, cache_mode=cache_mode
+        )
     except ValueError as error:
         raise typer.BadParameter(str(error)) from error
     for name in tasks:
@@ -90,10 +114,11 @@ def narration(
             aps_randomized=aps_randomized,
         )
         directory = run_dir / name if run_dir and len(tasks) > 1 else run_dir
+        label = scorer.name if verifier.startswith(LLM_PREFIX) else verifier
         result = run_narration_benchmark(
-            config, scorer, directory or default_run_dir(config, verifier), progress=progress
+            config, scorer, directory or default_run_dir(config, label), progress=progress
         )
-        print_narration_result(result, verifier)
+        print_narration_result(result, label)
 
 
 def _numbers(text: str, kind: type[float] | type[int]) -> list[float] | list[int]:
