@@ -1,0 +1,81 @@
+"""Per-dimension min-max scaling of observations and actions to [-1, 1].
+
+Diffusion models are trained on data in the range of their noise schedule, and the DDPM
+sampler clips its estimate of the clean sample to [-1, 1]; scaling every dimension to that
+range (as diffusion_policy does) makes the clip meaningful and keeps a 5 cm position and a
+gripper command on the same footing. Dimensions that never vary in the data (a fixed peg
+position) are only centred: dividing by a zero range would turn measurement noise into huge
+inputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+CONSTANT_RANGE = 1e-4
+"""Ranges below this are treated as a constant dimension (centred, not scaled)."""
+
+
+@dataclass(frozen=True)
+class MinMaxNormalizer:
+    """Affine map ``x -> (x - offset) * scale`` fitted so the data span [-1, 1]."""
+
+    scale: np.ndarray
+    offset: np.ndarray
+
+    @classmethod
+    def fit(cls, data: np.ndarray) -> MinMaxNormalizer:
+        """Fit to ``data`` of shape ``(N, D)`` (any leading axes are flattened)."""
+        flat = np.asarray(data, dtype=np.float64).reshape(-1, np.shape(data)[-1])
+        if flat.shape[0] == 0:
+            raise ValueError("cannot fit a normalizer to an empty dataset")
+        if not np.all(np.isfinite(flat)):
+            raise ValueError("cannot fit a normalizer to data with NaN or infinite values")
+        low, high = flat.min(axis=0), flat.max(axis=0)
+        span = high - low
+        constant = span < CONSTANT_RANGE
+        scale = np.where(constant, 1.0, 2.0 / np.where(constant, 1.0, span))
+        offset = (high + low) / 2.0
+        return cls(scale=scale.astype(np.float32), offset=offset.astype(np.float32))
+
+    @property
+    def dim(self) -> int:
+        return int(self.scale.shape[0])
+
+    def normalize(self, x: np.ndarray) -> np.ndarray:
+        self._check(x)
+        return ((np.asarray(x, dtype=np.float32) - self.offset) * self.scale).astype(np.float32)
+
+    def unnormalize(self, y: np.ndarray) -> np.ndarray:
+        self._check(y)
+        return (np.asarray(y, dtype=np.float32) / self.scale + self.offset).astype(np.float32)
+
+    def normalize_torch(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - torch.from_numpy(self.offset)) * torch.from_numpy(self.scale)
+
+    def unnormalize_torch(self, y: torch.Tensor) -> torch.Tensor:
+        return y / torch.from_numpy(self.scale) + torch.from_numpy(self.offset)
+
+    def tensors(self, prefix: str) -> dict[str, torch.Tensor]:
+        """The parameters as named tensors, for saving next to the model weights."""
+        return {
+            f"{prefix}.scale": torch.from_numpy(self.scale.copy()),
+            f"{prefix}.offset": torch.from_numpy(self.offset.copy()),
+        }
+
+    @classmethod
+    def from_tensors(cls, tensors: dict[str, torch.Tensor], prefix: str) -> MinMaxNormalizer:
+        try:
+            scale, offset = tensors[f"{prefix}.scale"], tensors[f"{prefix}.offset"]
+        except KeyError as missing:
+            raise KeyError(f"the weights file has no normalizer '{prefix}' ({missing})") from None
+        return cls(scale=scale.numpy().astype(np.float32), offset=offset.numpy().astype(np.float32))
+
+    def _check(self, x: np.ndarray) -> None:
+        if np.shape(x)[-1] != self.dim:
+            raise ValueError(
+                f"expected vectors of size {self.dim} in the last axis, got shape {np.shape(x)}"
+            )
