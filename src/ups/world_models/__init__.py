@@ -1,0 +1,1 @@
+"""World models: predict the observations an action plan leads to (latent model, simulator)."""

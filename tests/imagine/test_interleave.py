@@ -1,0 +1,94 @@
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from ups.imagine.interleave import propose
+from ups.imagine.protocols import Observation
+
+
+class FakePolicy:
+    """Chunk of ``(last obs + 1, last obs + 2, ...)``, plus the earlier obs times 10."""
+
+    obs_horizon = 2
+    action_horizon = 3
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[int, ...]] = []
+
+    def sample(self, obs_history: np.ndarray, k: int, generator: np.random.Generator) -> np.ndarray:
+        self.calls.append(obs_history.shape)
+        last, earlier = obs_history[:, -1, 0], obs_history[:, -2, 0]
+        base = last + 10 * earlier
+        chunk = base[:, None] + np.arange(1, 4)[None, :]
+        return np.repeat(chunk[:, None, :, None], k, axis=1)
+
+
+@dataclass(frozen=True)
+class FakeState:
+    position: np.ndarray
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.position.shape[0])
+
+
+class FakeWorldModel:
+    """x_{t+1} = x_t + a_t; future k starts at (last real obs + k)."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def start(self, obs_history: list[Observation], k: int) -> FakeState:
+        return FakeState(obs_history[-1].low_dim[0] + np.arange(k, dtype=float))
+
+    def imagine(
+        self, state: FakeState, actions: np.ndarray, generator: np.random.Generator
+    ) -> tuple[FakeState, np.ndarray]:
+        self.calls += 1
+        trajectory = state.position[:, None] + np.cumsum(actions[:, :, 0], axis=1)
+        return FakeState(trajectory[:, -1]), trajectory[:, :, None]
+
+
+def _reference(first: float, second: float, offset: float, horizon: int) -> tuple[list[float], list[float]]:
+    """The loop for one future, written out serially."""
+    history = [first, second]
+    x = second + offset
+    actions, observations = [], []
+    while len(actions) < horizon:
+        base = history[-1] + 10 * history[-2]
+        chunk = [base + 1, base + 2, base + 3][: horizon - len(actions)]
+        for a in chunk:
+            x = x + a
+            actions.append(a)
+            observations.append(x)
+        history = [*history, *observations[-len(chunk):]][-2:]
+    return actions, observations
+
+
+def test_interleaving_matches_hand_computation() -> None:
+    policy, world = FakePolicy(), FakeWorldModel()
+    history = [Observation(np.array([0.0])), Observation(np.array([1.0]))]
+    proposals = propose(policy, world, history, k=2, horizon=5, generator=np.random.default_rng(0))
+    assert proposals.actions.shape == (2, 5, 1) and proposals.observations.shape == (2, 5, 1)
+    # future 0 by hand: chunk (2, 3, 4) -> x = 3, 6, 10; history (6, 10) -> base 70, cut to 2
+    np.testing.assert_array_equal(proposals.actions[0, :, 0], [2, 3, 4, 71, 72])
+    np.testing.assert_array_equal(proposals.observations[0, :, 0], [3, 6, 10, 81, 153])
+    for k in range(2):
+        actions, observations = _reference(0.0, 1.0, float(k), 5)
+        np.testing.assert_array_equal(proposals.actions[k, :, 0], actions)
+        np.testing.assert_array_equal(proposals.observations[k, :, 0], observations)
+    # K futures are batched: one policy call and one world-model call per chunk
+    assert policy.calls == [(2, 2, 1), (2, 2, 1)]
+    assert world.calls == 2
+
+
+def test_longer_history_uses_the_last_observations_and_short_history_is_refused() -> None:
+    policy, world = FakePolicy(), FakeWorldModel()
+    history = [Observation(np.array([v])) for v in (5.0, 0.0, 1.0)]
+    proposals = propose(policy, world, history, k=1, horizon=3, generator=np.random.default_rng(0))
+    np.testing.assert_array_equal(proposals.actions[0, :, 0], [2, 3, 4])
+    with pytest.raises(ValueError, match="repeat the first observation"):
+        propose(policy, world, history[:1], k=1, horizon=3, generator=np.random.default_rng(0))

@@ -1,0 +1,122 @@
+"""The latent world model on a toy point mass: position integrates the action."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ups.imagine.protocols import Observation, WorldModel
+from ups.policies.dataset import Trajectory
+from ups.policies.training import TrainConfig
+from ups.world_models.latent import WEIGHTS_FILE, LatentWorldModel, LatentWorldModelConfig
+from ups.world_models.latent_training import SequenceWindows, train_latent_world_model
+
+STEP = 0.1
+
+
+def point_mass(count: int, length: int, seed: int) -> list[Trajectory]:
+    """obs = (x, y, vx, vy); action = velocity command, held for a few steps at a time."""
+    rng = np.random.default_rng(seed)
+    trajectories = []
+    for index in range(count):
+        position = rng.uniform(-1, 1, size=2)
+        commands = np.repeat(rng.uniform(-1, 1, size=(length // 5 + 1, 2)), 5, axis=0)[:length]
+        observations, velocity = [], np.zeros(2)
+        for command in commands:
+            observations.append(np.concatenate([position, velocity]))
+            velocity = command
+            position = position + STEP * command
+        trajectories.append(
+            Trajectory(f"demo_{index}", np.asarray(observations, np.float32), commands.astype(np.float32))
+        )
+    return trajectories
+
+
+CONFIG = LatentWorldModelConfig(
+    obs_dim=4, action_dim=2, embed_dim=32, deter_dim=64, stoch_dim=8, hidden_dim=64
+)
+
+
+def _train(out: Path, steps: int, seed: int = 0) -> LatentWorldModel:
+    config = TrainConfig(
+        steps=steps, batch_size=16, learning_rate=3e-3, warmup_steps=10, seed=seed,
+        checkpoint_every=steps, log_every=max(steps // 5, 1),
+    )
+    model, _ = train_latent_world_model(point_mass(24, 30, seed=0), CONFIG, config, 12, out)
+    return model
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> LatentWorldModel:
+    return _train(tmp_path_factory.mktemp("world_model"), 800)
+
+
+def test_sequence_windows_cover_and_pad_trajectories() -> None:
+    short = Trajectory("a", np.arange(3, dtype=np.float32)[:, None], np.zeros((3, 1), np.float32))
+    long = Trajectory("b", 10 + np.arange(5, dtype=np.float32)[:, None], np.zeros((5, 1), np.float32))
+    windows = SequenceWindows.from_trajectories([short, long], 4)
+    assert len(windows) == 1 + 2
+    obs, _ = windows.gather(np.arange(3))
+    np.testing.assert_array_equal(obs[..., 0], [[0, 1, 2, 2], [10, 11, 12, 13], [11, 12, 13, 14]])
+
+
+def test_imagination_shapes_and_reproducibility(trained: LatentWorldModel) -> None:
+    assert isinstance(trained, WorldModel)
+    history = [Observation(np.array([0.1, 0.2, 0.0, 0.0])), Observation(np.array([0.1, 0.2, 0.0, 0.0]))]
+    state = trained.start(history, 5)
+    assert state.batch_size == 5
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(5, 7, 2))
+    after, imagined = trained.imagine(state, actions, np.random.default_rng(1))
+    assert imagined.shape == (5, 7, 4) and after.batch_size == 5
+    _, again = trained.imagine(state, actions, np.random.default_rng(1))
+    np.testing.assert_array_equal(imagined, again)
+    with pytest.raises(ValueError, match=r"\(5, H, 2\)"):
+        trained.imagine(state, actions[:3], np.random.default_rng(1))
+
+
+def test_posterior_reconstructs_far_better_than_chance(trained: LatentWorldModel) -> None:
+    held_out = point_mass(4, 30, seed=99)
+    errors, chance = [], []
+    train_mean = np.concatenate([t.observations for t in point_mass(24, 30, 0)]).mean(axis=0)
+    for trajectory in held_out:
+        for t in range(2, 30, 4):
+            state = trained.filter(trajectory.observations[None, :t], trajectory.actions[None, : t - 1])
+            decoded = trained.network.decode(state.deter, state.stoch).detach().numpy()
+            estimate = trained.obs_normalizer.unnormalize(decoded)[0]
+            errors.append(np.sum((estimate - trajectory.observations[t - 1]) ** 2))
+            chance.append(np.sum((train_mean - trajectory.observations[t - 1]) ** 2))
+    assert np.mean(errors) < 0.1 * np.mean(chance)
+
+
+def test_imagined_motion_follows_the_actions(trained: LatentWorldModel) -> None:
+    """Open loop over 10 steps, the imagined position beats assuming the mass stands still."""
+    held_out = point_mass(8, 30, seed=7)
+    model_error, still_error = [], []
+    for trajectory in held_out:
+        start, horizon = 5, 10
+        history = [Observation(o) for o in trajectory.observations[start - 2 : start]]
+        state = trained.start(history, 1)
+        actions = trajectory.actions[None, start - 1 : start - 1 + horizon]
+        _, imagined = trained.imagine(state, actions, np.random.default_rng(0))
+        truth = trajectory.observations[start - 1 + horizon, :2]
+        model_error.append(np.linalg.norm(imagined[0, -1, :2] - truth))
+        still_error.append(np.linalg.norm(trajectory.observations[start - 1, :2] - truth))
+    assert np.mean(model_error) < 0.5 * np.mean(still_error)
+
+
+def test_training_is_reproducible_and_save_load_round_trips(tmp_path: Path) -> None:
+    first = _train(tmp_path / "a", 6)
+    _train(tmp_path / "b", 6)
+    digest = [hashlib.sha256((tmp_path / d / WEIGHTS_FILE).read_bytes()).hexdigest() for d in "ab"]
+    assert digest[0] == digest[1]
+    loaded = LatentWorldModel.load(tmp_path / "a")
+    assert loaded.config == first.config
+    history = [Observation(np.zeros(4))] * 2
+    actions = np.ones((2, 3, 2))
+    np.testing.assert_array_equal(
+        loaded.imagine(loaded.start(history, 2), actions, np.random.default_rng(3))[1],
+        first.imagine(first.start(history, 2), actions, np.random.default_rng(3))[1],
+    )
