@@ -1,0 +1,377 @@
+"""A scripted, state-based expert that places the square nut in either behaviour mode.
+
+It is reactive: every step it decides from the current state what to do, keeping only a little
+memory (its current stage and planned gripper yaw), so it can take over from any state — the
+start of an episode, a nut already in the fingers, a nut dropped beside the peg or seated in the
+wrong mode — which is what the simulated teleoperator needs when it completes a phase.
+
+What makes it reliable (see shared/notes/simulation.md):
+
+- the gripper yaw is planned once per grasp so that both the grasp (fingers across the handle)
+  and the placement (nut yaw at the mode's target) keep the Panda's joint 7 inside its limits
+  with a margin; the yaw is then driven along that planned path, never the "short way round";
+- the nut is carried with its centre at ``CARRY_Z`` (above the peg's top at 0.95 m), steering on
+  the nut's measured position and yaw (it swings a little in the fingers), and lowered only once
+  it is aligned over the peg and nearly still;
+- the grasp is checked during the lift and the nut re-grasped if it does not follow;
+- the OSC reaches only about a third of a constant per-step delta, so commands are a clipped
+  proportional law on the pose error with a gain of about 3.
+
+Stages: grasp phase = approach, descend, close, lift; place phase = carry, lower, release,
+retreat, then done (hold still). The grasp phase ends where
+:func:`~ups.tasks.nut_square.outcomes.grasp_phase_done` first holds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from ups.imagine.protocols import Observation
+from ups.tasks.nut_square.layout import obs_field
+from ups.tasks.nut_square.outcomes import (
+    MODE_YAW,
+    MODES,
+    NUT_REST_Z,
+    PEG_TOP_Z,
+    Mode,
+    grasp_phase_done,
+    nut_held,
+    nut_on_peg,
+    nut_yaw,
+    place_outcome,
+)
+
+Stage = Literal[
+    "approach", "descend", "close", "lift", "carry", "lower", "release", "retreat", "done"
+]
+Phase = Literal["grasp", "place", "done"]
+
+GRASP_STAGES: frozenset[Stage] = frozenset({"approach", "descend", "close", "lift"})
+PLACE_STAGES: frozenset[Stage] = frozenset({"carry", "lower", "release", "retreat"})
+
+POS_SCALE = 0.05
+"""Metres per unit of the OSC position command."""
+ORI_SCALE = 0.5
+"""Radians per unit of the OSC orientation command."""
+GAIN = 3.0
+
+GRASP_ALONG_HANDLE = 0.062
+"""Where the fingers close, measured from the nut centre along the handle (handle site: 0.054,
+ring edge 0.044, handle end 0.079)."""
+GRASP_Z = 0.834
+HOVER_DZ = 0.07
+CARRY_Z = 1.0
+NUT_HALF_HEIGHT = 0.01
+SEAT_Z = NUT_REST_Z + 0.004
+RETREAT_DZ = 0.12
+BACK_OFF = np.array([0.0, 0.0, 0.05])
+"""Where the gripper heads (relative to itself) while opening to re-grasp a lost nut."""
+Q7_LIMIT = 2.8973
+Q7_MARGIN = 0.45
+MAX_YAW_STEP = 0.6
+ROTATE_WITHIN = 0.15
+"""The nut is turned to its placement yaw only within this distance of the peg: close to the
+robot base the OSC turns the gripper with joint 5 instead of joint 7, which drags the arm
+backwards until joint 4 hits its limit."""
+CLOSE_STEPS = 8
+RELEASE_STEPS = 6
+WRIST_STATE_INDEX = 1 + 6
+"""Joint 7 in a simulator state: both state layouts start with time, then qpos (arm joints
+first)."""
+
+
+def gripper_yaw(obs: np.ndarray) -> float:
+    """Direction (radians) of the fingers' closing axis in the xy plane (the grip site's x)."""
+    x_axis = obs_field(obs, "eef_rot6")[:3]
+    return float(np.arctan2(x_axis[1], x_axis[0]))
+
+
+def down_rotation(yaw: float) -> np.ndarray:
+    """Grip-site orientation pointing straight down with the closing axis at ``yaw``."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
+
+
+def rotation_vector(rot: np.ndarray) -> np.ndarray:
+    """Axis-angle vector of a rotation matrix (angle in [0, pi])."""
+    cos_angle = np.clip((np.trace(rot) - 1.0) / 2.0, -1.0, 1.0)
+    angle = float(np.arccos(cos_angle))
+    axis = np.array([rot[2, 1] - rot[1, 2], rot[0, 2] - rot[2, 0], rot[1, 0] - rot[0, 1]])
+    if angle < 1e-8:
+        return 0.5 * axis
+    if np.pi - angle < 1e-6:
+        # Near a half turn the antisymmetric part vanishes; take the axis from the diagonal.
+        diag = np.sqrt(np.clip((np.diag(rot) + 1.0) / 2.0, 0.0, None))
+        k = int(np.argmax(diag))
+        axis = (rot[:, k] + np.eye(3)[:, k]) / (2.0 * diag[k])
+        return np.asarray(angle * axis / np.linalg.norm(axis))
+    return np.asarray(angle * axis / (2.0 * np.sin(angle)))
+
+
+def _wrap(angle: float) -> float:
+    return float((angle + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+def _current_rotation(obs: np.ndarray) -> np.ndarray:
+    rot6 = obs_field(obs, "eef_rot6")
+    x_axis, y_axis = rot6[:3], rot6[3:]
+    return np.stack([x_axis, y_axis, np.cross(x_axis, y_axis)], axis=1)
+
+
+@dataclass(frozen=True)
+class YawPlan:
+    """Unwrapped gripper yaws (relative to the yaw at planning time) for grasp and placement."""
+
+    grasp: float
+    place_offset: float
+    """Yaw change applied to the gripper after the grasp, equal to the nut's rotation."""
+
+
+def plan_yaws(
+    handle_yaw: float, gripper_yaw_now: float, q7_now: float, target_nut_yaw: float
+) -> YawPlan:
+    """Choose the grasp yaw (of the two finger orientations across the handle) and the direction
+    of the nut's rotation so that joint 7 stays within its limits at grasp and at placement.
+
+    Joint 7 turns against the gripper's yaw (measured: q7 falls about 1.2 rad per rad of yaw);
+    the plan uses a slope of 1 and a margin wide enough for the difference.
+    """
+    limit = Q7_LIMIT - Q7_MARGIN
+    best: tuple[float, YawPlan] | None = None
+    fallback: tuple[float, YawPlan] | None = None
+    base = _wrap(handle_yaw + np.pi / 2 - gripper_yaw_now)
+    rotation = _wrap(target_nut_yaw - handle_yaw)
+    for grasp_delta in (base - 2 * np.pi, base - np.pi, base, base + np.pi, base + 2 * np.pi):
+        for place_delta in (rotation - 2 * np.pi, rotation, rotation + 2 * np.pi):
+            q7_grasp = q7_now - grasp_delta
+            q7_place = q7_grasp - place_delta
+            cost = abs(grasp_delta) + abs(place_delta)
+            plan = YawPlan(gripper_yaw_now + grasp_delta, place_delta)
+            excess = max(abs(q7_grasp), abs(q7_place)) - limit
+            if excess <= 0:
+                if best is None or cost < best[0]:
+                    best = (cost, plan)
+            elif fallback is None or excess < fallback[0]:
+                fallback = (excess, plan)
+    chosen = best if best is not None else fallback
+    assert chosen is not None
+    return chosen[1]
+
+
+class ScriptedExpert:
+    """The expert for one behaviour mode; optionally adds Gaussian noise to its actions.
+
+    Call :meth:`act` with each :class:`Observation` (its ``sim_state`` must be set: the expert
+    reads the wrist joint angle from it to respect joint limits). :attr:`phase` tells which
+    phase the expert is in after the last call.
+    """
+
+    def __init__(
+        self,
+        mode: Mode,
+        *,
+        action_noise: float = 0.0,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if action_noise < 0:
+            raise ValueError(f"action_noise is a standard deviation, got {action_noise}")
+        if action_noise > 0 and rng is None:
+            raise ValueError("an expert with action noise needs an explicit rng")
+        self.mode: Mode = mode
+        self.action_noise = action_noise
+        self._rng = rng
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything; the next :meth:`act` infers the stage from the state."""
+        self.stage: Stage | None = None
+        self._counter = 0
+        self._yaw_unwrapped = 0.0
+        self._last_yaw: float | None = None
+        self._grasp_yaw = 0.0
+        self._place_yaw = 0.0
+        self._previous_nut = np.full(3, np.inf)
+
+    @property
+    def phase(self) -> Phase:
+        if self.stage is None or self.stage in GRASP_STAGES:
+            return "grasp"
+        return "done" if self.stage == "done" else "place"
+
+    # ------------------------------------------------------------------ stage logic
+    def _track_yaw(self, obs: np.ndarray) -> float:
+        yaw = gripper_yaw(obs)
+        if self._last_yaw is None:
+            self._yaw_unwrapped = yaw
+        else:
+            self._yaw_unwrapped += _wrap(yaw - self._last_yaw)
+        self._last_yaw = yaw
+        return self._yaw_unwrapped
+
+    def _plan(self, obs: np.ndarray, q7: float) -> None:
+        plan = plan_yaws(float(nut_yaw(obs)), self._yaw_unwrapped, q7, MODE_YAW[self.mode])
+        self._grasp_yaw = plan.grasp
+        self._place_yaw = plan.grasp + plan.place_offset
+
+    def _plan_place_from_grasp(self, obs: np.ndarray) -> None:
+        rotation = _wrap(MODE_YAW[self.mode] - float(nut_yaw(obs)))
+        self._place_yaw = self._yaw_unwrapped + rotation
+
+    def _enter(self, stage: Stage) -> None:
+        self.stage = stage
+        self._counter = 0
+
+    def _initial_stage(self, obs: np.ndarray, q7: float) -> None:
+        closed = _finger_gap(obs) < 0.045
+        if nut_held(obs) and closed and grasp_phase_done(obs):
+            self._plan_place_from_grasp(obs)
+            self._enter("carry")
+        elif nut_held(obs) and closed:
+            self._plan(obs, q7)
+            self._plan_place_from_grasp(obs)
+            self._enter("lift")
+        elif place_outcome(obs, require_release=False) == self.mode and not nut_held(obs):
+            self._enter("retreat")
+        else:
+            self._plan(obs, q7)
+            self._enter("approach")
+
+    def _regrasp(self, obs: np.ndarray, q7: float) -> None:
+        self._plan(obs, q7)
+        self._enter("approach")
+
+    def act(self, observation: Observation) -> np.ndarray:
+        """The next action (7,) for this observation."""
+        if observation.sim_state is None:
+            raise ValueError(
+                "ScriptedExpert needs Observation.sim_state (the wrist joint angle comes from it)"
+            )
+        obs = np.asarray(observation.low_dim, dtype=np.float64)
+        q7 = float(observation.sim_state[WRIST_STATE_INDEX])
+        self._track_yaw(obs)
+        if self.stage is None:
+            self._initial_stage(obs, q7)
+        self._counter += 1
+        action = self._stage_action(obs, q7)
+        self._previous_nut = obs_field(obs, "nut_pos").copy()
+        if self.action_noise > 0:
+            assert self._rng is not None
+            action = action + self._rng.normal(0.0, self.action_noise, size=action.shape)
+        return np.clip(action, -1.0, 1.0)
+
+    def _stage_action(self, obs: np.ndarray, q7: float) -> np.ndarray:
+        eef = obs_field(obs, "eef_pos")
+        nut = obs_field(obs, "nut_pos")
+        handle_dir = np.array([np.cos(nut_yaw(obs)), np.sin(nut_yaw(obs)), 0.0])
+        grasp_point = nut + GRASP_ALONG_HANDLE * handle_dir
+        grasp_point[2] = GRASP_Z + (nut[2] - NUT_REST_Z)
+        stage = self.stage
+
+        if stage == "approach":
+            target = grasp_point + np.array([0.0, 0.0, HOVER_DZ])
+            aligned = _xy_err(eef, target) < 0.01 and abs(eef[2] - target[2]) < 0.03
+            if aligned and abs(self._yaw_unwrapped - self._grasp_yaw) < 0.08:
+                self._enter("descend")
+            return self._command(obs, target, self._grasp_yaw, gripper=-1.0, max_speed=1.0)
+        if stage == "descend":
+            if _xy_err(eef, grasp_point) > 0.02:
+                self._enter("approach")
+            elif abs(eef[2] - grasp_point[2]) < 0.006 or self._counter > 40:
+                self._enter("close")
+            return self._command(obs, grasp_point, self._grasp_yaw, gripper=-1.0, max_speed=0.6)
+        if stage == "close":
+            if self._counter > CLOSE_STEPS:
+                self._enter("lift")
+            return self._command(obs, grasp_point, self._grasp_yaw, gripper=1.0, max_speed=0.3)
+        if stage == "lift":
+            if self._counter > 6 and not nut_held(obs):
+                self._regrasp(obs, q7)
+                return self._command(obs, eef + BACK_OFF, self._yaw_unwrapped, -1.0, 0.5)
+            if grasp_phase_done(obs):
+                self._plan_place_from_grasp(obs)
+                self._enter("carry")
+            target = np.array([eef[0], eef[1], CARRY_Z + (eef[2] - nut[2])])
+            return self._command(obs, target, self._yaw_unwrapped, gripper=1.0, max_speed=0.6)
+
+        peg_xy = nut[:2] - obs_field(obs, "nut_to_peg")[:2]
+        if stage in ("carry", "lower") and not nut_held(obs):
+            self._regrasp(obs, q7)
+            return self._command(obs, eef + BACK_OFF, self._yaw_unwrapped, -1.0, 0.5)
+        if stage == "carry":
+            # Steer the gripper by the nut's own position error: it swings in the fingers.
+            nut_goal = np.array([peg_xy[0], peg_xy[1], CARRY_Z])
+            target = eef + (nut_goal - nut)
+            yaw_err = _wrap(MODE_YAW[self.mode] - float(nut_yaw(obs)))
+            aligned = np.linalg.norm(nut_goal - nut) < 0.005 and abs(yaw_err) < 0.06
+            if aligned and self._nut_speed(nut) < 0.002 and self._counter > 5:
+                self._enter("lower")
+            near_peg = np.hypot(*(nut_goal[:2] - nut[:2])) < ROTATE_WITHIN
+            yaw_goal = self._place_yaw if near_peg else self._yaw_unwrapped
+            return self._command(obs, target, yaw_goal, gripper=1.0, max_speed=0.8)
+        if stage == "lower":
+            xy_err = float(np.hypot(*(peg_xy - nut[:2])))
+            bottom = nut[2] - NUT_HALF_HEIGHT
+            if bottom > PEG_TOP_Z + 0.005:
+                # Above the peg: descend only while centred over it.
+                goal_z = nut[2] if xy_err > 0.004 else SEAT_Z
+                xy_gain, z_speed = 1.0, 0.2
+            else:
+                # Around the peg: it guides the nut; pushing sideways would only twist the grip.
+                goal_z, xy_gain, z_speed = SEAT_Z, 0.3, 0.2
+            delta = np.array([xy_gain * (peg_xy[0] - nut[0]), xy_gain * (peg_xy[1] - nut[1]), 0.0])
+            delta[2] = goal_z - nut[2]
+            seated = nut_on_peg(obs) and nut[2] < SEAT_Z + 0.008
+            stuck = bottom < PEG_TOP_Z and self._nut_speed(nut) < 0.0005 and self._counter > 60
+            if seated or stuck:
+                self._enter("release")
+            return self._command(
+                obs, eef + delta, self._place_yaw, gripper=1.0, max_speed=0.5, max_z_speed=z_speed
+            )
+        if stage == "release":
+            if self._counter > RELEASE_STEPS:
+                self._enter("retreat")
+            return self._command(obs, eef, self._yaw_unwrapped, gripper=-1.0, max_speed=0.2)
+        if stage == "retreat":
+            target = np.array([eef[0], eef[1], nut[2] + RETREAT_DZ + 0.02])
+            if eef[2] > nut[2] + RETREAT_DZ:
+                self._enter("done")
+            return self._command(obs, target, self._yaw_unwrapped, gripper=-1.0, max_speed=0.8)
+        # done: hold still with the gripper open
+        return self._command(obs, eef, self._yaw_unwrapped, gripper=-1.0, max_speed=0.2)
+
+    def _nut_speed(self, nut: np.ndarray) -> float:
+        """Distance the nut moved since the previous step (m/step)."""
+        return float(np.linalg.norm(nut - self._previous_nut))
+
+    def _command(
+        self,
+        obs: np.ndarray,
+        target: np.ndarray,
+        yaw_goal: float,
+        gripper: float,
+        max_speed: float,
+        max_z_speed: float | None = None,
+    ) -> np.ndarray:
+        eef = obs_field(obs, "eef_pos")
+        pos = np.clip(GAIN * (np.asarray(target) - eef) / POS_SCALE, -max_speed, max_speed)
+        if max_z_speed is not None:
+            pos[2] = np.clip(pos[2], -max_z_speed, max_z_speed)
+        step = float(np.clip(yaw_goal - self._yaw_unwrapped, -MAX_YAW_STEP, MAX_YAW_STEP))
+        desired = down_rotation(gripper_yaw(obs) + step)
+        error = rotation_vector(desired @ _current_rotation(obs).T)
+        ori = np.clip(GAIN * error / ORI_SCALE, -1.0, 1.0)
+        return np.concatenate([pos, ori, [gripper]])
+
+
+def _finger_gap(obs: np.ndarray) -> float:
+    qpos = obs_field(obs, "gripper_qpos")
+    return float(qpos[0] - qpos[1])
+
+
+def _xy_err(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.hypot(a[0] - b[0], a[1] - b[1]))
