@@ -278,6 +278,11 @@ class NutSquareEnv:
         return np.asarray(self._rs.sim.get_state().flatten())
 
     def set_state(self, state: np.ndarray) -> Observation:
+        """Restore a state (see :meth:`restore`) and return its observation."""
+        self.restore(state)
+        return self.observation()
+
+    def restore(self, state: np.ndarray) -> None:
         """Restore a state from :meth:`get_state` (exact) or a robomimic ``states`` row.
 
         A robomimic row ``[time, qpos, qvel]`` carries no controller state: the OSC's nullspace
@@ -286,6 +291,8 @@ class NutSquareEnv:
         exact.
         """
         state = np.asarray(state, dtype=np.float64)
+        if not np.all(np.isfinite(state)):
+            raise ValueError("the state to restore contains non-finite values")
         layout = self.state_layout
         arm, gripper = self._controllers()
         if state.shape == (layout.size,):
@@ -305,8 +312,6 @@ class NutSquareEnv:
                 f"a nut_square state has length {layout.size} (NutSquareEnv.get_state) or "
                 f"{layout.flat_size} (robomimic [time, qpos, qvel]), got shape {state.shape}"
             )
-        if not np.all(np.isfinite(state)):
-            raise ValueError("the state to restore contains non-finite values")
         self._robot.composite_controller.update_state()
         arm.update_initial_joints(arm_joints)
         self._robot.composite_controller.reset()
@@ -314,7 +319,6 @@ class NutSquareEnv:
         # Mirror the controllers' bookkeeping right after a normal step.
         for controller in self._robot.composite_controller.part_controllers.values():
             controller.new_update = True
-        return self.observation()
 
     def observe_flat_state(self, flat_state: np.ndarray) -> np.ndarray:
         """Observation vector of a robosuite ``[time, qpos, qvel]`` row, without touching the

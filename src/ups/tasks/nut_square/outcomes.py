@@ -59,6 +59,13 @@ RELEASE_DISTANCE = 0.06
 PHASE_LIFT_HEIGHT = 0.05
 """The grasp phase ends once the held nut is this far above its resting height."""
 
+PHASE_HORIZONS: dict[str, int] = {"grasp": 80, "place": 224}
+"""Recommended steps per phase (multiples of 8 and 16, the action and prediction horizons).
+
+Measured on the 120 default demos (seed 0): the grasp phase ends at step 49 (median), 69 (90th
+percentile), 75 (95th), 94 (max); the place phase lasts 133 / 181 / 222 / 302 steps.
+"""
+
 
 def nut_yaw(obs: np.ndarray) -> np.ndarray:
     """Handle direction ``psi`` in radians, in (-pi, pi], of one vector or a batch."""
