@@ -52,7 +52,9 @@ class FakeWorldModel:
         return FakeState(trajectory[:, -1]), trajectory[:, :, None]
 
 
-def _reference(first: float, second: float, offset: float, horizon: int) -> tuple[list[float], list[float]]:
+def _reference(
+    first: float, second: float, offset: float, horizon: int
+) -> tuple[list[float], list[float]]:
     """The loop for one future, written out serially."""
     history = [first, second]
     x = second + offset
@@ -64,7 +66,7 @@ def _reference(first: float, second: float, offset: float, horizon: int) -> tupl
             x = x + a
             actions.append(a)
             observations.append(x)
-        history = [*history, *observations[-len(chunk):]][-2:]
+        history = [*history, *observations[-len(chunk) :]][-2:]
     return actions, observations
 
 

@@ -14,6 +14,7 @@ from ups.policies.denoisers import DenoiserConfig
 from ups.policies.diffusion import DiffusionPolicyConfig
 from ups.policies.training import TrainConfig
 
+
 def toy_trajectories(count: int, length: int = 20, seed: int = 0) -> list[Trajectory]:
     """Observations are i.i.d. noise, so nothing in a history reveals the trajectory's mode;
     the second action coordinate follows the observation, so conditioning still matters."""

@@ -30,7 +30,9 @@ def point_mass(count: int, length: int, seed: int) -> list[Trajectory]:
             velocity = command
             position = position + STEP * command
         trajectories.append(
-            Trajectory(f"demo_{index}", np.asarray(observations, np.float32), commands.astype(np.float32))
+            Trajectory(
+                f"demo_{index}", np.asarray(observations, np.float32), commands.astype(np.float32)
+            )
         )
     return trajectories
 
@@ -42,8 +44,13 @@ CONFIG = LatentWorldModelConfig(
 
 def _train(out: Path, steps: int, seed: int = 0) -> LatentWorldModel:
     config = TrainConfig(
-        steps=steps, batch_size=16, learning_rate=3e-3, warmup_steps=10, seed=seed,
-        checkpoint_every=steps, log_every=max(steps // 5, 1),
+        steps=steps,
+        batch_size=16,
+        learning_rate=3e-3,
+        warmup_steps=10,
+        seed=seed,
+        checkpoint_every=steps,
+        log_every=max(steps // 5, 1),
     )
     model, _ = train_latent_world_model(point_mass(24, 30, seed=0), CONFIG, config, 12, out)
     return model
@@ -56,7 +63,9 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> LatentWorldModel:
 
 def test_sequence_windows_cover_and_pad_trajectories() -> None:
     short = Trajectory("a", np.arange(3, dtype=np.float32)[:, None], np.zeros((3, 1), np.float32))
-    long = Trajectory("b", 10 + np.arange(5, dtype=np.float32)[:, None], np.zeros((5, 1), np.float32))
+    long = Trajectory(
+        "b", 10 + np.arange(5, dtype=np.float32)[:, None], np.zeros((5, 1), np.float32)
+    )
     windows = SequenceWindows.from_trajectories([short, long], 4)
     assert len(windows) == 1 + 2
     obs, _ = windows.gather(np.arange(3))
@@ -65,7 +74,10 @@ def test_sequence_windows_cover_and_pad_trajectories() -> None:
 
 def test_imagination_shapes_and_reproducibility(trained: LatentWorldModel) -> None:
     assert isinstance(trained, WorldModel)
-    history = [Observation(np.array([0.1, 0.2, 0.0, 0.0])), Observation(np.array([0.1, 0.2, 0.0, 0.0]))]
+    history = [
+        Observation(np.array([0.1, 0.2, 0.0, 0.0])),
+        Observation(np.array([0.1, 0.2, 0.0, 0.0])),
+    ]
     state = trained.start(history, 5)
     assert state.batch_size == 5
     actions = np.random.default_rng(0).uniform(-1, 1, size=(5, 7, 2))
@@ -83,7 +95,9 @@ def test_posterior_reconstructs_far_better_than_chance(trained: LatentWorldModel
     train_mean = np.concatenate([t.observations for t in point_mass(24, 30, 0)]).mean(axis=0)
     for trajectory in held_out:
         for t in range(2, 30, 4):
-            state = trained.filter(trajectory.observations[None, :t], trajectory.actions[None, : t - 1])
+            state = trained.filter(
+                trajectory.observations[None, :t], trajectory.actions[None, : t - 1]
+            )
             decoded = trained.network.decode(state.deter, state.stoch).detach().numpy()
             estimate = trained.obs_normalizer.unnormalize(decoded)[0]
             errors.append(np.sum((estimate - trajectory.observations[t - 1]) ** 2))

@@ -4,12 +4,17 @@ from __future__ import annotations
 
 import typer
 
+from ups.cli import task
+
 app = typer.Typer(
     name="ups",
     help="Uncertainty-aware policy steering: calibrated verification of robot policy samples.",
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,
 )
+
+
+app.add_typer(task.app, name="task")
 
 
 @app.callback()

@@ -64,7 +64,9 @@ def load_trajectories(
                         f"{path}:data/{name}/obs has no '{key}' (it has {sorted(group['obs'])}); "
                         "the dataset was written with another observation layout"
                     )
-                part = np.asarray(group["obs"][key], dtype=np.float32).reshape(len(group["actions"]), -1)
+                part = np.asarray(group["obs"][key], dtype=np.float32).reshape(
+                    len(group["actions"]), -1
+                )
                 if part.shape[1] != size:
                     raise ValueError(
                         f"{path}:data/{name}/obs/{key} has size {part.shape[1]}, layout says {size}"
@@ -161,7 +163,10 @@ class ChunkWindows:
             length = len(trajectory)
             anchors = np.arange(length)
             obs_index = anchors[:, None] + np.arange(-obs_horizon + 1, 1)[None, :]
-            act_index = anchors[:, None] + np.arange(-obs_horizon + 1, prediction_horizon - obs_horizon + 1)[None, :]
+            act_index = (
+                anchors[:, None]
+                + np.arange(-obs_horizon + 1, prediction_horizon - obs_horizon + 1)[None, :]
+            )
             obs_windows.append(trajectory.observations[np.clip(obs_index, 0, length - 1)])
             action_windows.append(trajectory.actions[np.clip(act_index, 0, length - 1)])
         return cls(np.concatenate(obs_windows), np.concatenate(action_windows))

@@ -8,6 +8,7 @@ flattens the chunk; it is several times cheaper on a CPU and is enough for short
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -83,6 +84,22 @@ class _FiLMResidualBlock(nn.Module):
         return out
 
 
+class _Level(nn.Module):
+    """One resolution of the U-Net: two FiLM blocks, then a change of resolution."""
+
+    def __init__(
+        self, c_in: int, c_out: int, film_dim: int, k: int, g: int, resample: nn.Module
+    ) -> None:
+        super().__init__()
+        self.first = _FiLMResidualBlock(c_in, c_out, film_dim, k, g)
+        self.second = _FiLMResidualBlock(c_out, c_out, film_dim, k, g)
+        self.resample = resample
+
+    def features(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        out: torch.Tensor = self.second(self.first(x, film), film)
+        return out
+
+
 class ConditionalUnet1D(nn.Module):
     """U-Net over the time axis of the chunk, FiLM-conditioned on step and observation."""
 
@@ -93,42 +110,34 @@ class ConditionalUnet1D(nn.Module):
         self.step_encoder = _step_encoder(config.step_embed_dim)
         film_dim = config.step_embed_dim + cond_dim
         widths = [action_dim, *channels]
-        self.down = nn.ModuleList()
-        for level, (c_in, c_out) in enumerate(zip(widths[:-1], widths[1:], strict=True)):
-            last = level == len(channels) - 1
-            self.down.append(
-                nn.ModuleList(
-                    [
-                        _FiLMResidualBlock(c_in, c_out, film_dim, k, g),
-                        _FiLMResidualBlock(c_out, c_out, film_dim, k, g),
-                        nn.Conv1d(c_out, c_out, 3, stride=2, padding=1)
-                        if not last
-                        else nn.Identity(),
-                    ]
-                )
+        self.down = nn.ModuleList(
+            _Level(
+                c_in,
+                c_out,
+                film_dim,
+                k,
+                g,
+                nn.Conv1d(c_out, c_out, 3, stride=2, padding=1)
+                if level < len(channels) - 1
+                else nn.Identity(),
             )
+            for level, (c_in, c_out) in enumerate(itertools.pairwise(widths))
+        )
         self.middle = nn.ModuleList(
             [_FiLMResidualBlock(channels[-1], channels[-1], film_dim, k, g) for _ in range(2)]
         )
-        self.up = nn.ModuleList()
         # Each upward level undoes one downsampling, so the chunk comes back at full length.
-        for c_out, c_in in zip(reversed(channels[:-1]), reversed(channels[1:]), strict=True):
-            self.up.append(
-                nn.ModuleList(
-                    [
-                        _FiLMResidualBlock(c_in * 2, c_out, film_dim, k, g),
-                        _FiLMResidualBlock(c_out, c_out, film_dim, k, g),
-                        nn.ConvTranspose1d(c_out, c_out, 4, stride=2, padding=1),
-                    ]
-                )
-            )
+        self.up = nn.ModuleList(
+            _Level(c_in * 2, c_out, film_dim, k, g, nn.ConvTranspose1d(c_out, c_out, 4, 2, 1))
+            for c_out, c_in in zip(reversed(channels[:-1]), reversed(channels[1:]), strict=True)
+        )
         self.head = nn.Sequential(
             _ConvNormAct(channels[0], channels[0], k, g), nn.Conv1d(channels[0], action_dim, 1)
         )
         self.downsamplings = len(channels) - 1
 
     def forward(self, chunk: torch.Tensor, steps: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        """``chunk`` (B, Hp, A), ``steps`` (B,), ``cond`` (B, C) -> predicted noise (B, Hp, A)."""
+        """``chunk`` (B, Hp, A), ``steps`` (B,), ``cond`` (B, C) -> prediction (B, Hp, A)."""
         if chunk.shape[1] % (2**self.downsamplings):
             raise ValueError(
                 f"the U-Net halves the chunk {self.downsamplings} times: the prediction horizon "
@@ -137,15 +146,16 @@ class ConditionalUnet1D(nn.Module):
         film = torch.cat([self.step_encoder(steps), cond], dim=-1)
         x = chunk.transpose(1, 2)
         skips = []
-        for first, second, downsample in self.down:  # type: ignore[misc]
-            x = second(first(x, film), film)
+        for level in self.down:
+            assert isinstance(level, _Level)
+            x = level.features(x, film)
             skips.append(x)
-            x = downsample(x)
+            x = level.resample(x)
         for block in self.middle:
             x = block(x, film)
-        for first, second, upsample in self.up:  # type: ignore[misc]
-            x = torch.cat([x, skips.pop()], dim=1)
-            x = upsample(second(first(x, film), film))
+        for level in self.up:
+            assert isinstance(level, _Level)
+            x = level.resample(level.features(torch.cat([x, skips.pop()], dim=1), film))
         out: torch.Tensor = self.head(x).transpose(1, 2)
         return out
 
@@ -157,6 +167,8 @@ class ConditionalMLP(nn.Module):
         self, action_dim: int, horizon: int, cond_dim: int, config: DenoiserConfig
     ) -> None:
         super().__init__()
+        if len(set(config.mlp_hidden)) != 1:
+            raise ValueError(f"residual MLP layers must share one width, got {config.mlp_hidden}")
         self.step_encoder = _step_encoder(config.step_embed_dim)
         width = config.mlp_hidden[0]
         in_dim = action_dim * horizon + config.step_embed_dim + cond_dim
@@ -165,9 +177,9 @@ class ConditionalMLP(nn.Module):
             nn.Sequential(nn.LayerNorm(width), nn.Mish(), nn.Linear(width, width))
             for _ in config.mlp_hidden[1:]
         )
-        self.out = nn.Sequential(nn.LayerNorm(width), nn.Mish(), nn.Linear(width, action_dim * horizon))
-        if len(set(config.mlp_hidden)) != 1:
-            raise ValueError(f"residual MLP layers must share one width, got {config.mlp_hidden}")
+        self.out = nn.Sequential(
+            nn.LayerNorm(width), nn.Mish(), nn.Linear(width, action_dim * horizon)
+        )
 
     def forward(self, chunk: torch.Tensor, steps: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         batch, horizon, action_dim = chunk.shape

@@ -13,7 +13,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -38,6 +38,8 @@ class DiffusionPolicyConfig:
     train_diffusion_steps: int = 100
     inference_steps: int = 10
     beta_schedule: str = "squaredcos_cap_v2"
+    prediction_type: Literal["epsilon", "sample"] = "epsilon"
+    """What the network predicts: the noise (DDPM's choice) or the clean chunk."""
     denoiser: DenoiserConfig = field(default_factory=DenoiserConfig)
     obs_keys: tuple[str, ...] = ()
     """Names of the observation parts in the flat vector (documentation and a layout check)."""
@@ -72,22 +74,23 @@ class DiffusionPolicyConfig:
         return cls(denoiser=DenoiserConfig(**denoiser), **fields)
 
 
-def _ddpm(config: DiffusionPolicyConfig) -> DDPMScheduler:
-    return DDPMScheduler(
+# diffusers' schedulers carry no type information; they are handled as Any.
+def _ddpm(config: DiffusionPolicyConfig) -> Any:
+    return DDPMScheduler(  # type: ignore[no-untyped-call]
         num_train_timesteps=config.train_diffusion_steps,
         beta_schedule=config.beta_schedule,
         clip_sample=True,
-        prediction_type="epsilon",
+        prediction_type=config.prediction_type,
     )
 
 
-def _ddim(config: DiffusionPolicyConfig) -> DDIMScheduler:
-    scheduler = DDIMScheduler(
+def _ddim(config: DiffusionPolicyConfig) -> Any:
+    scheduler: Any = DDIMScheduler(  # type: ignore[no-untyped-call]
         num_train_timesteps=config.train_diffusion_steps,
         beta_schedule=config.beta_schedule,
         clip_sample=True,
         set_alpha_to_one=True,
-        prediction_type="epsilon",
+        prediction_type=config.prediction_type,
     )
     scheduler.set_timesteps(config.inference_steps)
     return scheduler
@@ -151,7 +154,7 @@ class DiffusionPolicy:
     def loss(
         self, obs_history: torch.Tensor, actions: torch.Tensor, generator: torch.Generator
     ) -> torch.Tensor:
-        """Noise-prediction loss of a batch: ``(B, To, D)`` histories, ``(B, Hp, A)`` chunks."""
+        """Denoising loss of a batch: ``(B, To, D)`` histories, ``(B, Hp, A)`` chunks."""
         clean = self.action_normalizer.normalize_torch(actions)
         noise = torch.randn(clean.shape, generator=generator)
         steps = torch.randint(
@@ -159,7 +162,8 @@ class DiffusionPolicy:
         )
         noisy = self.train_scheduler.add_noise(clean, noise, steps)
         predicted = self.denoiser(noisy, steps, self._condition(obs_history))
-        return nn.functional.mse_loss(predicted, noise)
+        target = noise if self.config.prediction_type == "epsilon" else clean
+        return nn.functional.mse_loss(predicted, target)
 
     def _check_history(self, obs_history: np.ndarray) -> np.ndarray:
         history = np.asarray(obs_history, dtype=np.float32)

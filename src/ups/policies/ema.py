@@ -43,9 +43,7 @@ class Ema:
     @torch.no_grad()
     def update(self, model: nn.Module) -> None:
         decay = ema_decay(self.config, self.updates)
-        for averaged, current in zip(
-            self.model.parameters(), model.parameters(), strict=True
-        ):
+        for averaged, current in zip(self.model.parameters(), model.parameters(), strict=True):
             averaged.mul_(decay).add_(current.detach(), alpha=1.0 - decay)
         for averaged_buffer, current_buffer in zip(
             self.model.buffers(), model.buffers(), strict=True

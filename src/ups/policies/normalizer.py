@@ -47,11 +47,13 @@ class MinMaxNormalizer:
 
     def normalize(self, x: np.ndarray) -> np.ndarray:
         self._check(x)
-        return ((np.asarray(x, dtype=np.float32) - self.offset) * self.scale).astype(np.float32)
+        scaled: np.ndarray = (np.asarray(x, dtype=np.float32) - self.offset) * self.scale
+        return scaled.astype(np.float32)
 
     def unnormalize(self, y: np.ndarray) -> np.ndarray:
         self._check(y)
-        return (np.asarray(y, dtype=np.float32) / self.scale + self.offset).astype(np.float32)
+        restored: np.ndarray = np.asarray(y, dtype=np.float32) / self.scale + self.offset
+        return restored.astype(np.float32)
 
     def normalize_torch(self, x: torch.Tensor) -> torch.Tensor:
         return (x - torch.from_numpy(self.offset)) * torch.from_numpy(self.scale)

@@ -27,9 +27,7 @@ class EpisodicEnv(Protocol):
         self, *, seed: int | None = None, options: Any = None
     ) -> tuple[Observation, dict[str, Any]]: ...
 
-    def step(
-        self, action: np.ndarray
-    ) -> tuple[Observation, float, bool, bool, dict[str, Any]]: ...
+    def step(self, action: np.ndarray) -> tuple[Observation, float, bool, bool, dict[str, Any]]: ...
 
 
 @dataclass(frozen=True)
@@ -134,7 +132,11 @@ def run_episodes(
     todo = [s for s in wanted if s not in done]
     env = make_env() if todo else None
     bar = make_progress() if progress else None
-    task = bar.add_task(description, total=len(wanted), completed=len(wanted) - len(todo), status="") if bar else None
+    task = (
+        bar.add_task(description, total=len(wanted), completed=len(wanted) - len(todo), status="")
+        if bar
+        else None
+    )
     if bar:
         bar.start()
     try:

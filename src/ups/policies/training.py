@@ -99,9 +99,7 @@ def train(
     last_mean = float("nan")
     bar = make_progress() if progress else None
     task = (
-        bar.add_task(description, total=config.steps, completed=start, status="")
-        if bar
-        else None
+        bar.add_task(description, total=config.steps, completed=start, status="") if bar else None
     )
     if bar:
         bar.start()

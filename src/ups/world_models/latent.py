@@ -100,7 +100,9 @@ class RSSM(nn.Module):
         c = config
         self.encoder = _mlp(c.obs_dim, c.hidden_dim, c.embed_dim)
         self.transition_input = nn.Sequential(
-            nn.Linear(c.stoch_dim + c.action_dim, c.hidden_dim), nn.LayerNorm(c.hidden_dim), nn.SiLU()
+            nn.Linear(c.stoch_dim + c.action_dim, c.hidden_dim),
+            nn.LayerNorm(c.hidden_dim),
+            nn.SiLU(),
         )
         self.gru = nn.GRUCell(c.hidden_dim, c.deter_dim)
         self.prior_head = _mlp(c.deter_dim, c.hidden_dim, 2 * c.stoch_dim)

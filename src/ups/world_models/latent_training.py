@@ -98,7 +98,9 @@ def train_latent_world_model(
     )
 
     def loss_fn(rng: np.random.Generator, torch_rng: torch.Generator) -> torch.Tensor:
-        obs, actions = normalised.gather(rng.integers(0, len(windows), size=train_config.batch_size))
+        obs, actions = normalised.gather(
+            rng.integers(0, len(windows), size=train_config.batch_size)
+        )
         return sequence_loss(
             model.network, torch.from_numpy(obs), torch.from_numpy(actions), torch_rng
         ).total

@@ -1,0 +1,121 @@
+"""The nut-square commands end to end, on a tiny configuration (2 demos, a few steps)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from ups.cli.main import app
+from ups.policies.dataset import load_trajectories
+from ups.records import read_records
+from ups.tasks.nut_square.layout import OBS_LAYOUT
+
+TINY_POLICY = {
+    "policy": {"denoiser": {"kind": "mlp", "mlp_hidden": [64, 64]}, "inference_steps": 4},
+    "train": {"batch_size": 16, "warmup_steps": 2, "checkpoint_every": 5, "log_every": 5},
+}
+TINY_WORLD_MODEL = {
+    "world_model": {"embed_dim": 16, "deter_dim": 16, "stoch_dim": 4, "hidden_dim": 16},
+    "train": {"batch_size": 2, "warmup_steps": 1, "checkpoint_every": 2, "log_every": 1},
+    "sequence_length": 8,
+}
+
+runner = CliRunner()
+
+
+def _run(*args: str) -> str:
+    result = runner.invoke(app, ["task", "nut-square", *args])
+    assert result.exit_code == 0, result.output + repr(result.exception)
+    return result.output
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("nut-square")
+    (root / "policy.json").write_text(json.dumps(TINY_POLICY))
+    (root / "world_model.json").write_text(json.dumps(TINY_WORLD_MODEL))
+    _run("demos", "--root", str(root), "--n-demos", "2")
+    return root
+
+
+def test_demos_hold_one_trajectory_per_mode(root: Path) -> None:
+    trajectories = load_trajectories(root / "demos.hdf5", OBS_LAYOUT)
+    assert len(trajectories) == 2
+
+
+def test_train_policy_is_reproducible_and_resumes(root: Path) -> None:
+    config = str(root / "policy.json")
+    out = _run("train-policy", "--root", str(root), "--steps", "10", "--config", config)
+    assert "10 steps" in out
+    weights = root / "policy" / "model.safetensors"
+    first = _sha(weights)
+    again = _run("train-policy", "--root", str(root), "--steps", "10", "--config", config)
+    assert "resumed from step 10" in again and _sha(weights) == first
+    other = root / "policy-copy"
+    _run(
+        "train-policy",
+        "--root",
+        str(root),
+        "--steps",
+        "10",
+        "--config",
+        config,
+        "--out",
+        str(other),
+    )
+    assert _sha(other / "model.safetensors") == first
+    manifest = json.loads((root / "policy" / "manifest.json").read_text())
+    assert manifest["config"]["train"]["steps"] == 10 and manifest["seeds"] == {"train": 0}
+    changed = runner.invoke(
+        app,
+        [
+            "task",
+            "nut-square",
+            "train-policy",
+            "--root",
+            str(root),
+            "--steps",
+            "11",
+            "--config",
+            config,
+        ],
+    )
+    assert changed.exit_code != 0 and "another configuration" in str(changed.exception)
+
+
+def test_rollouts_world_model_and_evaluation(root: Path) -> None:
+    _run(
+        "train-policy", "--root", str(root), "--steps", "10", "--config", str(root / "policy.json")
+    )
+    out = _run("rollouts", "--root", str(root), "--n", "1")
+    rollouts = load_trajectories(root / "rollouts" / "rollouts.hdf5", OBS_LAYOUT)
+    assert len(rollouts) == 1 and rollouts[0].attrs["seed"] == 100_000
+    assert "episodes: 1" in out
+    # rerunning with the same arguments finds the rollout done and stores nothing twice
+    _run("rollouts", "--root", str(root), "--n", "1")
+    assert len(load_trajectories(root / "rollouts" / "rollouts.hdf5", OBS_LAYOUT)) == 1
+
+    out = _run(
+        "train-world-model",
+        "--root",
+        str(root),
+        "--steps",
+        "2",
+        "--config",
+        str(root / "world_model.json"),
+    )
+    assert "3 trajectories" in out and (root / "world_model" / "model.safetensors").exists()
+
+    out = _run("evaluate", "--root", str(root), "--episodes", "1")
+    records = list(read_records(root / "eval" / "episodes.jsonl"))
+    assert [r["seed"] for r in records] == [10_000]
+    success = 0.0 if records[0]["outcome"] == "failure" else 1.0
+    assert f"success: {success:.1%}" in out
