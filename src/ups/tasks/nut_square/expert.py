@@ -25,7 +25,7 @@ retreat, then done (hold still). The grasp phase ends where
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
@@ -71,8 +71,10 @@ BACK_OFF = np.array([0.0, 0.0, 0.05])
 """Where the gripper heads (relative to itself) while opening to re-grasp a lost nut."""
 Q7_LIMIT = 2.8973
 Q7_MARGIN = 0.45
+Q7_TAKEOVER_MARGIN = 0.1
 MAX_YAW_STEP = 0.6
 ROTATE_WITHIN = 0.15
+FAR_REACH_X = 0.1
 """The nut is turned to its placement yaw only within this distance of the peg: close to the
 robot base the OSC turns the gripper with joint 5 instead of joint 7, which drags the arm
 backwards until joint 4 hits its limit."""
@@ -218,8 +220,16 @@ class ScriptedExpert:
         self._grasp_yaw = plan.grasp
         self._place_yaw = plan.grasp + plan.place_offset
 
-    def _plan_place_from_grasp(self, obs: np.ndarray) -> None:
-        rotation = _wrap(MODE_YAW[self.mode] - float(nut_yaw(obs)))
+    def _plan_place_from_grasp(self, obs: np.ndarray, q7: float) -> None:
+        """Turn the held nut the short way to its target yaw, unless that runs joint 7 into its
+        limit (e.g. taking over a nut turned for the other mode); then the long way."""
+        shortest = _wrap(MODE_YAW[self.mode] - float(nut_yaw(obs)))
+        feasible = [
+            r
+            for r in (shortest, shortest - 2 * np.pi, shortest + 2 * np.pi)
+            if abs(q7 - r) <= Q7_LIMIT - Q7_TAKEOVER_MARGIN
+        ]
+        rotation = min(feasible, key=abs) if feasible else shortest
         self._place_yaw = self._yaw_unwrapped + rotation
 
     def _enter(self, stage: Stage) -> None:
@@ -229,11 +239,11 @@ class ScriptedExpert:
     def _initial_stage(self, obs: np.ndarray, q7: float) -> None:
         closed = _finger_gap(obs) < 0.045
         if nut_held(obs) and closed and grasp_phase_done(obs):
-            self._plan_place_from_grasp(obs)
+            self._plan_place_from_grasp(obs, q7)
             self._enter("carry")
         elif nut_held(obs) and closed:
             self._plan(obs, q7)
-            self._plan_place_from_grasp(obs)
+            self._plan_place_from_grasp(obs, q7)
             self._enter("lift")
         elif place_outcome(obs, require_release=False) == self.mode and not nut_held(obs):
             self._enter("retreat")
@@ -274,6 +284,10 @@ class ScriptedExpert:
 
         if stage == "approach":
             target = grasp_point + np.array([0.0, 0.0, HOVER_DZ])
+            if eef[0] > FAR_REACH_X and abs(self._yaw_unwrapped - self._grasp_yaw) > 0.25:
+                # Stretched out towards the peg, turning the wrist while low folds the arm
+                # into joint limits: rise and turn first.
+                target = np.array([eef[0], eef[1], CARRY_Z])
             aligned = _xy_err(eef, target) < 0.01 and abs(eef[2] - target[2]) < 0.03
             if aligned and abs(self._yaw_unwrapped - self._grasp_yaw) < 0.08:
                 self._enter("descend")
@@ -293,7 +307,7 @@ class ScriptedExpert:
                 self._regrasp(obs, q7)
                 return self._command(obs, eef + BACK_OFF, self._yaw_unwrapped, -1.0, 0.5)
             if grasp_phase_done(obs):
-                self._plan_place_from_grasp(obs)
+                self._plan_place_from_grasp(obs, q7)
                 self._enter("carry")
             target = np.array([eef[0], eef[1], CARRY_Z + (eef[2] - nut[2])])
             return self._command(obs, target, self._yaw_unwrapped, gripper=1.0, max_speed=0.6)
@@ -375,3 +389,59 @@ def _finger_gap(obs: np.ndarray) -> float:
 
 def _xy_err(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.hypot(a[0] - b[0], a[1] - b[1]))
+
+
+@dataclass(frozen=True)
+class PhaseRun:
+    """What the expert did to complete a phase (e.g. as the simulated teleoperator)."""
+
+    phase: Phase
+    """The phase the expert found the robot in and completed."""
+    actions: np.ndarray
+    """Actions ``(T, 7)``."""
+    observations: list[Observation]
+    """The observation before each action, then the final one (``T + 1`` entries)."""
+    completed: bool
+    """False if ``max_steps`` ran out first."""
+
+
+class _Env(Protocol):
+    def observation(self) -> Observation: ...
+
+    def step(self, action: np.ndarray) -> tuple[Observation, float, bool, bool, dict[str, Any]]: ...
+
+
+def complete_phase(
+    env: _Env,
+    mode: Mode,
+    *,
+    max_steps: int = 300,
+    action_noise: float = 0.0,
+    rng: np.random.Generator | None = None,
+) -> PhaseRun:
+    """Let a fresh expert for ``mode`` finish the phase the robot is in, from its current state.
+
+    In the grasp phase it runs until :func:`~.outcomes.grasp_phase_done` holds (the boundary
+    used for every rollout); in the place phase (the nut held in the fingers) until the nut is
+    placed in ``mode``, released and the gripper has retreated. A nut lying anywhere else, also
+    seated on the peg in the other mode, means the grasp phase (re-grasping a seated nut is the
+    least reliable case: the arm is stretched out over the peg).
+    """
+    expert = ScriptedExpert(mode, action_noise=action_noise, rng=rng)
+    observation = env.observation()
+    observations = [observation]
+    actions: list[np.ndarray] = []
+    phase: Phase | None = None
+    for _ in range(max_steps):
+        action = expert.act(observation)
+        if phase is None:
+            phase = "grasp" if expert.phase == "grasp" else "place"
+        observation, *_ = env.step(action)
+        actions.append(action)
+        observations.append(observation)
+        finished = expert.phase != "grasp" if phase == "grasp" else expert.phase == "done"
+        if finished:
+            return PhaseRun(phase, np.array(actions), observations, completed=True)
+    return PhaseRun(
+        phase or expert.phase, np.array(actions).reshape(-1, 7), observations, completed=False
+    )
