@@ -7,6 +7,10 @@ import pytest
 
 from ups.imagine.interleave import propose
 from ups.imagine.protocols import Observation
+from ups.policies.denoisers import DenoiserConfig
+from ups.policies.diffusion import DiffusionPolicy, DiffusionPolicyConfig
+from ups.policies.normalizer import MinMaxNormalizer
+from ups.world_models.latent import LatentWorldModel, LatentWorldModelConfig
 
 
 class FakePolicy:
@@ -94,3 +98,59 @@ def test_longer_history_uses_the_last_observations_and_short_history_is_refused(
     np.testing.assert_array_equal(proposals.actions[0, :, 0], [2, 3, 4])
     with pytest.raises(ValueError, match="repeat the first observation"):
         propose(policy, world, history[:1], k=1, horizon=3, generator=np.random.default_rng(0))
+
+
+def _tiny_policy(obs_dim: int, action_dim: int) -> DiffusionPolicy:
+    config = DiffusionPolicyConfig(
+        obs_dim=obs_dim,
+        action_dim=action_dim,
+        prediction_horizon=16,
+        action_horizon=8,
+        inference_steps=3,
+        denoiser=DenoiserConfig(kind="mlp", step_embed_dim=8, mlp_hidden=(32, 32)),
+    )
+    rng = np.random.default_rng(0)
+    return DiffusionPolicy.create(
+        config,
+        MinMaxNormalizer.fit(rng.normal(size=(50, obs_dim))),
+        MinMaxNormalizer.fit(rng.uniform(-1, 1, size=(50, action_dim))),
+        seed=0,
+    )
+
+
+def test_with_the_simulator_the_imagined_future_is_what_execution_gives() -> None:
+    from ups.tasks.nut_square.env import NutSquareEnv
+    from ups.world_models.simulator import SimulatorWorldModel
+
+    env = NutSquareEnv()
+    first, _ = env.reset(seed=3)
+    policy = _tiny_policy(env.obs_dim, env.action_dim)
+    world = SimulatorWorldModel(NutSquareEnv())
+    proposals = propose(
+        policy, world, [first, first], k=3, horizon=20, generator=np.random.default_rng(0)
+    )
+    assert proposals.actions.shape == (3, 20, 7) and proposals.observations.shape == (3, 20, 28)
+    assert not np.allclose(proposals.actions[0], proposals.actions[1])
+    for k in range(3):
+        env.reset(seed=3)
+        real = [env.step(action)[0].low_dim for action in proposals.actions[k]]
+        # restoring a state reproduces a reset one to about 1e-8, which contacts amplify a little
+        np.testing.assert_allclose(proposals.observations[k], np.stack(real), rtol=0, atol=1e-5)
+
+
+def test_with_the_latent_world_model_shapes_and_reproducibility() -> None:
+    world = LatentWorldModel.create(
+        LatentWorldModelConfig(
+            obs_dim=5, action_dim=2, embed_dim=8, deter_dim=8, stoch_dim=4, hidden_dim=8
+        ),
+        MinMaxNormalizer.fit(np.random.default_rng(1).normal(size=(20, 5))),
+        MinMaxNormalizer.fit(np.random.default_rng(2).uniform(-1, 1, size=(20, 2))),
+        seed=0,
+    )
+    policy = _tiny_policy(5, 2)
+    history = [Observation(np.zeros(5)), Observation(np.ones(5))]
+    first = propose(policy, world, history, k=4, horizon=12, generator=np.random.default_rng(9))
+    again = propose(policy, world, history, k=4, horizon=12, generator=np.random.default_rng(9))
+    assert first.actions.shape == (4, 12, 2) and first.observations.shape == (4, 12, 5)
+    np.testing.assert_array_equal(first.observations, again.observations)
+    np.testing.assert_array_equal(first.actions, again.actions)
