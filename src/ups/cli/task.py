@@ -84,6 +84,38 @@ def _print_summary(summary: Any) -> None:
     typer.echo(f"failure: {summary.rate('failure'):.1%}")
 
 
+def _load_world_model(world_model: str | None, root: Path) -> tuple[Any, str]:
+    """The world model named on the command line: a directory, 'shipped', or the run's own."""
+    from ups.world_models.latent import WEIGHTS_FILE, LatentWorldModel, load_shipped_world_model
+
+    if world_model is None:
+        own = root / "world_model"
+        world_model = str(own) if (own / WEIGHTS_FILE).exists() else SHIPPED
+    if world_model == SHIPPED:
+        return load_shipped_world_model(), SHIPPED
+    return LatentWorldModel.load(Path(world_model)), world_model
+
+
+def _short_labels() -> dict[str, str]:
+    from ups.tasks.nut_square.narrator import TASK
+    from ups.tasks.templates import task_phases
+
+    return {o.text: o.key for t in task_phases(TASK) for o in t.outcomes}
+
+
+def _print_fidelity(title: str, results: Any) -> None:
+    typer.echo(title)
+    for result in results:
+        pairs = ", ".join(f"{pair}: {count}" for pair, count in sorted(result.confusion.items()))
+        typer.echo(
+            f"  {result.phase}: {result.cases} cases, narration agreement "
+            f"{result.narration_agreement:.1%}, final nut position error "
+            f"{result.nut_position_error * 100:.1f} cm, "
+            f"yaw error {result.nut_yaw_error_deg:.1f} deg"
+        )
+        typer.echo(f"    real -> imagined: {pairs}")
+
+
 @nut_square.command()
 def demos(
     root: Root = DEFAULT_ROOT,
@@ -289,3 +321,66 @@ def evaluate(
     run.record_output("episodes.jsonl", "one line per evaluation episode")
     typer.echo(f"policy: {name}")
     _print_summary(summary)
+
+
+@nut_square.command()
+def fidelity(
+    root: Root = DEFAULT_ROOT,
+    world_model: Annotated[
+        str | None,
+        typer.Option(help="World-model directory or 'shipped' (default ROOT/world_model)."),
+    ] = None,
+    policy: Annotated[
+        str | None, typer.Option(help="Policy directory or 'shipped' (default ROOT/policy).")
+    ] = None,
+    held_out: Annotated[
+        Path | None,
+        typer.Option(help="Held-out trajectories (default ROOT/held_out/rollouts.hdf5)."),
+    ] = None,
+    starts: Annotated[int, typer.Option(help="Trajectories to start proposals from.")] = 10,
+    k: Annotated[int, typer.Option(help="Proposals per start.")] = 10,
+    seed: Annotated[int, typer.Option(help="Seed of the imagination noise.")] = 0,
+) -> None:
+    """Imagined vs real outcomes: open-loop replay and interleaved proposals, per phase."""
+    import numpy as np
+
+    from ups.imagine.protocols import Observation
+    from ups.policies.dataset import load_trajectories
+    from ups.tasks.nut_square.layout import OBS_LAYOUT
+    from ups.tasks.nut_square.narrator import NutSquareNarrator
+    from ups.world_models.latent_fidelity import (
+        phase_windows,
+        proposal_comparisons,
+        replay_comparisons,
+        score,
+    )
+    from ups.world_models.simulator import SimulatorWorldModel
+
+    _single_thread()
+    model, model_name = _load_world_model(world_model, root)
+    loaded_policy, policy_name = _load_policy(policy, root)
+    path = held_out or root / "held_out" / "rollouts.hdf5"
+    trajectories = load_trajectories(path, OBS_LAYOUT, with_states=True)
+    narrator = NutSquareNarrator()
+    generator = np.random.default_rng(seed)
+    typer.echo(f"world model: {model_name}; policy: {policy_name}; held-out: {path}")
+    replay = score(replay_comparisons(model, trajectories, generator), narrator, _short_labels())
+    _print_fidelity("open-loop replay of held-out trajectories", replay)
+
+    # Any: the protocol types imagine() on WorldState, which a concrete state type cannot match.
+    simulator: Any = SimulatorWorldModel()
+    histories: list[tuple[str, list[Observation]]] = []
+    for trajectory in trajectories[:starts]:
+        assert trajectory.states is not None
+        for phase, (start, _) in phase_windows(trajectory.observations).items():
+            history = [
+                Observation(trajectory.observations[i], sim_state=trajectory.states[i])
+                for i in (max(start - 1, 0), start)
+            ]
+            histories.append((phase, history))
+    proposals = score(
+        proposal_comparisons(loaded_policy, model, simulator, histories, k, generator),
+        narrator,
+        _short_labels(),
+    )
+    _print_fidelity(f"interleaved proposals (K={k}) executed in the simulator", proposals)

@@ -31,6 +31,8 @@ class Trajectory:
     actions: np.ndarray
     """Shape ``(L, A)``."""
     attrs: dict[str, Any] = field(default_factory=dict)
+    states: np.ndarray | None = None
+    """Simulator states before each action, when loaded with ``with_states``."""
 
     def __len__(self) -> int:
         return int(self.actions.shape[0])
@@ -42,7 +44,7 @@ def _demo_order(name: str) -> tuple[int, str]:
 
 
 def load_trajectories(
-    path: Path | str, layout: ObsLayout, *, limit: int | None = None
+    path: Path | str, layout: ObsLayout, *, limit: int | None = None, with_states: bool = False
 ) -> list[Trajectory]:
     """Read the trajectories of a robomimic HDF5 file in demo order (demo_0, demo_1, ...)."""
     path = Path(path)
@@ -79,11 +81,18 @@ def load_trajectories(
                     observations=np.concatenate(parts, axis=1),
                     actions=np.asarray(group["actions"], dtype=np.float32),
                     attrs=attrs,
+                    states=_states(group, path, name) if with_states else None,
                 )
             )
     if not trajectories:
         raise ValueError(f"{path} holds no trajectories")
     return trajectories
+
+
+def _states(group: Any, path: Path, name: str) -> np.ndarray:
+    if "states" not in group:
+        raise KeyError(f"{path}:data/{name} has no 'states' dataset")
+    return np.asarray(group["states"])
 
 
 def append_trajectory(

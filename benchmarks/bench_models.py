@@ -1,0 +1,174 @@
+"""Speed of the learned models of the square-nut task, on one CPU thread.
+
+    .venv/bin/python benchmarks/bench_models.py [--repeats 5] [--train-steps 50]
+
+Measures: policy sampling for K=10 in one batched call against 10 sequential calls;
+imagining K x T steps with the latent world model against the simulator; the full interleaved
+proposal loop (policy + world model) for each phase horizon; training time per step (and the
+preset's total) for the policy and the world model; and that two trainings with the same seed
+write byte-identical weights. The shipped models are used when present (latency does not
+depend on the weights, only on the architecture).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from rich.console import Console
+from rich.table import Table
+
+from ups.imagine.interleave import propose
+from ups.policies.dataset import load_trajectories
+from ups.policies.diffusion import WEIGHTS_FILE, load_shipped_policy
+from ups.policies.presets import NUT_SQUARE_POLICY, NUT_SQUARE_POLICY_TRAINING
+from ups.policies.train_diffusion import train_diffusion_policy
+from ups.tasks.nut_square.env import NutSquareEnv
+from ups.tasks.nut_square.layout import OBS_LAYOUT
+from ups.tasks.nut_square.outcomes import PHASE_HORIZONS
+from ups.world_models.latent import load_shipped_world_model
+from ups.world_models.latent_presets import (
+    NUT_SQUARE_SEQUENCE_LENGTH,
+    NUT_SQUARE_WORLD_MODEL,
+    NUT_SQUARE_WORLD_MODEL_TRAINING,
+)
+from ups.world_models.latent_training import train_latent_world_model
+from ups.world_models.simulator import SimulatorWorldModel
+
+K = 10
+
+
+def timed(function: Callable[[], object], repeats: int) -> float:
+    """Median wall time of ``function`` in seconds (after one warm-up call)."""
+    function()
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - started)
+    return statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--train-steps", type=int, default=50)
+    parser.add_argument("--demos", type=Path, default=Path("runs/nut-square/demos.hdf5"))
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    rows: list[tuple[str, str, str]] = []
+
+    policy = load_shipped_policy()
+    world_model = load_shipped_world_model()
+    env = NutSquareEnv()
+    first, _ = env.reset(seed=0)
+    history = [first, first]
+    stacked = np.stack([o.low_dim for o in history])[None]
+    rng = np.random.default_rng(0)
+
+    batched = timed(lambda: policy.sample(stacked, K, rng), args.repeats)
+    sequential = timed(lambda: [policy.sample(stacked, 1, rng) for _ in range(K)], args.repeats)
+    rows.append(("policy sample, K=10 batched", f"{batched * 1e3:.1f} ms", "one call"))
+    rows.append(
+        (
+            "policy sample, 10 sequential calls",
+            f"{sequential * 1e3:.1f} ms",
+            f"x{sequential / batched:.1f}",
+        )
+    )
+
+    simulator = SimulatorWorldModel(NutSquareEnv())
+    for phase, horizon in PHASE_HORIZONS.items():
+        actions = rng.uniform(-1, 1, size=(K, horizon, 7))
+        latent = timed(
+            lambda a=actions: world_model.imagine(world_model.start(history, K), a, rng),
+            args.repeats,
+        )
+        sim = timed(
+            lambda a=actions: simulator.imagine(simulator.start(history, K), a, rng),
+            max(1, args.repeats // 2),
+        )
+        rows.append((f"imagine K=10 x T={horizon} ({phase}), latent", f"{latent * 1e3:.0f} ms", ""))
+        rows.append(
+            (
+                f"imagine K=10 x T={horizon} ({phase}), simulator",
+                f"{sim * 1e3:.0f} ms",
+                f"x{sim / latent:.1f} latent",
+            )
+        )
+        for name, model in (("latent", world_model), ("simulator", simulator)):
+            loop = timed(
+                lambda m=model, h=horizon: propose(policy, m, history, K, h, rng),
+                max(1, args.repeats // 2),
+            )
+            rows.append((f"interleaved proposals K=10, T={horizon}, {name}", f"{loop:.2f} s", ""))
+
+    if args.demos.exists():
+        demos = load_trajectories(args.demos, OBS_LAYOUT)
+        with tempfile.TemporaryDirectory() as scratch:
+            root = Path(scratch)
+            config = replace(
+                NUT_SQUARE_POLICY_TRAINING, steps=args.train_steps, checkpoint_every=10**9
+            )
+            started = time.perf_counter()
+            train_diffusion_policy(demos, NUT_SQUARE_POLICY, config, root / "p1")
+            per_step = (time.perf_counter() - started) / args.train_steps
+            total = per_step * NUT_SQUARE_POLICY_TRAINING.steps / 60
+            rows.append(
+                ("policy training step", f"{per_step * 1e3:.0f} ms", f"~{total:.0f} min for preset")
+            )
+            train_diffusion_policy(demos, NUT_SQUARE_POLICY, config, root / "p2")
+            same = _sha(root / "p1" / WEIGHTS_FILE) == _sha(root / "p2" / WEIGHTS_FILE)
+            rows.append(
+                ("policy retrained, same weights bytes", str(same), f"{args.train_steps} steps")
+            )
+
+            wm_steps = max(args.train_steps // 5, 2)
+            wm_config = replace(
+                NUT_SQUARE_WORLD_MODEL_TRAINING, steps=wm_steps, checkpoint_every=10**9
+            )
+            started = time.perf_counter()
+            train_latent_world_model(
+                demos, NUT_SQUARE_WORLD_MODEL, wm_config, NUT_SQUARE_SEQUENCE_LENGTH, root / "w1"
+            )
+            per_step = (time.perf_counter() - started) / wm_steps
+            total = per_step * NUT_SQUARE_WORLD_MODEL_TRAINING.steps / 60
+            rows.append(
+                (
+                    "world-model training step",
+                    f"{per_step * 1e3:.0f} ms",
+                    f"~{total:.0f} min for preset",
+                )
+            )
+            train_latent_world_model(
+                demos, NUT_SQUARE_WORLD_MODEL, wm_config, NUT_SQUARE_SEQUENCE_LENGTH, root / "w2"
+            )
+            same = _sha(root / "w1" / WEIGHTS_FILE) == _sha(root / "w2" / WEIGHTS_FILE)
+            rows.append(
+                ("world model retrained, same weights bytes", str(same), f"{wm_steps} steps")
+            )
+    else:
+        rows.append(("training", "skipped", f"no demos at {args.demos}"))
+
+    table = Table(title="ups models on one CPU thread (median of repeats)")
+    for column in ("measurement", "value", "note"):
+        table.add_column(column)
+    for row in rows:
+        table.add_row(*row)
+    Console().print(table)
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+if __name__ == "__main__":
+    main()
