@@ -26,6 +26,7 @@ NUT_SQUARE_POLICY = DiffusionPolicyConfig(
     action_horizon=8,
     train_diffusion_steps=100,
     inference_steps=10,
+    prediction_type="sample",
     denoiser=DenoiserConfig(kind="mlp", mlp_hidden=(512, 512, 512)),
     obs_keys=tuple(key for key, _ in OBS_LAYOUT),
 )
@@ -33,7 +34,7 @@ NUT_SQUARE_POLICY = DiffusionPolicyConfig(
 NUT_SQUARE_POLICY_TRAINING = TrainConfig(
     steps=8_000,
     batch_size=256,
-    learning_rate=3e-4,
+    learning_rate=1e-3,
     weight_decay=1e-6,
     warmup_steps=500,
     seed=0,
