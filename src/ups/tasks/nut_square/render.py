@@ -54,6 +54,8 @@ class OutcomeRenderer:
         self._grip_site = model.site_name2id("gripper0_right_grip_site")
         self._rest_arm = self._data.qpos[self._arm_qpos].copy()
         self._limits = self._model.jnt_range[robot._ref_joint_indexes]
+        # The first frame creates the GL context (about 0.8 s): pay it here, not per picture.
+        self._env.render(self.camera, self.size)
 
     def _solve_arm(self, position: np.ndarray, rotation: np.ndarray) -> None:
         """Damped least-squares IK of the grip-site pose, from the robot's rest posture."""
