@@ -6,10 +6,13 @@ set -euo pipefail
 have_lib() { ldconfig -p 2>/dev/null | grep -q "$1"; }
 
 missing=()
-# MuJoCo renders off-screen through EGL (MUJOCO_GL=egl) or, failing that, OSMesa.
-if ! { have_lib 'libEGL.so.1' && have_lib 'libOpenGL.so.0'; } && ! have_lib 'libOSMesa.so'; then
-    missing+=(libegl1 libopengl0 libosmesa6)
+# MuJoCo renders off-screen through EGL (MUJOCO_GL=egl, the default) or, failing that, OSMesa.
+# On a CPU, EGL also needs Mesa's software driver, which libegl1 does not pull in.
+have_swrast() { compgen -G '/usr/lib/*/dri/swrast_dri.so' >/dev/null; }
+if ! { have_lib 'libEGL.so.1' && have_lib 'libOpenGL.so.0' && have_swrast; }; then
+    missing+=(libegl1 libopengl0 libgl1-mesa-dri)
 fi
+have_lib 'libOSMesa.so' || missing+=(libosmesa6)
 have_lib 'libgomp.so.1' || missing+=(libgomp1)
 
 if [ ${#missing[@]} -eq 0 ]; then
