@@ -74,7 +74,6 @@ Q7_MARGIN = 0.45
 Q7_TAKEOVER_MARGIN = 0.1
 MAX_YAW_STEP = 0.6
 ROTATE_WITHIN = 0.15
-FAR_REACH_X = 0.1
 """The nut is turned to its placement yaw only within this distance of the peg: close to the
 robot base the OSC turns the gripper with joint 5 instead of joint 7, which drags the arm
 backwards until joint 4 hits its limit."""
@@ -284,10 +283,6 @@ class ScriptedExpert:
 
         if stage == "approach":
             target = grasp_point + np.array([0.0, 0.0, HOVER_DZ])
-            if eef[0] > FAR_REACH_X and abs(self._yaw_unwrapped - self._grasp_yaw) > 0.25:
-                # Stretched out towards the peg, turning the wrist while low folds the arm
-                # into joint limits: rise and turn first.
-                target = np.array([eef[0], eef[1], CARRY_Z])
             aligned = _xy_err(eef, target) < 0.01 and abs(eef[2] - target[2]) < 0.03
             if aligned and abs(self._yaw_unwrapped - self._grasp_yaw) < 0.08:
                 self._enter("descend")
