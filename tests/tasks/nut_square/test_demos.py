@@ -111,3 +111,17 @@ def test_robomimic_style_file_loads_the_same(three_demos: Path, tmp_path: Path) 
         np.testing.assert_allclose(b.obs, a.obs, atol=1e-9)
         np.testing.assert_array_equal(b.actions, a.actions)
         assert (b.mode, b.grasp_end) == (a.mode, a.grasp_end)
+
+
+def test_camera_demos_store_frames_of_the_same_episode(tmp_path: Path) -> None:
+    path = generate_demos(tmp_path / "cams.hdf5", 1, cameras=True, progress=False)
+    (demo,) = load_demos(path, images=True)
+    assert set(demo.images) == {"agentview_image", "robot0_eye_in_hand_image"}
+    for frames in demo.images.values():
+        assert frames.shape == (len(demo), 84, 84, 3) and frames.dtype == np.uint8
+    # Same episode as without cameras: rendering does not disturb the simulation.
+    with h5py.File(path, "r") as file:
+        assert json.loads(file["data"].attrs["env_args"])["env_kwargs"]["camera_heights"] == 84
+    (plain,) = load_demos(generate_demos(tmp_path / "plain.hdf5", 1, progress=False))
+    np.testing.assert_array_equal(demo.actions, plain.actions)
+    assert load_demos(path)[0].images == {}
