@@ -192,7 +192,10 @@ def rollouts(
     seed_start: Annotated[int, typer.Option(help="Seed of the first rollout.")] = 100_000,
     out: Annotated[Path | None, typer.Option(help="Run directory (default ROOT/rollouts).")] = None,
 ) -> None:
-    """Collect base-policy rollouts (robomimic HDF5) for world-model training."""
+    """Collect base-policy rollouts (robomimic HDF5) for world-model training.
+
+    Rollout i uses seed SEED_START + i, so rerunning with a larger --n extends the run.
+    """
     from ups.policies.rollouts import ROLLOUTS_FILE, collect_rollouts
     from ups.runs import RunDir
     from ups.tasks.nut_square.layout import OBS_LAYOUT
@@ -203,7 +206,7 @@ def rollouts(
     run = RunDir.open(
         out or root / "rollouts",
         kind="nut-square/rollouts",
-        config={"policy": name, "n": n},
+        config={"policy": name},
         seeds={"seed_start": seed_start},
     )
     summary = collect_rollouts(_make_env, loaded, OBS_LAYOUT, seeds, run.path, progress=True)
@@ -298,7 +301,11 @@ def evaluate(
     seed_start: Annotated[int, typer.Option(help="Seed of the first episode.")] = 10_000,
     out: Annotated[Path | None, typer.Option(help="Run directory (default ROOT/eval).")] = None,
 ) -> None:
-    """Run the policy on fresh seeds and print its success and mode rates."""
+    """Run the policy on fresh seeds and print its success and mode rates.
+
+    Episode i uses seed SEED_START + i; a rerun with a larger --episodes extends the run and
+    the rates printed are those of the first --episodes episodes.
+    """
     from ups.policies.runner import run_episodes
     from ups.runs import RunDir
 
@@ -307,7 +314,7 @@ def evaluate(
     run = RunDir.open(
         out or root / "eval",
         kind="nut-square/evaluation",
-        config={"policy": name, "episodes": episodes},
+        config={"policy": name},
         seeds={"seed_start": seed_start},
     )
     summary = run_episodes(

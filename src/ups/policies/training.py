@@ -23,7 +23,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from torch import nn
 
 from ups.policies.ema import Ema, EmaConfig
-from ups.records import append_record
+from ups.records import append_record, read_records
 
 LossFunction = Callable[[np.random.Generator, torch.Generator], torch.Tensor]
 """Draws a minibatch with the numpy generator and returns its loss (noise from the torch one)."""
@@ -96,7 +96,9 @@ def train(
             )
     model.train()
     window: list[float] = []
-    last_mean = float("nan")
+    # A run resumed after its last step reports the loss it logged then.
+    logged = list(read_records(log)) if log is not None and start else []
+    last_mean = float(logged[-1]["loss"]) if logged else float("nan")
     bar = make_progress() if progress else None
     task = (
         bar.add_task(description, total=config.steps, completed=start, status="") if bar else None

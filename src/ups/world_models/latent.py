@@ -20,7 +20,6 @@ hidden (zeroed), which is how :meth:`LatentWorldModel.start` filters a real hist
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
@@ -162,56 +161,58 @@ def sequence_loss(
     inputs[:, :hidden] = 0.0
     embeddings = model.encoder(obs)
     state = model.initial(batch)
-    recon, kl_dyn, kl_rep = [], [], []
-    states = []
+    # Only the recurrence is sequential: priors, decodings and KLs are batched over time after.
+    deters, stochs, post_means, post_stds = [], [], [], []
     for t in range(length):
         deter = model.step_deter(state, inputs[:, t - 1]) if t else state.deter
         post = model.posterior(deter, embeddings[:, t])
-        prior = model.prior(deter)
-        stoch = _sample(post, torch.randn(post.mean.shape, generator=generator))
-        state = LatentState(deter, stoch)
-        states.append(state)
-        recon.append(model.decode(deter, stoch))
-        if t:  # the first state has no transition to learn
-            detached_post = Normal(post.mean.detach(), post.stddev.detach())
-            detached_prior = Normal(prior.mean.detach(), prior.stddev.detach())
-            kl_dyn.append(kl_divergence(detached_post, prior).sum(-1))
-            kl_rep.append(kl_divergence(post, detached_prior).sum(-1))
-    reconstruction = ((torch.stack(recon, dim=1) - obs) ** 2).sum(-1).mean()
-    dyn, rep = _free_nats(kl_dyn, c.free_nats), _free_nats(kl_rep, c.free_nats)
-    open_loop = _open_loop_error(model, states, obs, inputs, hidden, generator)
+        state = LatentState(deter, _sample(post, torch.randn(post.mean.shape, generator=generator)))
+        deters.append(deter)
+        stochs.append(state.stoch)
+        post_means.append(post.mean)
+        post_stds.append(post.stddev)
+    deter_seq, stoch_seq = torch.stack(deters, dim=1), torch.stack(stochs, dim=1)
+    reconstruction = ((model.decode(deter_seq, stoch_seq) - obs) ** 2).sum(-1).mean()
+    if length > 1:  # the first state has no transition to learn
+        prior = model.prior(deter_seq[:, 1:])
+        mean, std = torch.stack(post_means, dim=1)[:, 1:], torch.stack(post_stds, dim=1)[:, 1:]
+        dyn_kl = kl_divergence(Normal(mean.detach(), std.detach()), prior).sum(-1)
+        rep_kl = kl_divergence(
+            Normal(mean, std), Normal(prior.mean.detach(), prior.stddev.detach())
+        ).sum(-1)
+        dyn = torch.clamp(dyn_kl, min=c.free_nats).mean()
+        rep = torch.clamp(rep_kl, min=c.free_nats).mean()
+    else:
+        dyn = rep = torch.tensor(0.0)
+    start_state = LatentState(deters[hidden], stochs[hidden])
+    open_loop = _open_loop_error(model, start_state, obs, inputs, hidden, generator)
     total = reconstruction + c.dyn_scale * dyn + c.rep_scale * rep + c.open_loop_scale * open_loop
     return LossParts(total, reconstruction, dyn, open_loop)
 
 
-def _free_nats(kl: list[torch.Tensor], free_nats: float) -> torch.Tensor:
-    """Mean KL with each step's value raised to ``free_nats`` (no gradient below the budget)."""
-    if not kl:
-        return torch.tensor(0.0)
-    return torch.clamp(torch.stack(kl, dim=1), min=free_nats).mean()
-
-
 def _open_loop_error(
     model: RSSM,
-    states: Sequence[LatentState],
+    state: LatentState,
     obs: torch.Tensor,
     actions: torch.Tensor,
     start: int,
     generator: torch.Generator,
 ) -> torch.Tensor:
-    """Mean squared decoding error of imagining from the filtered state at ``start`` onward."""
+    """Mean squared decoding error of imagining from the filtered ``state`` at ``start`` on."""
     length = obs.shape[1]
     if start >= length - 1:
         return torch.tensor(0.0)
-    state = states[start]
-    errors = []
+    deters, stochs = [], []
     for t in range(start + 1, length):
         deter = model.step_deter(state, actions[:, t - 1])
         prior = model.prior(deter)
-        stoch = _sample(prior, torch.randn(prior.mean.shape, generator=generator))
-        state = LatentState(deter, stoch)
-        errors.append(((model.decode(deter, stoch) - obs[:, t]) ** 2).sum(-1))
-    return torch.stack(errors, dim=1).mean()
+        state = LatentState(
+            deter, _sample(prior, torch.randn(prior.mean.shape, generator=generator))
+        )
+        deters.append(deter)
+        stochs.append(state.stoch)
+    decoded = model.decode(torch.stack(deters, dim=1), torch.stack(stochs, dim=1))
+    return ((decoded - obs[:, start + 1 :]) ** 2).sum(-1).mean()
 
 
 class LatentWorldModel:

@@ -14,24 +14,24 @@ from ups.world_models.latent import LatentWorldModelConfig
 NUT_SQUARE_WORLD_MODEL = LatentWorldModelConfig(
     obs_dim=OBS_DIM,
     action_dim=ACTION_DIM,
-    embed_dim=128,
-    deter_dim=256,
-    stoch_dim=32,
-    hidden_dim=256,
+    embed_dim=64,
+    deter_dim=128,
+    stoch_dim=16,
+    hidden_dim=128,
     context=2,
     obs_keys=tuple(key for key, _ in OBS_LAYOUT),
 )
 
 NUT_SQUARE_WORLD_MODEL_TRAINING = TrainConfig(
-    steps=3_000,
+    steps=1_200,
     batch_size=32,
-    learning_rate=6e-4,
+    learning_rate=1e-3,
     weight_decay=1e-6,
-    warmup_steps=200,
+    warmup_steps=100,
     grad_clip=100.0,
     seed=0,
-    checkpoint_every=250,
+    checkpoint_every=100,
 )
 
-NUT_SQUARE_SEQUENCE_LENGTH = 64
-"""Training windows of 3.2 s: the open-loop term then covers most of a phase."""
+NUT_SQUARE_SEQUENCE_LENGTH = 48
+"""Training windows of 2.4 s (sized for CPU training time; the phases are longer)."""
