@@ -102,6 +102,10 @@ def test_rollouts_world_model_and_evaluation(root: Path) -> None:
     # rerunning with the same arguments finds the rollout done and stores nothing twice
     _run("rollouts", "--root", str(root), "--n", "1")
     assert len(load_trajectories(root / "rollouts" / "rollouts.hdf5", OBS_LAYOUT)) == 1
+    # a larger --n extends the same run with the next seed
+    _run("rollouts", "--root", str(root), "--n", "2")
+    extended = load_trajectories(root / "rollouts" / "rollouts.hdf5", OBS_LAYOUT)
+    assert [t.attrs["seed"] for t in extended] == [100_000, 100_001]
 
     out = _run(
         "train-world-model",
@@ -112,7 +116,7 @@ def test_rollouts_world_model_and_evaluation(root: Path) -> None:
         "--config",
         str(root / "world_model.json"),
     )
-    assert "3 trajectories" in out and (root / "world_model" / "model.safetensors").exists()
+    assert "4 trajectories" in out and (root / "world_model" / "model.safetensors").exists()
 
     out = _run("evaluate", "--root", str(root), "--episodes", "1")
     records = list(read_records(root / "eval" / "episodes.jsonl"))
