@@ -11,7 +11,8 @@ File layout (robomimic's, so a real robomimic ``square`` dataset loads the same 
     data/demo_N/obs/<field>  (T, size) one dataset per field of OBS_LAYOUT (observation before
                                      each action); with cameras also <camera>_image (T,84,84,3)
                              attrs: num_samples, model_file (MJCF XML), mode ("left"/"right"),
-                                    grasp_end (index of the first place-phase step), seed, attempt
+                                    grasp_end (index of the first place-phase step),
+                                    seed (the reset seed), attempt
     mask/left, mask/right    robomimic filter keys: names of the demos of each mode
 
 Demo ``i`` depends only on ``(seed, i)``: its mode is ``left`` for even ``i`` and ``right`` for
@@ -153,7 +154,7 @@ def _complete_demos(data: Any) -> int:
 
 
 def _write_demo(
-    data: Any, index: int, episode: _Episode, mode: Mode, seed: int, attempt: int, model_xml: str
+    data: Any, index: int, episode: _Episode, mode: Mode, attempt: int, model_xml: str
 ) -> None:
     group = data.create_group(_demo_name(index))
     group.create_dataset("actions", data=episode.actions)
@@ -245,7 +246,7 @@ def generate_demos(
                 for index in range(done, n_demos):
                     mode = demo_mode(index)
                     episode, attempt = _first_success(env, mode, seed, index, action_noise)
-                    _write_demo(data, index, episode, mode, seed, attempt, model_xml)
+                    _write_demo(data, index, episode, mode, attempt, model_xml)
                     count = index + 1
                     data.attrs["total"] = sum(
                         int(data[_demo_name(i)].attrs["num_samples"]) for i in range(count)

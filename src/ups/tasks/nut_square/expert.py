@@ -2,8 +2,9 @@
 
 It is reactive: every step it decides from the current state what to do, keeping only a little
 memory (its current stage and planned gripper yaw), so it can take over from any state — the
-start of an episode, a nut already in the fingers, a nut dropped beside the peg or seated in the
-wrong mode — which is what the simulated teleoperator needs when it completes a phase.
+start of an episode, a nut already in the fingers (turned for either mode), a nut dropped on the
+table — which is what the simulated teleoperator needs when it completes a phase. (Re-grasping a
+nut already seated on the peg works less often: the arm is stretched out over the peg.)
 
 What makes it reliable (see shared/notes/simulation.md):
 
@@ -50,7 +51,6 @@ Stage = Literal[
 Phase = Literal["grasp", "place", "done"]
 
 GRASP_STAGES: frozenset[Stage] = frozenset({"approach", "descend", "close", "lift"})
-PLACE_STAGES: frozenset[Stage] = frozenset({"carry", "lower", "release", "retreat"})
 
 POS_SCALE = 0.05
 """Metres per unit of the OSC position command."""
@@ -205,16 +205,18 @@ class ScriptedExpert:
         return "done" if self.stage == "done" else "place"
 
     # ------------------------------------------------------------------ stage logic
-    def _track_yaw(self, obs: np.ndarray) -> float:
+    def _track_yaw(self, obs: np.ndarray) -> None:
+        """Keep an unwrapped gripper yaw: plans are paths of the wrist, not angles modulo 2 pi."""
         yaw = gripper_yaw(obs)
         if self._last_yaw is None:
             self._yaw_unwrapped = yaw
         else:
             self._yaw_unwrapped += _wrap(yaw - self._last_yaw)
         self._last_yaw = yaw
-        return self._yaw_unwrapped
 
     def _plan(self, obs: np.ndarray, q7: float) -> None:
+        """Plan the grasp yaw. The placement yaw is re-planned from the actual grasp when the
+        lift ends (:meth:`_plan_place_from_grasp`); here it only steers the grasp choice."""
         plan = plan_yaws(float(nut_yaw(obs)), self._yaw_unwrapped, q7, MODE_YAW[self.mode])
         self._grasp_yaw = plan.grasp
         self._place_yaw = plan.grasp + plan.place_offset
