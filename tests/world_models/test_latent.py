@@ -58,7 +58,7 @@ def _train(out: Path, steps: int, seed: int = 0) -> LatentWorldModel:
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> LatentWorldModel:
-    return _train(tmp_path_factory.mktemp("world_model"), 500)
+    return _train(tmp_path_factory.mktemp("world_model"), 800)
 
 
 def test_sequence_windows_cover_and_pad_trajectories() -> None:
