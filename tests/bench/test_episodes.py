@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ups.bench.episodes import generate_episode, generate_split, group_narrations, true_option_set
+from ups.bench.episodes import generate_episode, generate_split, true_option_set
 from ups.bench.policy_model import PhaseModel, PolicyModel, default_policy_model
 from ups.tasks.instructions import task_instructions
 from ups.tasks.templates import phase_templates
@@ -12,13 +12,6 @@ from ups.types import Category, Query
 
 PLACE = phase_templates("nut_square", "place")
 LEFT, RIGHT, DROP = (PLACE.outcome(k).text for k in ("left", "right", "drop"))
-
-
-def test_grouping_keeps_sample_indices() -> None:
-    texts, samples = group_narrations([LEFT, RIGHT, LEFT, DROP, LEFT], np.random.default_rng(0))
-    assert sorted(texts) == sorted([LEFT, RIGHT, DROP])
-    by_text = dict(zip(texts, samples, strict=True))
-    assert by_text[LEFT] == (0, 2, 4) and by_text[RIGHT] == (1,) and by_text[DROP] == (3,)
 
 
 def _query(*texts: str) -> Query:

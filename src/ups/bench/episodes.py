@@ -18,21 +18,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from ups.bench.policy_model import PolicyModel
+from ups.imagine.options import query_from_narrations
 from ups.tasks.instructions import Instruction, Split, split_instructions
 from ups.tasks.templates import PhaseTemplates, task_phases
 from ups.types import Category, Episode, Query
-
-
-def group_narrations(
-    narrations: Sequence[str], rng: np.random.Generator
-) -> tuple[list[str], list[tuple[int, ...]]]:
-    """Distinct narrations (shuffled) with the indices of the samples that produced each."""
-    groups: dict[str, list[int]] = {}
-    for sample, text in enumerate(narrations):
-        groups.setdefault(text, []).append(sample)
-    texts = list(groups)
-    order = rng.permutation(len(texts))
-    return [texts[i] for i in order], [tuple(groups[texts[i]]) for i in order]
 
 
 def true_option_set(
@@ -66,8 +55,7 @@ def generate_episode(
     for templates in task_phases(instruction.task):
         keys = policy.phases[templates.phase].sample(k, rng)
         narrations = [templates.outcome(key).text for key in keys]
-        texts, samples = group_narrations(narrations, rng)
-        query = Query.from_narrations(instruction.text, texts, samples, phase=templates.phase)
+        query = query_from_narrations(instruction.text, narrations, rng, phase=templates.phase)
         queries.append(query)
         true_sets.append(true_option_set(query, templates, instruction.plausible_intents))
         sampled.append(keys)
