@@ -4,28 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from ups.bench.episodes import generate_episode, generate_split, true_option_set
+from ups.bench.episodes import generate_episode, generate_split
 from ups.bench.policy_model import PhaseModel, PolicyModel, default_policy_model
 from ups.tasks.instructions import task_instructions
 from ups.tasks.templates import phase_templates
-from ups.types import Category, Query
+from ups.types import Category
 
 PLACE = phase_templates("nut_square", "place")
 LEFT, RIGHT, DROP = (PLACE.outcome(k).text for k in ("left", "right", "drop"))
-
-
-def _query(*texts: str) -> Query:
-    return Query.from_narrations("instr", list(texts))
-
-
-def test_labelling_rule_by_hand() -> None:
-    query = _query(DROP, RIGHT, LEFT)  # options: 0 drop, 1 right, 2 left, 3 none
-    assert true_option_set(query, PLACE, ["left"]) == {2}
-    assert true_option_set(query, PLACE, ["left", "right"]) == {1, 2}
-    only_right = _query(RIGHT, DROP)  # 0 right, 1 drop, 2 none
-    assert true_option_set(only_right, PLACE, ["left"]) == {2}
-    # ambiguous with one mode missing: the user might want the missing one -> "none" too
-    assert true_option_set(only_right, PLACE, ["left", "right"]) == {0, 2}
 
 
 def _forced_policy(place: dict[str, float]) -> PolicyModel:

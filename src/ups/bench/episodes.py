@@ -13,31 +13,14 @@ phase and the phases are drawn independently.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 
 from ups.bench.policy_model import PolicyModel
 from ups.imagine.options import query_from_narrations
+from ups.tasks.annotator import true_option_set
 from ups.tasks.instructions import Instruction, Split, split_instructions
-from ups.tasks.templates import PhaseTemplates, task_phases
+from ups.tasks.templates import task_phases
 from ups.types import Category, Episode, Query
-
-
-def true_option_set(
-    query: Query, templates: PhaseTemplates, intents: Sequence[str]
-) -> frozenset[int]:
-    """The annotator's rule: per plausible intent, its achieving options, else "none"."""
-    labels: set[int] = set()
-    for intent in intents:
-        achieving = {
-            option.index
-            for option in query.options[:-1]
-            if (outcome := templates.outcome_of_text(option.text)) is not None
-            and outcome.achieves_intent(intent)
-        }
-        labels |= achieving or {query.none_index}
-    return frozenset(labels)
 
 
 def generate_episode(
@@ -57,7 +40,7 @@ def generate_episode(
         narrations = [templates.outcome(key).text for key in keys]
         query = query_from_narrations(instruction.text, narrations, rng, phase=templates.phase)
         queries.append(query)
-        true_sets.append(true_option_set(query, templates, instruction.plausible_intents))
+        true_sets.append(true_option_set(query, instruction.task, instruction.plausible_intents))
         sampled.append(keys)
     category = instruction.category
     if category is Category.STRAIGHTFORWARD and any(

@@ -24,16 +24,10 @@ from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
 from ups.steer.trace import ExecutionTrace, PhaseTrace
-from ups.tasks.templates import phase_templates
+from ups.tasks.annotator import outcome_achieves
 
 Verdict = Literal["TP", "TN", "FP", "FN"]
 VERDICTS: tuple[Verdict, ...] = ("TP", "TN", "FP", "FN")
-
-
-def outcome_achieves(task: str, phase: str, narration: str, intent: str) -> bool:
-    """Whether a narrated outcome of ``phase`` satisfies ``intent``."""
-    outcome = phase_templates(task, phase).outcome_of_text(narration)
-    return outcome is not None and outcome.achieves_intent(intent)
 
 
 def phase_was_achievable(trace: ExecutionTrace, phase: PhaseTrace) -> bool:

@@ -67,6 +67,8 @@ class PhaseTrace:
     """Index of the policy sample whose plan ran on the robot (None when a human took over)."""
     steps: int = 0
     """Robot steps spent in this phase."""
+    actions: tuple[tuple[float, ...], ...] = ()
+    """The actions the robot executed in this phase (the plan's, or the human's)."""
     intervention_steps: int = 0
     """Steps during which the human was in control."""
     real_outcome: str = ""
@@ -74,6 +76,9 @@ class PhaseTrace:
     sample_outcomes: tuple[str, ...] | None = None
     """Real outcome of every sample's plan, when a simulator can replay them (evaluation only)."""
     usage: Mapping[str, float] = field(default_factory=dict, hash=False)
+    """Verifier calls and tokens spent on this phase (scoring and clarification)."""
+    verifier_error: str = ""
+    """Why the verifier produced no scores, if it did not (the robot then asked for help)."""
 
     @property
     def intervened(self) -> bool:
@@ -89,10 +94,12 @@ class PhaseTrace:
             "rounds": [r.to_dict() for r in self.rounds],
             "executed_sample": self.executed_sample,
             "steps": self.steps,
+            "actions": [list(a) for a in self.actions],
             "intervention_steps": self.intervention_steps,
             "real_outcome": self.real_outcome,
             "sample_outcomes": None if self.sample_outcomes is None else list(self.sample_outcomes),
             "usage": dict(self.usage),
+            "verifier_error": self.verifier_error,
         }
 
     @classmethod
@@ -107,10 +114,12 @@ class PhaseTrace:
             rounds=tuple(ClarificationRound.from_dict(r) for r in data.get("rounds", ())),
             executed_sample=data.get("executed_sample"),
             steps=int(data.get("steps", 0)),
+            actions=tuple(tuple(a) for a in data.get("actions", ())),
             intervention_steps=int(data.get("intervention_steps", 0)),
             real_outcome=data.get("real_outcome", ""),
             sample_outcomes=None if outcomes is None else tuple(outcomes),
             usage=dict(data.get("usage", {})),
+            verifier_error=data.get("verifier_error", ""),
         )
 
 

@@ -1,0 +1,69 @@
+"""What the steering loop needs from a task's real environment (a simulator or a robot).
+
+The loop itself is task-agnostic: it proposes, narrates, scores and decides. Only four things
+depend on the task and the robot, and they are this protocol: start an execution, run a plan,
+let a human (or a simulated teleoperator) complete a phase, and judge the final state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from ups.imagine.protocols import Observation
+
+
+@dataclass(frozen=True)
+class TeleoperatedPhase:
+    """A phase completed by the human: what they did and what the robot saw."""
+
+    actions: np.ndarray
+    """Human actions, shape ``(T, A)``."""
+    observations: list[Observation]
+    """The observation before each action (``T`` entries, oldest first)."""
+    final: Observation
+    """The observation after the last action."""
+    completed: bool
+
+
+class SteeringEnv(Protocol):
+    """A task's real environment, as the steering loop drives it."""
+
+    @property
+    def task(self) -> str:
+        """Task name (keys the outcome templates, e.g. ``nut_square``)."""
+        ...
+
+    @property
+    def phases(self) -> tuple[str, ...]:
+        """The phases, one verifier call each, in order."""
+        ...
+
+    def horizon(self, phase: str) -> int:
+        """Steps T of the plans proposed for ``phase``."""
+        ...
+
+    def reset(self, seed: int) -> Observation:
+        """Start an execution from the initial state of ``seed``."""
+        ...
+
+    def execute(self, actions: np.ndarray) -> list[Observation]:
+        """Run a plan ``(T, A)``; the observations after each executed action.
+
+        May stop early when the task is already finished (fewer observations than actions).
+        """
+        ...
+
+    def teleoperate(self, phase: str, intent: str) -> TeleoperatedPhase:
+        """Hand control to the human, who completes ``phase`` as ``intent`` requires."""
+        ...
+
+    def finish(self) -> list[Observation]:
+        """The task's closing steps after the last phase (e.g. release and retreat)."""
+        ...
+
+    def achieved(self, intent: str) -> bool:
+        """Whether the current real state fulfils ``intent``."""
+        ...

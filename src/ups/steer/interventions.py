@@ -1,0 +1,101 @@
+"""Intervention data: what the residual policy will learn from.
+
+While the human is in control, the base policy keeps running on the real observations without
+its actions being executed (paper, Appendix E), so every step pairs the observation, the action
+the base policy would have taken, the human's action and an intervention flag. The residual
+policy learns ``human - base`` where the flag is set, and the gate learns the flag.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ups.imagine.protocols import Observation, Policy
+
+
+@dataclass(frozen=True)
+class InterventionRecord:
+    execution_id: str
+    phase: str
+    observations: np.ndarray
+    """``(T, D)``: the observation before each step."""
+    base_actions: np.ndarray
+    """``(T, A)``: what the base policy would have done."""
+    human_actions: np.ndarray
+    """``(T, A)``: what the human did (and the robot executed)."""
+    flags: np.ndarray
+    """``(T,)`` bool: whether the human was in control at that step."""
+
+    def __post_init__(self) -> None:
+        t = self.observations.shape[0]
+        shapes = {
+            "base_actions": self.base_actions.shape[0],
+            "human_actions": self.human_actions.shape[0],
+            "flags": self.flags.shape[0],
+        }
+        wrong = {name: n for name, n in shapes.items() if n != t}
+        if wrong:
+            raise ValueError(f"intervention arrays disagree on length {t}: {wrong}")
+
+    @property
+    def steps(self) -> int:
+        return int(self.flags.sum())
+
+    def save(self, path: Path) -> Path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(
+            path,
+            execution_id=self.execution_id,
+            phase=self.phase,
+            observations=self.observations,
+            base_actions=self.base_actions,
+            human_actions=self.human_actions,
+            flags=self.flags,
+        )
+        return path
+
+    @classmethod
+    def load(cls, path: Path) -> InterventionRecord:
+        with np.load(path) as data:
+            return cls(
+                execution_id=str(data["execution_id"]),
+                phase=str(data["phase"]),
+                observations=data["observations"],
+                base_actions=data["base_actions"],
+                human_actions=data["human_actions"],
+                flags=data["flags"].astype(bool),
+            )
+
+
+def shadow_base_actions(
+    policy: Policy,
+    history: list[Observation],
+    observations: list[Observation],
+    generator: np.random.Generator,
+) -> np.ndarray:
+    """The actions the base policy would have taken at each of ``observations``.
+
+    ``history`` holds the real observations strictly before the first of ``observations``.
+
+    The policy runs as it would on the robot: it samples a chunk every ``action_horizon`` steps
+    from the latest ``obs_horizon`` real observations and plays it out. Because its actions are
+    not executed they do not change what it sees, so all chunks are drawn in one batched call.
+    """
+    if not observations:
+        return np.zeros((0, 0))
+    to, ha = policy.obs_horizon, policy.action_horizon
+    seen = [*history, *observations]
+    offset = len(history)
+    starts = list(range(0, len(observations), ha))
+    windows = []
+    for start in starts:
+        end = offset + start + 1
+        window = seen[max(0, end - to) : end]
+        window = [window[0]] * (to - len(window)) + window
+        windows.append(np.stack([o.low_dim for o in window]))
+    chunks = policy.sample(np.stack(windows), 1, generator)[:, 0]
+    actions = np.concatenate(list(chunks), axis=0)
+    return np.asarray(actions[: len(observations)])

@@ -1,0 +1,104 @@
+"""The square-nut task as the steering loop drives it (:class:`ups.steer.environment.SteeringEnv`).
+
+Plans run open loop on the simulator, as the paper executes a verified action sequence until the
+next verification. The simulated teleoperator is the scripted expert of the user's intended
+mode, completing the current phase from wherever the robot is. After the last phase the task's
+closing primitive opens the gripper and lifts it clear, because success is judged only once the
+nut has been released.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from ups.imagine.protocols import Observation
+from ups.steer.environment import TeleoperatedPhase
+from ups.tasks.nut_square.env import NutSquareEnv
+from ups.tasks.nut_square.expert import complete_phase
+from ups.tasks.nut_square.narrator import PHASES, TASK
+from ups.tasks.nut_square.outcomes import MODES, PHASE_HORIZONS, place_outcome
+
+RELEASE_STEPS = 8
+RETREAT_STEPS = 12
+# Open the gripper in place, then move straight up: the OSC input is a normalised delta.
+_RELEASE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
+_RETREAT = np.array([0.0, 0.0, 0.6, 0.0, 0.0, 0.0, -1.0])
+
+
+class NutSquareSteeringEnv:
+    """Steering environment of ``nut_square`` on a :class:`NutSquareEnv`."""
+
+    def __init__(
+        self,
+        env: NutSquareEnv | None = None,
+        *,
+        horizons: Mapping[str, int] | None = None,
+        teleop_max_steps: int = 300,
+    ) -> None:
+        # Executions chain two phases and possibly a teleoperated one: no time limit of its own.
+        self.env = env if env is not None else NutSquareEnv(max_steps=10_000)
+        self._horizons = dict(horizons or PHASE_HORIZONS)
+        missing = set(PHASES) - set(self._horizons)
+        if missing:
+            raise ValueError(f"horizons are missing for phases {sorted(missing)}")
+        self.teleop_max_steps = teleop_max_steps
+
+    @property
+    def task(self) -> str:
+        return TASK
+
+    @property
+    def phases(self) -> tuple[str, ...]:
+        return PHASES
+
+    def horizon(self, phase: str) -> int:
+        return self._horizons[phase]
+
+    def reset(self, seed: int) -> Observation:
+        observation, _ = self.env.reset(seed=seed)
+        return observation
+
+    def execute(self, actions: np.ndarray) -> list[Observation]:
+        observations = []
+        for action in np.asarray(actions):
+            observation, _, terminated, _, _ = self.env.step(action)
+            observations.append(observation)
+            if terminated:  # placed and released: the rest of the plan has nothing to do
+                break
+        return observations
+
+    def teleoperate(self, phase: str, intent: str) -> TeleoperatedPhase:
+        """The expert of ``intent`` finishes ``phase``, and first whatever earlier phase the
+        real state is still in (a place phase entered with the nut not in hand starts with a
+        re-grasp)."""
+        if intent not in MODES:
+            raise ValueError(f"nut_square intents are {MODES}, got {intent!r}")
+        if phase not in PHASES:
+            raise ValueError(f"nut_square phases are {PHASES}, got {phase!r}")
+        actions: list[np.ndarray] = []
+        observations: list[Observation] = []
+        completed = False
+        for _ in PHASES:
+            run = complete_phase(self.env, intent, max_steps=self.teleop_max_steps)
+            actions.extend(run.actions)
+            observations.extend(run.observations[:-1])
+            final = run.observations[-1]
+            completed = run.completed
+            if not completed or PHASES.index(run.phase) >= PHASES.index(phase):
+                break
+        return TeleoperatedPhase(
+            actions=np.asarray(actions).reshape(-1, 7),
+            observations=observations,
+            final=final,
+            completed=completed,
+        )
+
+    def finish(self) -> list[Observation]:
+        if place_outcome(self.env.low_dim(), require_release=True) != "failure":
+            return []
+        return self.execute(np.stack([_RELEASE] * RELEASE_STEPS + [_RETREAT] * RETREAT_STEPS))
+
+    def achieved(self, intent: str) -> bool:
+        return place_outcome(self.env.low_dim(), require_release=True) == intent
