@@ -38,7 +38,7 @@ def test_results_match_an_independent_computation(tmp_path: Path) -> None:
     assert (len(calibration), len(test)) == (80, 40)
     scores = sorted(episode_score(s.probs, s.episode.true_sets) for s in calibration)
     qhat = scores[int(np.ceil(81 * 0.85)) - 1]  # the 69th smallest of 80
-    assert result.qhat["CP"] == pytest.approx(qhat)
+    assert result.evaluation.qhat["CP"] == pytest.approx(qhat)
     covered = [
         all(
             labels <= prediction_set(p, qhat)
@@ -46,7 +46,7 @@ def test_results_match_an_independent_computation(tmp_path: Path) -> None:
         )
         for s in test
     ]
-    assert result.metrics["CP"]["overall"].coverage == pytest.approx(np.mean(covered))
+    assert result.evaluation.metrics["CP"]["overall"].coverage == pytest.approx(np.mean(covered))
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["qhat"]["CP"] == pytest.approx(qhat)
     assert set(saved["metrics"]) == {"Simple Set", "APS", "CP", "Forewarn"}
@@ -84,7 +84,7 @@ def test_an_interrupted_run_resumes_to_the_same_result(tmp_path: Path) -> None:
     fresh = run_narration_benchmark(
         config, VerifierNoiseModel(), tmp_path / "fresh", progress=False
     )
-    assert resumed.metrics == fresh.metrics and resumed.qhat == fresh.qhat
+    assert resumed.evaluation == fresh.evaluation
 
 
 def _iid_pool(n: int, model: VerifierNoiseModel, seed: int) -> EpisodeBatch:

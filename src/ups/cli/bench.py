@@ -12,6 +12,7 @@ from ups.bench.audit import AuditGrid, audit_table, load_scored_pool, run_audit_
 from ups.bench.narration import NarrationConfig, NarrationResult, run_narration_benchmark
 from ups.bench.scorers import LLM_PREFIX, build_episode_scorer
 from ups.bench.tables import metrics_rich_table
+from ups.bench.uq import UQEvaluation, uq_notes
 from ups.cli.console import console
 from ups.conformal.scores import RULES, check_rule
 from ups.tasks.instructions import TASKS
@@ -32,22 +33,26 @@ def default_run_dir(config: NarrationConfig, verifier: str) -> Path:
     return Path("runs") / "bench-narration" / name
 
 
+def print_uq(evaluation: UQEvaluation, title: str) -> None:
+    if evaluation.metrics:
+        console.print(metrics_rich_table(evaluation.metrics, title))
+        qhat = ", ".join(f"{name} {value:.3f}" for name, value in evaluation.qhat.items())
+        console.print(f"q-hat: {qhat}")
+    else:
+        console.print(f"[bold red]{title}: no metrics[/bold red]")
+    for note in uq_notes(evaluation):
+        console.print(f"[yellow]{note}[/yellow]")
+
+
 def print_narration_result(result: NarrationResult, verifier: str) -> None:
     config = result.config
     title = (
         f"{config.task} | verifier {verifier} | 1-eps = {1 - config.epsilon:.2f} | "
         f"rule {config.rule} | test episodes"
     )
-    if result.metrics:
-        console.print(metrics_rich_table(result.metrics, title))
-        qhat = ", ".join(f"{name} {value:.3f}" for name, value in result.qhat.items())
-        console.print(f"q-hat: {qhat}")
-    else:
-        console.print(
-            f"[bold red]{title}: no metrics[/bold red], the verifier could not score any "
-            "episode of a split (reasons in scored/<split>.failures.jsonl)"
-        )
-    for split, summary in result.composition.items():
+    evaluation = result.evaluation
+    print_uq(evaluation, title)
+    for split, summary in evaluation.composition.items():
         cost = summary["per_query_cost"]
         console.print(
             f"{split}: {summary['n']} scored episodes {summary['categories']}, "
