@@ -14,6 +14,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ups.conformal.metrics import Metrics
+from ups.steer.evaluation import SteeringSummary
 from ups.types import Category
 
 CATEGORIES = [c.value for c in Category]
@@ -90,5 +91,38 @@ def plot_score_histograms(
             axis.axvline(qhat, color="red", label=f"q-hat = {qhat:.3f}")
         axis.set_title(f"{name} (n={int(chosen.sum())})")
         axis.set_xlabel("non-conformity score")
-    np.atleast_1d(axes)[0].legend(fontsize=8)
+    if np.isfinite(qhat):
+        np.atleast_1d(axes)[0].legend(fontsize=8)
+    else:
+        figure.text(0.01, 0.01, "q-hat = inf: too few calibration episodes for 1 - eps", fontsize=8)
+    return save_figure(figure, path, title)
+
+
+VERDICT_COLOURS = {"tp": "tab:green", "tn": "tab:blue", "fp": "tab:red", "fn": "tab:orange"}
+
+
+def plot_steering(
+    summaries: Mapping[str, Mapping[str, SteeringSummary]], path: Path, *, title: str = ""
+) -> Path:
+    """Closed-loop verdicts per method (stacked TP / TN / FP / FN), one panel per category.
+
+    The green part is the success rate (TP over all executions), as in the paper's Fig. 8.
+    """
+    methods = list(summaries)
+    categories = list(dict.fromkeys(c for by in summaries.values() for c in by))
+    figure, axes = plt.subplots(1, len(categories), figsize=(3.6 * len(categories), 3.4))
+    for axis, category in zip(np.atleast_1d(axes), categories, strict=True):
+        bottom = np.zeros(len(methods))
+        for verdict, colour in VERDICT_COLOURS.items():
+            values = np.array(
+                [
+                    getattr(summaries[m][category], verdict) if category in summaries[m] else 0.0
+                    for m in methods
+                ]
+            )
+            axis.bar(methods, values, bottom=bottom, color=colour, label=verdict.upper())
+            bottom += values
+        axis.set_ylim(0, 1.0)
+        axis.set_title(category)
+    np.atleast_1d(axes)[0].legend(fontsize=8, loc="upper left")
     return save_figure(figure, path, title)

@@ -7,6 +7,7 @@ from collections.abc import Mapping
 from rich.table import Table
 
 from ups.conformal.metrics import Metrics
+from ups.steer.evaluation import SteeringSummary
 
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("n", "n_episodes"),
@@ -54,4 +55,30 @@ def metrics_markdown(table: Mapping[str, Mapping[str, Metrics]]) -> str:
         "|" + "|".join("---" for _ in header) + "|",
     ]
     lines += ["| " + " | ".join(row) + " |" for row in _rows(table)]
+    return "\n".join(lines) + "\n"
+
+
+def steering_markdown(summaries: Mapping[str, Mapping[str, SteeringSummary]]) -> str:
+    """The paper's Table: TP / TN / FP / FN, success, questions and human effort per method."""
+    header = [
+        "method",
+        "category",
+        "n",
+        "TP",
+        "TN",
+        "FP",
+        "FN",
+        "success",
+        "questions",
+        "human effort",
+    ]
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    for method, by_category in summaries.items():
+        for category, s in by_category.items():
+            cells = (
+                [method, category, str(s.n)]
+                + [f"{v:.2f}" for v in (s.tp, s.tn, s.fp, s.fn, s.success_rate)]
+                + [f"{s.questions_per_execution:.2f}", f"{s.human_effort:.3f}"]
+            )
+            lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
+from rich.markdown import Markdown
 
 from ups.bench.audit import AuditGrid, audit_table, load_scored_pool, run_audit_grid, write_audit
 from ups.bench.narration import NarrationConfig, NarrationResult, run_narration_benchmark
 from ups.bench.scorers import LLM_PREFIX, build_episode_scorer
+from ups.bench.sim import SimBenchConfig, SimBenchmark
 from ups.bench.tables import metrics_rich_table
 from ups.bench.uq import UQEvaluation, uq_notes
 from ups.cli.console import console
@@ -168,3 +170,66 @@ def audit(
     console.print(audit_table(audits, f"coverage audit on {source}, {splits} splits per cell"))
     json_path, png_path = write_audit(audits, out)
     console.print(f"wrote {json_path} and {png_path}")
+
+
+@app.command("sim")
+def sim(
+    world_model: Annotated[
+        str, typer.Option(help="latent | simulator (no model error)")
+    ] = "latent",
+    llm: Annotated[str, typer.Option(help="verifier backend spec")] = "local:smollm2",
+    scores: Annotated[
+        str, typer.Option(help="score functions compared for UQ, comma-separated")
+    ] = "vanilla,cot,bayesian_intent,logits",
+    steering_score: Annotated[str, typer.Option(help="score function of UPS in closed loop")] = (
+        "bayesian_intent"
+    ),
+    methods: Annotated[str, typer.Option(help="closed-loop methods")] = "base,forewarn,ups",
+    epsilon: Annotated[float, typer.Option(help="error budget (1 - coverage target)")] = 0.15,
+    rule: Annotated[str, typer.Option(help=f"coverage rule: {' | '.join(RULES)}")] = "ups",
+    seed: Annotated[int, typer.Option(help="seed of the scenarios")] = 0,
+    k: Annotated[int, typer.Option(help="policy samples per phase")] = 10,
+    n_calibration: Annotated[int, typer.Option(help="calibration pairs per category")] = 40,
+    n_test: Annotated[int, typer.Option(help="test pairs per category")] = 20,
+    oracle: Annotated[
+        bool, typer.Option(help="replay every sample in the simulator (real outcomes)")
+    ] = True,
+    quick: Annotated[bool, typer.Option(help="a reduced run of every step (minutes)")] = False,
+    cache: Annotated[Path | None, typer.Option(help="response cache")] = None,
+    run_dir: Annotated[Path | None, typer.Option(help="output directory")] = None,
+    progress: Annotated[bool, typer.Option(help="show progress bars")] = True,
+) -> None:
+    """Calibrate on the simulator and evaluate UQ and closed-loop steering (paper, Section V)."""
+    settings: dict[str, Any] = {
+        "world_model": world_model,
+        "llm": llm,
+        "uq_scores": tuple(s for s in scores.split(",") if s),
+        "steering_score": steering_score,
+        "methods": tuple(m for m in methods.split(",") if m),
+        "epsilon": epsilon,
+        "rule": rule,
+        "seed": seed,
+        "k": k,
+        "n_calibration": n_calibration,
+        "n_test": n_test,
+        "oracle": oracle,
+    }
+    try:
+        unknown = [s for s in (*settings["uq_scores"], steering_score) if s not in SCORE_FUNCTIONS]
+        if unknown:
+            raise ValueError(f"unknown score functions {unknown}: use {', '.join(SCORE_FUNCTIONS)}")
+        if quick:
+            defaults = SimBenchConfig()
+            changed = {k: v for k, v in settings.items() if getattr(defaults, k) != v}
+            config = SimBenchConfig.quick(**changed)
+        else:
+            config = SimBenchConfig(**settings)
+    except ValueError as error:
+        raise typer.BadParameter(str(error)) from error
+    directory = run_dir or Path("runs") / "bench-sim" / (
+        f"{config.world_model}-{_slug(config.llm)}-seed{config.seed}" + ("-quick" if quick else "")
+    )
+    benchmark = SimBenchmark(config, directory, progress=progress, cache_path=cache)
+    benchmark.run_all()
+    console.print(Markdown((directory / "results.md").read_text()))
+    console.print(f"results, figures, traces and intervention data in [bold]{directory}[/bold]")

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
@@ -64,17 +64,24 @@ class WorldState(Protocol):
     def batch_size(self) -> int: ...
 
 
-@runtime_checkable
-class WorldModel(Protocol):
-    """Predicts the outcome of action chunks, batched over K independent samples."""
+StateT = TypeVar("StateT", bound=WorldState)
 
-    def start(self, obs_history: list[Observation], k: int) -> WorldState:
+
+@runtime_checkable
+class WorldModel(Protocol[StateT]):
+    """Predicts the outcome of action chunks, batched over K independent samples.
+
+    Generic in its state type, so that each model keeps its own state class; code that takes
+    any world model annotates ``WorldModel`` (that is, ``WorldModel[Any]``).
+    """
+
+    def start(self, obs_history: list[Observation], k: int) -> StateT:
         """Belief state for ``k`` parallel imaginations from the real observation history."""
         ...
 
     def imagine(
-        self, state: WorldState, actions: np.ndarray, generator: np.random.Generator
-    ) -> tuple[WorldState, np.ndarray]:
+        self, state: StateT, actions: np.ndarray, generator: np.random.Generator
+    ) -> tuple[StateT, np.ndarray]:
         """Roll ``actions`` (shape ``(K, H, A)``) forward from ``state``.
 
         Returns the state after the chunk and the imagined low-dimensional observations, shape
