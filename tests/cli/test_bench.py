@@ -37,13 +37,6 @@ def test_bad_arguments_get_clear_errors(tmp_path: Path) -> None:
     assert result.exit_code != 0 and "unknown verifier" in result.output
 
 
-def test_demo_runs_every_task_and_says_what_the_verifier_is(tmp_path: Path) -> None:
-    result = runner.invoke(app, ["demo", "--run-dir", str(tmp_path)])
-    assert result.exit_code == 0, result.output
-    assert "NOISE MODEL" in result.output
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["insert_block", "nut_square", "pnp_cup"]
-
-
 def test_audit_on_synthetic_and_on_scored_episodes(tmp_path: Path) -> None:
     result = runner.invoke(
         app,

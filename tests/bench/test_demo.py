@@ -1,0 +1,63 @@
+"""The demo on a tiny set of simulator episodes: calibration, live steering, the HTML report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from rich.console import Console
+
+from ups.bench.demo import DemoConfig, default_score, pick_scenarios, run_demo
+from ups.bench.sim import SimBenchConfig, SimBenchmark
+from ups.records import read_records
+from ups.types import Category, Episode, Query
+
+
+def _episode(category: Category, n: int) -> Episode:
+    query = Query.from_narrations("instr", ["x"], phase="grasp")
+    return Episode((query,), (frozenset({0}),), category, episode_id=f"test/{n:03d}")
+
+
+def test_scenarios_one_per_category_in_order() -> None:
+    episodes = [
+        _episode(c, i)
+        for i, c in enumerate(
+            [Category.AMBIGUOUS, Category.INCAPABLE, Category.STRAIGHTFORWARD, Category.AMBIGUOUS]
+        )
+    ]
+    picked = pick_scenarios(episodes)
+    assert [e.episode_id for _, e in picked] == ["test/002", "test/000", "test/001"]
+    assert default_score("local:smollm2") == "logits"
+    assert default_score("gemini:gemini-2.0-flash") == "bayesian_intent"
+
+
+@pytest.fixture(scope="module")
+def tiny_episodes(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    config = SimBenchConfig.quick(
+        n_calibration=2, n_test=1, k=2, horizons=(("grasp", 32), ("place", 48))
+    )
+    run = tmp_path_factory.mktemp("bench")
+    benchmark = SimBenchmark(config, run, progress=False)
+    for split in ("calibration", "test"):
+        benchmark.episodes(split)
+    return run / "episodes"
+
+
+def test_demo_writes_traces_and_a_report(tiny_episodes: Path, tmp_path: Path) -> None:
+    console = Console(record=True, width=140)
+    report = run_demo(DemoConfig(episodes_dir=tiny_episodes, run_dir=tmp_path), console)
+    text = console.export_text()
+    assert "calibrated on" in text and "decision:" in text and "demo summary" in text
+    traces = list(read_records(tmp_path / "traces.jsonl"))
+    test = list(read_records(tiny_episodes / "test.jsonl"))
+    assert len(traces) == len(pick_scenarios([Episode.from_dict(e) for e in test])) >= 1
+    page = report.read_text()
+    assert "hidden intent" in page and "calibration_scores.png" in page
+    for trace in traces:
+        assert trace["instruction"] in page
+        for number, phase in enumerate(trace["phases"]):
+            for option in phase["query"]["options"][:-1]:
+                letter = "ABCDEFGH"[option["index"]]
+                assert (
+                    tmp_path / "images" / f"{traces.index(trace)}-{number}-{letter}.png"
+                ).exists()
