@@ -215,6 +215,66 @@ def rollouts(
     _print_summary(summary)
 
 
+@nut_square.command("interleaved-rollouts")
+def interleaved_rollouts(
+    root: Root = DEFAULT_ROOT,
+    policy: Annotated[
+        str | None, typer.Option(help="Policy directory or 'shipped' (default ROOT/policy).")
+    ] = None,
+    world_model: Annotated[
+        str | None,
+        typer.Option(help="World-model directory or 'shipped' (default ROOT/world_model)."),
+    ] = None,
+    n: Annotated[int, typer.Option(help="Number of rollouts.")] = 100,
+    seed_start: Annotated[int, typer.Option(help="Seed of the first rollout.")] = 200_000,
+    out: Annotated[
+        Path | None, typer.Option(help="Run directory (default ROOT/interleaved).")
+    ] = None,
+) -> None:
+    """Rollouts that execute imagined plans: per phase, the policy plans on the world model's
+    imagined observations and the plan runs open loop in the simulator (fine-tuning data).
+
+    Rollout i uses seed SEED_START + i, so rerunning with a larger --n extends the run.
+    """
+    from ups.policies.rollouts import ROLLOUTS_FILE, collect_rollouts
+    from ups.policies.runner import EpisodicEnv, run_interleaved_episode
+    from ups.runs import RunDir
+    from ups.tasks.nut_square.layout import OBS_LAYOUT
+    from ups.tasks.nut_square.narrator import PHASES
+    from ups.tasks.nut_square.outcomes import PHASE_HORIZONS
+
+    _single_thread()
+    loaded, policy_name = _load_policy(policy, root)
+    model, model_name = _load_world_model(world_model, root)
+    horizons = [PHASE_HORIZONS[phase] for phase in PHASES]
+    run = RunDir.open(
+        out or root / "interleaved",
+        kind="nut-square/interleaved-rollouts",
+        config={"policy": policy_name, "world_model": model_name, "horizons": horizons},
+        seeds={"seed_start": seed_start},
+    )
+
+    def interleaved(env: EpisodicEnv, seed: int, generator: Any) -> Any:
+        return run_interleaved_episode(env, loaded, model, seed, generator, horizons)
+
+    summary = collect_rollouts(
+        _make_env,
+        loaded,
+        OBS_LAYOUT,
+        range(seed_start, seed_start + n),
+        run.path,
+        progress=True,
+        runner=interleaved,
+        source="interleaved policy and world model",
+    )
+    run.record_output(ROLLOUTS_FILE, "executed imagined plans in the robomimic layout")
+    typer.echo(
+        f"interleaved rollouts: {run.path / ROLLOUTS_FILE} "
+        f"(policy {policy_name}, world model {model_name})"
+    )
+    _print_summary(summary)
+
+
 @nut_square.command("train-world-model")
 def train_world_model(
     root: Root = DEFAULT_ROOT,
@@ -273,7 +333,10 @@ def train_world_model(
         },
         seeds={"train": train_config.seed},
     )
-    trajectories = [t for path in paths for t in load_trajectories(path, OBS_LAYOUT)]
+    # Dynamics are learned from what was executed (DART demos label other actions).
+    trajectories = [
+        t for path in paths for t in load_trajectories(path, OBS_LAYOUT, executed_actions=True)
+    ]
     started = time.perf_counter()
     _, result = train_latent_world_model(
         trajectories,

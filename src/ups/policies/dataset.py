@@ -43,10 +43,25 @@ def _demo_order(name: str) -> tuple[int, str]:
     return (int(match.group(1)) if match else -1, name)
 
 
+EXECUTED_ACTIONS = "executed_actions"
+"""Dataset of a DART-style demo holding the perturbed actions that were actually executed (its
+``actions`` are the expert's labels)."""
+
+
 def load_trajectories(
-    path: Path | str, layout: ObsLayout, *, limit: int | None = None, with_states: bool = False
+    path: Path | str,
+    layout: ObsLayout,
+    *,
+    limit: int | None = None,
+    with_states: bool = False,
+    executed_actions: bool = False,
 ) -> list[Trajectory]:
-    """Read the trajectories of a robomimic HDF5 file in demo order (demo_0, demo_1, ...)."""
+    """Read the trajectories of a robomimic HDF5 file in demo order (demo_0, demo_1, ...).
+
+    A policy learns the ``actions`` (for DART demos: the expert's labels). A dynamics model
+    must see what was executed instead: with ``executed_actions`` a trajectory that has an
+    ``executed_actions`` dataset gives those, the others their ``actions`` (which were executed).
+    """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(
@@ -75,11 +90,14 @@ def load_trajectories(
                     )
                 parts.append(part)
             attrs = {key: _plain(value) for key, value in group.attrs.items()}
+            action_key = (
+                EXECUTED_ACTIONS if executed_actions and EXECUTED_ACTIONS in group else "actions"
+            )
             trajectories.append(
                 Trajectory(
                     name=name,
                     observations=np.concatenate(parts, axis=1),
-                    actions=np.asarray(group["actions"], dtype=np.float32),
+                    actions=np.asarray(group[action_key], dtype=np.float32),
                     attrs=attrs,
                     states=_states(group, path, name) if with_states else None,
                 )

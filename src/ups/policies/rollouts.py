@@ -14,7 +14,13 @@ import h5py
 
 from ups.imagine.protocols import Policy
 from ups.policies.dataset import ObsLayout, append_trajectory
-from ups.policies.runner import Episode, EpisodicEnv, EvaluationSummary, run_episodes
+from ups.policies.runner import (
+    Episode,
+    EpisodeRunner,
+    EpisodicEnv,
+    EvaluationSummary,
+    run_episodes,
+)
 
 ROLLOUTS_FILE = "rollouts.hdf5"
 EPISODES_LOG = "episodes.jsonl"
@@ -39,8 +45,14 @@ def collect_rollouts(
     *,
     policy_seed: int = 0,
     progress: bool = False,
+    runner: EpisodeRunner | None = None,
+    source: str = "base policy rollout",
 ) -> EvaluationSummary:
-    """Run the policy once per seed and store every episode in ``out_dir/rollouts.hdf5``."""
+    """Run the policy once per seed and store every episode in ``out_dir/rollouts.hdf5``.
+
+    ``runner`` replaces the closed-loop episode (see :func:`~ups.policies.runner.run_episodes`);
+    ``source`` is recorded in each trajectory's attributes.
+    """
     path = out_dir / ROLLOUTS_FILE
     already = stored_seeds(path)
 
@@ -56,8 +68,8 @@ def collect_rollouts(
             attrs={
                 "seed": episode.seed,
                 "outcome": episode.outcome,
-                "grasped": episode.info["grasped"],
-                "source": "base policy rollout",
+                "source": source,
+                **episode.info,
             },
         )
 
@@ -70,4 +82,5 @@ def collect_rollouts(
         on_episode=store,
         progress=progress,
         description="rollouts",
+        runner=runner,
     )

@@ -10,14 +10,15 @@ before it — an interrupted evaluation resumes with exactly the results it woul
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
-from ups.imagine.protocols import Observation, Policy
+from ups.imagine.interleave import propose
+from ups.imagine.protocols import Observation, Policy, WorldModel
 from ups.policies.training import make_progress
 from ups.records import append_record, read_records
 
@@ -51,42 +52,104 @@ def episode_generator(policy_seed: int, episode_seed: int) -> np.random.Generato
     return np.random.default_rng([policy_seed, episode_seed])
 
 
+class _Recorder:
+    """Steps an environment and keeps what a trajectory file needs (shared by both runners)."""
+
+    def __init__(self, env: EpisodicEnv, seed: int) -> None:
+        self.env = env
+        self.seed = seed
+        self.obs, self.info = env.reset(seed=seed)
+        self.history: list[Observation] = [self.obs]
+        self.observations: list[np.ndarray] = []
+        self.states: list[np.ndarray | None] = []
+        self.actions: list[np.ndarray] = []
+        self.ever_grasped = bool(self.info.get("grasped", False))
+        self.done = False
+
+    def step(self, action: np.ndarray) -> bool:
+        """Execute ``action``; True once the episode has ended."""
+        self.observations.append(self.obs.low_dim)
+        self.states.append(self.obs.sim_state)
+        self.actions.append(action)
+        self.obs, _, terminated, truncated, self.info = self.env.step(action)
+        self.ever_grasped = self.ever_grasped or bool(self.info.get("grasped", False))
+        self.history.append(self.obs)
+        self.done = bool(terminated or truncated)
+        return self.done
+
+    def padded_history(self, length: int) -> list[Observation]:
+        """The last ``length`` observations, the first one repeated before the episode began
+        (the padding the policy was trained with)."""
+        missing = max(length - len(self.history), 0)
+        return [self.history[0]] * missing + self.history[-length:]
+
+    def episode(self, info: dict[str, Any] | None = None) -> Episode:
+        # The final observation closes the trajectory with a no-op row, so the outcome is in
+        # the data.
+        observations = [*self.observations, self.obs.low_dim]
+        states = [*self.states, self.obs.sim_state]
+        actions = [*self.actions, np.zeros_like(self.actions[-1])]
+        has_states = all(s is not None for s in states)
+        return Episode(
+            seed=self.seed,
+            outcome=str(self.info["outcome"]),
+            steps=len(actions) - 1,
+            observations=np.asarray(observations, dtype=np.float32),
+            actions=np.asarray(actions, dtype=np.float32),
+            states=np.asarray(states) if has_states else None,
+            info={"grasped": self.ever_grasped, **(info or {})},
+        )
+
+
 def run_episode(
     env: EpisodicEnv, policy: Policy, seed: int, generator: np.random.Generator
 ) -> Episode:
     """Reset to ``seed`` and run the policy chunk by chunk until the episode ends."""
-    obs, info = env.reset(seed=seed)
-    history = [obs] * policy.obs_horizon
-    observations, actions, states = [], [], []
-    ever_grasped = bool(info.get("grasped", False))
-    done = False
-    while not done:
-        stacked = np.stack([o.low_dim for o in history[-policy.obs_horizon :]])
-        chunk = policy.sample(stacked[None], 1, generator)[0, 0]
-        for action in chunk:
-            observations.append(obs.low_dim)
-            states.append(obs.sim_state)
-            actions.append(action)
-            obs, _, terminated, truncated, info = env.step(action)
-            ever_grasped = ever_grasped or bool(info.get("grasped", False))
-            history.append(obs)
-            if terminated or truncated:
-                done = True
+    recorder = _Recorder(env, seed)
+    while not recorder.done:
+        history = recorder.padded_history(policy.obs_horizon)
+        stacked = np.stack([o.low_dim for o in history])
+        for action in policy.sample(stacked[None], 1, generator)[0, 0]:
+            if recorder.step(action):
                 break
-    # The final observation closes the trajectory with a no-op row, so the outcome is in the data.
-    observations.append(obs.low_dim)
-    states.append(obs.sim_state)
-    actions.append(np.zeros_like(actions[-1]))
-    has_states = all(s is not None for s in states)
-    return Episode(
-        seed=seed,
-        outcome=str(info["outcome"]),
-        steps=len(actions) - 1,
-        observations=np.asarray(observations, dtype=np.float32),
-        actions=np.asarray(actions, dtype=np.float32),
-        states=np.asarray(states) if has_states else None,
-        info={"grasped": ever_grasped},
-    )
+    return recorder.episode()
+
+
+def run_interleaved_episode(
+    env: EpisodicEnv,
+    policy: Policy,
+    world_model: WorldModel,
+    seed: int,
+    generator: np.random.Generator,
+    horizons: Sequence[int],
+) -> Episode:
+    """Reset to ``seed``; per phase, imagine one plan and execute it open loop in ``env``.
+
+    Each phase's plan comes from :func:`~ups.imagine.interleave.propose`: the policy sees the
+    world model's imagined observations, not the real ones, exactly as a plan that steering
+    chose would be executed. The next phase starts from the real state the plan led to. Such
+    episodes visit the states the world model's own errors lead to, which is the data that
+    fine-tunes it (the paper's 100 interleaved rollouts). ``info["phase_starts"]`` gives the
+    step each phase began at.
+    """
+    if not horizons or min(horizons) < 1:
+        raise ValueError(f"horizons must be positive phase lengths, got {list(horizons)}")
+    recorder = _Recorder(env, seed)
+    starts = []
+    for horizon in horizons:
+        if recorder.done:
+            break
+        starts.append(len(recorder.actions))
+        history = recorder.padded_history(policy.obs_horizon)
+        plan = propose(policy, world_model, history, 1, horizon, generator).actions[0]
+        for action in plan:
+            if recorder.step(action):
+                break
+    return recorder.episode({"phase_starts": starts})
+
+
+EpisodeRunner = Callable[[EpisodicEnv, int, np.random.Generator], Episode]
+"""Runs one episode of a given seed with a given generator (see :func:`run_episodes`)."""
 
 
 @dataclass(frozen=True)
@@ -121,11 +184,14 @@ def run_episodes(
     on_episode: Callable[[Episode], None] | None = None,
     progress: bool = False,
     description: str = "episodes",
+    runner: EpisodeRunner | None = None,
 ) -> EvaluationSummary:
     """Run one episode per seed, appending each result to ``log`` (JSON lines) as it ends.
 
     Seeds already in ``log`` are skipped, so a rerun after an interruption continues where
     it stopped. ``on_episode`` receives every newly finished episode (e.g. to store it).
+    ``runner`` replaces the closed-loop :func:`run_episode` of ``policy`` (e.g. with
+    :func:`run_interleaved_episode`).
     """
     wanted = list(seeds)
     done = {int(r["seed"]) for r in read_records(log)}
@@ -142,7 +208,12 @@ def run_episodes(
     try:
         for seed in todo:
             assert env is not None
-            episode = run_episode(env, policy, seed, episode_generator(policy_seed, seed))
+            generator = episode_generator(policy_seed, seed)
+            episode = (
+                runner(env, seed, generator)
+                if runner is not None
+                else run_episode(env, policy, seed, generator)
+            )
             if on_episode is not None:
                 on_episode(episode)
             append_record(log, episode.record())

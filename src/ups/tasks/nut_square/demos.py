@@ -4,7 +4,9 @@ File layout (robomimic's, so a real robomimic ``square`` dataset loads the same 
 
     data                     attrs: env_args (JSON), total (sum of num_samples),
                                     ups_demo_config (JSON: seed, action_noise, cameras, layout)
-    data/demo_N/actions      (T, 7)  float64
+    data/demo_N/actions      (T, 7)  float64  the expert's actions (the policy's labels)
+    data/demo_N/executed_actions (T, 7) float64  only with action noise: the perturbed actions
+                                     actually executed (replay these, and train dynamics on them)
     data/demo_N/states       (T, 45) float64  robosuite [time, qpos, qvel] before each action
     data/demo_N/rewards      (T,)    1.0 where the nut is placed and released
     data/demo_N/dones        (T,)    1 at the last step
@@ -14,6 +16,12 @@ File layout (robomimic's, so a real robomimic ``square`` dataset loads the same 
                                     grasp_end (index of the first place-phase step),
                                     seed (the reset seed), attempt
     mask/left, mask/right    robomimic filter keys: names of the demos of each mode
+
+With ``action_noise`` the demos are DART-style (Laskey et al., 2017): every step executes the
+expert's action plus Gaussian noise, so the demos wander into the states a learned policy drifts
+into, but ``actions`` records the expert's noise-free action for the state it was in — the
+correction a policy should learn there. Recording the executed noisy action instead would teach
+the noise.
 
 Demo ``i`` depends only on ``(seed, i)``: its mode is ``left`` for even ``i`` and ``right`` for
 odd ``i``, its reset seed and noise come from ``numpy.random.default_rng([seed, i, attempt])``,
@@ -50,7 +58,7 @@ class Demo:
     obs: np.ndarray
     """Observation vectors ``(T, D)`` (layout :data:`~.layout.OBS_LAYOUT`), before each action."""
     actions: np.ndarray
-    """Actions ``(T, 7)``."""
+    """The expert's actions ``(T, 7)`` (the labels a policy learns)."""
     states: np.ndarray
     """robosuite flattened states ``(T, 45)``, before each action."""
     mode: Mode | None
@@ -59,6 +67,9 @@ class Demo:
     """Index of the first step of the place phase (None if the nut is never lifted)."""
     images: Mapping[str, np.ndarray] = field(default_factory=dict, hash=False)
     """Camera frames ``(T, H, W, 3)`` uint8 by observation key, when loaded and present."""
+    executed_actions: np.ndarray | None = None
+    """The actions actually executed ``(T, 7)`` when they differ from ``actions`` (DART demos
+    made with action noise); None when ``actions`` were executed as they are."""
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -75,6 +86,7 @@ def demo_mode(index: int) -> Mode:
 @dataclass(frozen=True)
 class _Episode:
     actions: np.ndarray
+    executed_actions: np.ndarray
     states: np.ndarray
     obs: np.ndarray
     images: dict[str, np.ndarray]
@@ -87,7 +99,7 @@ def _run_expert(env: Any, mode: Mode, rng: np.random.Generator, action_noise: fl
     reset_seed = int(rng.integers(2**31 - 1))
     observation, _ = env.reset(seed=reset_seed)
     expert = ScriptedExpert(mode, action_noise=action_noise, rng=rng)
-    actions, states, obs, rewards = [], [], [], []
+    actions, executed, states, obs, rewards = [], [], [], [], []
     images: dict[str, list[np.ndarray]] = {key: [] for key in observation.images}
     outcome = "failure"
     for _ in range(DEMO_MAX_STEPS):
@@ -96,13 +108,15 @@ def _run_expert(env: Any, mode: Mode, rng: np.random.Generator, action_noise: fl
         obs.append(observation.low_dim)
         for key, frame in observation.images.items():
             images[key].append(frame)
-        actions.append(action)
+        actions.append(expert.clean_action)
+        executed.append(action)
         observation, reward, _, _, info = env.step(action)
         rewards.append(reward)
         outcome = info["outcome"]
         if expert.phase == "done" and outcome == mode:
             return _Episode(
                 actions=np.array(actions),
+                executed_actions=np.array(executed),
                 states=np.array(states),
                 obs=np.array(obs),
                 images={key: np.array(frames) for key, frames in images.items()},
@@ -132,10 +146,16 @@ def _env_args(cameras: bool) -> dict[str, Any]:
 
 
 def _demo_config(seed: int, action_noise: float, cameras: bool) -> str:
-    return json.dumps(
-        {"seed": seed, "action_noise": action_noise, "cameras": cameras, "layout": OBS_LAYOUT},
-        sort_keys=True,
-    )
+    config: dict[str, Any] = {
+        "seed": seed,
+        "action_noise": action_noise,
+        "cameras": cameras,
+        "layout": OBS_LAYOUT,
+    }
+    if action_noise > 0:
+        # Files of an earlier version recorded the noisy actions as labels; never mix the two.
+        config["labels"] = "clean expert actions, noisy actions executed"
+    return json.dumps(config, sort_keys=True)
 
 
 def _demo_name(index: int) -> str:
@@ -158,6 +178,8 @@ def _write_demo(
 ) -> None:
     group = data.create_group(_demo_name(index))
     group.create_dataset("actions", data=episode.actions)
+    if not np.array_equal(episode.executed_actions, episode.actions):
+        group.create_dataset("executed_actions", data=episode.executed_actions)
     group.create_dataset("states", data=episode.states)
     group.create_dataset("rewards", data=episode.rewards)
     dones = np.zeros(len(episode.actions), dtype=np.int64)
@@ -337,6 +359,11 @@ def load_demos(path: Path, images: bool = False) -> list[Demo]:
                     mode=None if mode is None else str(mode),  # type: ignore[arg-type]
                     grasp_end=None if grasp_end is None else int(grasp_end),
                     images=frames,
+                    executed_actions=(
+                        np.asarray(group["executed_actions"])
+                        if "executed_actions" in group
+                        else None
+                    ),
                 )
             )
     if converter is not None:

@@ -168,6 +168,11 @@ class ScriptedExpert:
     Call :meth:`act` with each :class:`Observation` (its ``sim_state`` must be set: the expert
     reads the wrist joint angle from it to respect joint limits). :attr:`phase` tells which
     phase the expert is in after the last call.
+
+    With noise, :meth:`act` returns the noisy action (the one to execute) and
+    :attr:`clean_action` keeps the expert's own choice for the same state: that is the label of
+    DART-style demonstrations (Laskey et al., 2017), which execute perturbed actions so that the
+    demos visit the states a learner drifts into, yet teach the expert's correction there.
     """
 
     def __init__(
@@ -186,6 +191,8 @@ class ScriptedExpert:
         self.mode: Mode = mode
         self.action_noise = action_noise
         self._rng = rng
+        self.clean_action: np.ndarray | None = None
+        """The noise-free action of the last :meth:`act` call (None before the first)."""
         self.reset()
 
     def reset(self) -> None:
@@ -268,8 +275,9 @@ class ScriptedExpert:
         if self.stage is None:
             self._initial_stage(obs, q7)
         self._counter += 1
-        action = self._stage_action(obs, q7)
+        action = np.clip(self._stage_action(obs, q7), -1.0, 1.0)
         self._previous_nut = obs_field(obs, "nut_pos").copy()
+        self.clean_action = action
         if self.action_noise > 0:
             assert self._rng is not None
             action = action + self._rng.normal(0.0, self.action_noise, size=action.shape)
