@@ -125,3 +125,41 @@ def test_camera_demos_store_frames_of_the_same_episode(tmp_path: Path) -> None:
     (plain,) = load_demos(generate_demos(tmp_path / "plain.hdf5", 1, progress=False))
     np.testing.assert_array_equal(demo.actions, plain.actions)
     assert load_demos(path)[0].images == {}
+
+
+def test_noisy_demos_label_the_experts_clean_action(tmp_path: Path) -> None:
+    """DART: the executed actions are perturbed, the labels are what the expert chose for the
+    state it was in. Checked by replaying the executed actions from the demo's reset seed and
+    asking a fresh noise-free expert along the way."""
+    from ups.policies.dataset import load_trajectories
+    from ups.tasks.nut_square.env import NutSquareEnv
+    from ups.tasks.nut_square.expert import ScriptedExpert
+
+    path = generate_demos(tmp_path / "dart.hdf5", 1, action_noise=0.1, progress=False)
+    (demo,) = load_demos(path)
+    assert demo.executed_actions is not None and demo.mode == "left"
+    difference = demo.executed_actions - demo.actions
+    assert 0.05 < float(np.abs(difference[:, :6]).mean()) < 0.1  # about 0.1 * sqrt(2 / pi)
+    with h5py.File(path, "r") as file:
+        reset_seed = int(file["data/demo_0"].attrs["seed"])
+    env = NutSquareEnv()
+    observation, _ = env.reset(seed=reset_seed)
+    clean = ScriptedExpert("left")
+    for t, executed in enumerate(demo.executed_actions):
+        np.testing.assert_array_equal(observation.low_dim, demo.obs[t])
+        np.testing.assert_array_equal(clean.act(observation), demo.actions[t])
+        observation, *_ = env.step(executed)
+    assert place_outcome(observation.low_dim) == "left"
+    # Dynamics models read what was executed; policies the labels.
+    (executed,) = load_trajectories(path, OBS_LAYOUT, executed_actions=True)
+    (labels,) = load_trajectories(path, OBS_LAYOUT)
+    np.testing.assert_array_equal(executed.actions, demo.executed_actions.astype(np.float32))
+    np.testing.assert_array_equal(labels.actions, demo.actions.astype(np.float32))
+    # a noise-free file has no executed_actions: both readings agree
+    plain = generate_demos(tmp_path / "plain.hdf5", 1, progress=False)
+    assert load_demos(plain)[0].executed_actions is None
+    np.testing.assert_array_equal(
+        load_trajectories(plain, OBS_LAYOUT, executed_actions=True)[0].actions,
+        load_trajectories(plain, OBS_LAYOUT)[0].actions,
+    )
+    env.close()

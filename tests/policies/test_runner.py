@@ -1,0 +1,137 @@
+"""Closed-loop and interleaved episodes on a one-dimensional toy environment.
+
+The toy world is a point on a line: an action adds its first coordinate to the position, the
+episode ends ("left") once the position passes 20. The fake world model is deliberately wrong
+(it imagines each action doubled), so a policy that plans on imagination and a policy that acts
+on real observations behave differently, and the expected actions can be computed by hand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pytest
+
+from ups.imagine.protocols import Observation
+from ups.policies.runner import run_episode, run_interleaved_episode
+
+GOAL = 20.0
+
+
+class FakeLineEnv:
+    def __init__(self, max_steps: int = 50) -> None:
+        self.position = 0.0
+        self.steps = 0
+        self.max_steps = max_steps
+
+    def _obs(self) -> Observation:
+        return Observation(np.array([self.position]), sim_state=np.array([self.position]))
+
+    def _info(self) -> dict[str, Any]:
+        return {"outcome": "left" if self.position > GOAL else "failure", "grasped": False}
+
+    def reset(self, *, seed: int | None = None, options: Any = None) -> tuple[Observation, Any]:
+        self.position = float(seed or 0) % 3
+        self.steps = 0
+        return self._obs(), self._info()
+
+    def step(self, action: np.ndarray) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
+        self.position += float(action[0])
+        self.steps += 1
+        info = self._info()
+        terminated = info["outcome"] != "failure"
+        return self._obs(), float(terminated), terminated, self.steps >= self.max_steps, info
+
+
+class FakeChunkPolicy:
+    """Chunk of three actions, each (1 + last observed position / 10); records its inputs."""
+
+    obs_horizon = 2
+    action_horizon = 3
+
+    def __init__(self) -> None:
+        self.seen: list[np.ndarray] = []
+
+    def sample(self, obs_history: np.ndarray, k: int, generator: np.random.Generator) -> np.ndarray:
+        self.seen.append(np.array(obs_history))
+        step = 1.0 + obs_history[:, -1, 0] / 10.0
+        chunk = np.repeat(step[:, None], self.action_horizon, axis=1)
+        return np.repeat(chunk[:, None, :, None], k, axis=1)
+
+
+@dataclass(frozen=True)
+class FakeLineState:
+    position: np.ndarray
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.position.shape[0])
+
+
+class DoublingWorldModel:
+    """Imagines every action twice as large as it really is."""
+
+    def start(self, obs_history: list[Observation], k: int) -> FakeLineState:
+        return FakeLineState(np.full(k, obs_history[-1].low_dim[0]))
+
+    def imagine(
+        self, state: FakeLineState, actions: np.ndarray, generator: np.random.Generator
+    ) -> tuple[FakeLineState, np.ndarray]:
+        path = state.position[:, None] + np.cumsum(2.0 * actions[:, :, 0], axis=1)
+        return FakeLineState(path[:, -1]), path[:, :, None]
+
+
+def test_closed_loop_episode_acts_on_real_observations() -> None:
+    policy = FakeChunkPolicy()
+    episode = run_episode(FakeLineEnv(), policy, seed=0, generator=np.random.default_rng(0))
+    # By hand: from 0 the chunks step by 1.0, 1.3, 1.69, ... until the position passes 20.
+    position, expected = 0.0, []
+    while position <= GOAL:
+        step = 1.0 + position / 10.0
+        for _ in range(3):
+            expected.append(step)
+            position += step
+            if position > GOAL:
+                break
+    np.testing.assert_allclose(episode.actions[:-1, 0], expected)
+    assert episode.outcome == "left" and episode.steps == len(expected)
+    # the first history repeats the reset observation (the padding used in training)
+    np.testing.assert_array_equal(policy.seen[0][0, :, 0], [0.0, 0.0])
+    # one more observation than actions: the final row carries the outcome
+    assert episode.observations[-1, 0] > GOAL and not np.any(episode.actions[-1])
+
+
+def test_interleaved_episode_executes_plans_made_on_imagined_observations() -> None:
+    policy = FakeChunkPolicy()
+    episode = run_interleaved_episode(
+        FakeLineEnv(), policy, DoublingWorldModel(), 0, np.random.default_rng(0), horizons=[5, 4]
+    )
+    # Phase 1 (5 steps) from 0: chunk of 1.0 imagined as 2.0 each -> imagined position 6, so the
+    # second chunk steps 1.6 (cut to 2 actions). Real position after phase 1: 3 + 3.2 = 6.2.
+    # Phase 2 (4 steps) plans from the real 6.2: 1.62 x3, imagined 6.2 + 9.72 = 15.92, then
+    # 2.592 x1. The episode ends after 9 steps at 6.2 + 4.86 + 2.592 = 13.652: not at the goal.
+    np.testing.assert_allclose(
+        episode.actions[:-1, 0], [1.0, 1.0, 1.0, 1.6, 1.6, 1.62, 1.62, 1.62, 2.592]
+    )
+    np.testing.assert_allclose(episode.observations[-1, 0], 13.652)
+    assert episode.info["phase_starts"] == [0, 5] and episode.outcome == "failure"
+    # the policy saw the imagined 6.0 inside phase 1 and the real 6.2 at the start of phase 2
+    assert [float(h[0, -1, 0]) for h in policy.seen] == pytest.approx([0.0, 6.0, 6.2, 15.92])
+
+
+def test_interleaved_episode_stops_at_the_end_of_the_episode() -> None:
+    episode = run_interleaved_episode(
+        FakeLineEnv(max_steps=4),
+        FakeChunkPolicy(),
+        DoublingWorldModel(),
+        0,
+        np.random.default_rng(0),
+        horizons=[5, 4],
+    )
+    assert episode.steps == 4 and episode.info["phase_starts"] == [0]
+    with pytest.raises(ValueError, match="horizons"):
+        run_interleaved_episode(
+            FakeLineEnv(), FakeChunkPolicy(), DoublingWorldModel(), 0, np.random.default_rng(0), []
+        )
