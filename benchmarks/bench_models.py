@@ -113,6 +113,7 @@ def main() -> None:
 
     if args.demos.exists():
         demos = load_trajectories(args.demos, OBS_LAYOUT)
+        executed = load_trajectories(args.demos, OBS_LAYOUT, executed_actions=True)
         with tempfile.TemporaryDirectory() as scratch:
             root = Path(scratch)
             config = replace(
@@ -137,7 +138,7 @@ def main() -> None:
             )
             started = time.perf_counter()
             train_latent_world_model(
-                demos, NUT_SQUARE_WORLD_MODEL, wm_config, NUT_SQUARE_SEQUENCE_LENGTH, root / "w1"
+                executed, NUT_SQUARE_WORLD_MODEL, wm_config, NUT_SQUARE_SEQUENCE_LENGTH, root / "w1"
             )
             per_step = (time.perf_counter() - started) / wm_steps
             total = per_step * NUT_SQUARE_WORLD_MODEL_TRAINING.steps / 60
@@ -149,7 +150,7 @@ def main() -> None:
                 )
             )
             train_latent_world_model(
-                demos, NUT_SQUARE_WORLD_MODEL, wm_config, NUT_SQUARE_SEQUENCE_LENGTH, root / "w2"
+                executed, NUT_SQUARE_WORLD_MODEL, wm_config, NUT_SQUARE_SEQUENCE_LENGTH, root / "w2"
             )
             same = _sha(root / "w1" / WEIGHTS_FILE) == _sha(root / "w2" / WEIGHTS_FILE)
             rows.append(

@@ -15,6 +15,8 @@ from typing import Annotated, Any
 
 import typer
 
+from ups.tasks.nut_square.demos import DART_ACTION_NOISE
+
 app = typer.Typer(help="Simulated tasks.", no_args_is_help=True)
 nut_square = typer.Typer(
     help="robosuite NutAssemblySquare: place the nut with its handle facing left or right.",
@@ -121,7 +123,10 @@ def demos(
     root: Root = DEFAULT_ROOT,
     n_demos: Annotated[int, typer.Option(help="Demonstrations, half per mode.")] = 120,
     seed: Annotated[int, typer.Option(help="Seed of the first episode.")] = 0,
-    action_noise: Annotated[float, typer.Option(help="Std of the expert's action noise.")] = 0.0,
+    action_noise: Annotated[
+        float,
+        typer.Option(help="Std of the noise on the executed actions; labels stay clean (DART)."),
+    ] = DART_ACTION_NOISE,
 ) -> None:
     """Generate scripted-expert demonstrations (robomimic HDF5) into ROOT/demos.hdf5."""
     from ups.tasks.nut_square.demos import generate_demos
@@ -226,7 +231,7 @@ def interleaved_rollouts(
         typer.Option(help="World-model directory or 'shipped' (default ROOT/world_model)."),
     ] = None,
     n: Annotated[int, typer.Option(help="Number of rollouts.")] = 100,
-    seed_start: Annotated[int, typer.Option(help="Seed of the first rollout.")] = 200_000,
+    seed_start: Annotated[int, typer.Option(help="Seed of the first rollout.")] = 300_000,
     out: Annotated[
         Path | None, typer.Option(help="Run directory (default ROOT/interleaved).")
     ] = None,

@@ -23,7 +23,9 @@ NUT_SQUARE_POLICY = DiffusionPolicyConfig(
     action_dim=ACTION_DIM,
     obs_horizon=2,
     prediction_horizon=16,
-    action_horizon=8,
+    # Measured over 100 episodes on the default (DART) demos: 8 -> 66-72%, 4 -> 94-96%,
+    # 2 -> 95%. Four keeps the corrections of the last centimetres and half the calls of 2.
+    action_horizon=4,
     train_diffusion_steps=100,
     inference_steps=10,
     prediction_type="sample",

@@ -156,7 +156,7 @@ def test_noisy_demos_label_the_experts_clean_action(tmp_path: Path) -> None:
     np.testing.assert_array_equal(executed.actions, demo.executed_actions.astype(np.float32))
     np.testing.assert_array_equal(labels.actions, demo.actions.astype(np.float32))
     # a noise-free file has no executed_actions: both readings agree
-    plain = generate_demos(tmp_path / "plain.hdf5", 1, progress=False)
+    plain = generate_demos(tmp_path / "plain.hdf5", 1, action_noise=0.0, progress=False)
     assert load_demos(plain)[0].executed_actions is None
     np.testing.assert_array_equal(
         load_trajectories(plain, OBS_LAYOUT, executed_actions=True)[0].actions,

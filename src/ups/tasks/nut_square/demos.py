@@ -48,6 +48,10 @@ from ups.tasks.nut_square.outcomes import MODES, Mode, first_grasp_boundary, pla
 
 MAX_ATTEMPTS = 5
 DEMO_MAX_STEPS = 400
+DART_ACTION_NOISE = 0.1
+"""Action noise of the default (shipped) demos. Measured with the shipped policy recipe over
+100 evaluation episodes: clean demos 78% success, noise 0.1 94-96% (two training seeds), 0.15
+83%; at 0.2 the expert rarely settles over the peg before the 400-step limit."""
 
 
 @dataclass(frozen=True)
@@ -230,7 +234,7 @@ def generate_demos(
     path: Path,
     n_demos: int = 120,
     seed: int = 0,
-    action_noise: float = 0.0,
+    action_noise: float = DART_ACTION_NOISE,
     cameras: bool = False,
     progress: bool = True,
 ) -> Path:
