@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from ups.cli import bench, cache, demo, llm_server, task, verify
+from ups.cli import bench, cache, demo, llm_server, reproduce, task, verify
 
 app = typer.Typer(
     name="ups",
@@ -17,6 +17,7 @@ app.add_typer(llm_server.app, name="serve-llm")
 app.add_typer(cache.app, name="cache")
 app.add_typer(bench.app, name="bench")
 app.add_typer(task.app, name="task")
+app.add_typer(reproduce.app, name="reproduce")
 app.command("demo")(demo.demo)
 
 

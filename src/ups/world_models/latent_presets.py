@@ -35,3 +35,15 @@ NUT_SQUARE_WORLD_MODEL_TRAINING = TrainConfig(
 
 NUT_SQUARE_SEQUENCE_LENGTH = 48
 """Training windows of 2.4 s (sized for CPU training time; the phases are longer)."""
+
+NUT_SQUARE_WORLD_MODEL_FINETUNING = TrainConfig(
+    steps=400,
+    batch_size=32,
+    learning_rate=3e-4,
+    weight_decay=1e-6,
+    warmup_steps=20,
+    grad_clip=100.0,
+    seed=0,
+    checkpoint_every=100,
+)
+"""Fine-tuning on the interleaved rollouts (the paper's last world-model stage)."""

@@ -1,0 +1,436 @@
+"""The square-nut training pipeline, stage by stage, as library calls.
+
+Demonstrations -> diffusion policy -> policy evaluation -> base-policy rollouts -> latent world
+model -> interleaved rollouts (the policy planning on imagined observations) -> fine-tuned
+world model -> fidelity on held-out rollouts. ``ups task nut-square ...`` exposes each stage as
+a command and ``ups reproduce sim`` chains them, so both share these functions.
+
+Every stage writes into a run directory below one root (:class:`TaskRoot`) with a manifest and
+resumes when called again with the same arguments. Training runs on one torch thread: that is
+what makes a rerun reproduce the shipped weights byte for byte.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ups.imagine.protocols import Observation
+from ups.policies.diffusion import DiffusionPolicy
+from ups.policies.runner import EvaluationSummary
+from ups.world_models.latent import LatentWorldModel
+from ups.world_models.latent_fidelity import PhaseFidelity
+
+SHIPPED = "shipped"
+"""Name that selects the checkpoint shipped with the package instead of a directory."""
+
+
+@dataclass(frozen=True)
+class TaskRoot:
+    """Where each stage of one pipeline run lives (default ``runs/nut-square``)."""
+
+    path: Path
+
+    @property
+    def demos(self) -> Path:
+        return self.path / "demos.hdf5"
+
+    @property
+    def policy(self) -> Path:
+        return self.path / "policy"
+
+    @property
+    def evaluation(self) -> Path:
+        return self.path / "eval"
+
+    @property
+    def rollouts(self) -> Path:
+        return self.path / "rollouts"
+
+    @property
+    def world_model(self) -> Path:
+        """World model trained on the demonstrations and the base-policy rollouts."""
+        return self.path / "world_model"
+
+    @property
+    def interleaved(self) -> Path:
+        return self.path / "interleaved"
+
+    @property
+    def world_model_finetuned(self) -> Path:
+        """The base world model fine-tuned on interleaved rollouts: the one steering uses."""
+        return self.path / "world_model_finetuned"
+
+    @property
+    def held_out(self) -> Path:
+        return self.path / "held_out"
+
+
+@dataclass(frozen=True)
+class TrainingReport:
+    """What a training stage did in this call (it may have resumed an earlier one)."""
+
+    path: Path
+    trajectories: int
+    steps: int
+    final_loss: float
+    seconds: float
+    resumed_from: int
+
+
+def single_thread() -> None:
+    """One torch thread: the machines are shared, and it makes training bit-reproducible."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def make_env() -> Any:
+    from ups.tasks.nut_square.env import NutSquareEnv
+
+    return NutSquareEnv()
+
+
+def load_policy(spec: str | None, root: TaskRoot) -> tuple[DiffusionPolicy, str]:
+    """A policy from a directory, ``shipped``, or (``None``) the root's own if it has one."""
+    from ups.policies.diffusion import WEIGHTS_FILE, load_shipped_policy
+
+    if spec is None:
+        spec = str(root.policy) if (root.policy / WEIGHTS_FILE).exists() else SHIPPED
+    if spec == SHIPPED:
+        return load_shipped_policy(), SHIPPED
+    return DiffusionPolicy.load(Path(spec)), spec
+
+
+def load_world_model(spec: str | None, root: TaskRoot) -> tuple[LatentWorldModel, str]:
+    """A world model from a directory, ``shipped``, or (``None``) the root's newest one.
+
+    The root's newest is its fine-tuned model if there is one, else its base model.
+    """
+    from ups.world_models.latent import WEIGHTS_FILE, load_shipped_world_model
+
+    if spec is None:
+        own = [
+            d for d in (root.world_model_finetuned, root.world_model) if (d / WEIGHTS_FILE).exists()
+        ]
+        spec = str(own[0]) if own else SHIPPED
+    if spec == SHIPPED:
+        return load_shipped_world_model(), SHIPPED
+    return LatentWorldModel.load(Path(spec)), spec
+
+
+def make_demos(
+    root: TaskRoot, n_demos: int, seed: int, action_noise: float, progress: bool = True
+) -> Path:
+    from ups.tasks.nut_square.demos import generate_demos
+
+    return generate_demos(
+        root.demos, n_demos=n_demos, seed=seed, action_noise=action_noise, progress=progress
+    )
+
+
+def train_policy(
+    root: TaskRoot,
+    overrides: dict[str, Any] | None = None,
+    demos: Path | None = None,
+    out: Path | None = None,
+    progress: bool = True,
+) -> TrainingReport:
+    """Train the diffusion policy; ``overrides`` holds ``{"policy": {...}, "train": {...}}``."""
+    from ups.policies.dataset import load_trajectories
+    from ups.policies.presets import NUT_SQUARE_POLICY, NUT_SQUARE_POLICY_TRAINING, with_overrides
+    from ups.policies.train_diffusion import train_diffusion_policy
+    from ups.runs import RunDir
+    from ups.tasks.nut_square.layout import OBS_LAYOUT
+
+    single_thread()
+    overrides = overrides or {}
+    policy_config = with_overrides(NUT_SQUARE_POLICY, overrides.get("policy", {}))
+    train_config = with_overrides(NUT_SQUARE_POLICY_TRAINING, overrides.get("train", {}))
+    data_path = demos or root.demos
+    run = RunDir.open(
+        out or root.policy,
+        kind="nut-square/policy",
+        config={
+            "policy": asdict(policy_config),
+            "train": asdict(train_config),
+            "data": str(data_path),
+        },
+        seeds={"train": train_config.seed},
+    )
+    trajectories = load_trajectories(data_path, OBS_LAYOUT)
+    started = time.perf_counter()
+    _, result = train_diffusion_policy(
+        trajectories, policy_config, train_config, run.path, progress=progress
+    )
+    run.record_output("model.safetensors", "EMA weights and normalizers of the policy")
+    run.record_output("config.json", "policy configuration and training metadata")
+    return TrainingReport(
+        run.path,
+        len(trajectories),
+        result.steps,
+        result.final_loss,
+        time.perf_counter() - started,
+        result.resumed_from,
+    )
+
+
+def evaluate_policy(
+    root: TaskRoot,
+    policy: str | None,
+    episodes: int,
+    seed_start: int,
+    out: Path | None = None,
+    progress: bool = True,
+) -> tuple[EvaluationSummary, str]:
+    """Closed-loop episodes on seeds ``seed_start ...``; the summary covers exactly those."""
+    from ups.policies.runner import run_episodes
+    from ups.runs import RunDir
+
+    single_thread()
+    loaded, name = load_policy(policy, root)
+    run = RunDir.open(
+        out or root.evaluation,
+        kind="nut-square/evaluation",
+        config={"policy": name},
+        seeds={"seed_start": seed_start},
+    )
+    summary = run_episodes(
+        make_env,
+        loaded,
+        range(seed_start, seed_start + episodes),
+        run.path / "episodes.jsonl",
+        progress=progress,
+        description="evaluation",
+    )
+    run.record_output("episodes.jsonl", "one line per evaluation episode")
+    return summary, name
+
+
+def collect_policy_rollouts(
+    root: TaskRoot,
+    policy: str | None,
+    n: int,
+    seed_start: int,
+    out: Path | None = None,
+    progress: bool = True,
+) -> tuple[EvaluationSummary, Path]:
+    """Closed-loop base-policy rollouts stored in the robomimic layout (world-model data)."""
+    from ups.policies.rollouts import ROLLOUTS_FILE, collect_rollouts
+    from ups.runs import RunDir
+    from ups.tasks.nut_square.layout import OBS_LAYOUT
+
+    single_thread()
+    loaded, name = load_policy(policy, root)
+    run = RunDir.open(
+        out or root.rollouts,
+        kind="nut-square/rollouts",
+        config={"policy": name},
+        seeds={"seed_start": seed_start},
+    )
+    seeds = range(seed_start, seed_start + n)
+    summary = collect_rollouts(make_env, loaded, OBS_LAYOUT, seeds, run.path, progress=progress)
+    run.record_output(ROLLOUTS_FILE, "policy rollouts in the robomimic layout")
+    return summary, run.path / ROLLOUTS_FILE
+
+
+def collect_interleaved_rollouts(
+    root: TaskRoot,
+    policy: str | None,
+    world_model: str | None,
+    n: int,
+    seed_start: int,
+    out: Path | None = None,
+    progress: bool = True,
+) -> tuple[EvaluationSummary, Path]:
+    """Rollouts that execute imagined plans open loop, phase by phase (fine-tuning data).
+
+    They show the world model the states its own imagination leads the policy into, which
+    closed-loop rollouts never visit.
+    """
+    from ups.policies.rollouts import ROLLOUTS_FILE, collect_rollouts
+    from ups.policies.runner import Episode, EpisodicEnv, run_interleaved_episode
+    from ups.runs import RunDir
+    from ups.tasks.nut_square.layout import OBS_LAYOUT
+    from ups.tasks.nut_square.narrator import PHASES
+    from ups.tasks.nut_square.outcomes import PHASE_HORIZONS
+
+    single_thread()
+    loaded, policy_name = load_policy(policy, root)
+    model, model_name = load_world_model(world_model, root)
+    horizons = [PHASE_HORIZONS[phase] for phase in PHASES]
+    run = RunDir.open(
+        out or root.interleaved,
+        kind="nut-square/interleaved-rollouts",
+        config={"policy": policy_name, "world_model": model_name, "horizons": horizons},
+        seeds={"seed_start": seed_start},
+    )
+
+    def interleaved(env: EpisodicEnv, seed: int, generator: np.random.Generator) -> Episode:
+        return run_interleaved_episode(env, loaded, model, seed, generator, horizons)
+
+    summary = collect_rollouts(
+        make_env,
+        loaded,
+        OBS_LAYOUT,
+        range(seed_start, seed_start + n),
+        run.path,
+        progress=progress,
+        runner=interleaved,
+        source="interleaved policy and world model",
+    )
+    run.record_output(ROLLOUTS_FILE, "executed imagined plans in the robomimic layout")
+    return summary, run.path / ROLLOUTS_FILE
+
+
+def train_world_model(
+    root: TaskRoot,
+    data: list[Path],
+    overrides: dict[str, Any] | None = None,
+    init: Path | None = None,
+    out: Path | None = None,
+    progress: bool = True,
+) -> TrainingReport:
+    """Train (or, from ``init``, fine-tune) the latent world model on executed actions.
+
+    ``overrides`` holds ``{"world_model": {...}, "train": {...}, "sequence_length": n}``;
+    a fine-tune keeps the architecture of ``init`` and starts from the fine-tuning recipe.
+    """
+    from ups.policies.dataset import load_trajectories
+    from ups.policies.presets import with_overrides
+    from ups.runs import RunDir
+    from ups.tasks.nut_square.layout import OBS_LAYOUT
+    from ups.world_models.latent_presets import (
+        NUT_SQUARE_SEQUENCE_LENGTH,
+        NUT_SQUARE_WORLD_MODEL,
+        NUT_SQUARE_WORLD_MODEL_FINETUNING,
+        NUT_SQUARE_WORLD_MODEL_TRAINING,
+    )
+    from ups.world_models.latent_training import train_latent_world_model
+
+    single_thread()
+    overrides = overrides or {}
+    initial = LatentWorldModel.load(init) if init is not None else None
+    model_config = (
+        initial.config
+        if initial is not None
+        else with_overrides(NUT_SQUARE_WORLD_MODEL, overrides.get("world_model", {}))
+    )
+    recipe = NUT_SQUARE_WORLD_MODEL_TRAINING if init is None else NUT_SQUARE_WORLD_MODEL_FINETUNING
+    train_config = with_overrides(recipe, overrides.get("train", {}))
+    sequence_length = int(overrides.get("sequence_length", NUT_SQUARE_SEQUENCE_LENGTH))
+    run = RunDir.open(
+        out or (root.world_model if init is None else root.world_model_finetuned),
+        kind="nut-square/world-model",
+        config={
+            "world_model": asdict(model_config),
+            "train": asdict(train_config),
+            "sequence_length": sequence_length,
+            "data": [str(p) for p in data],
+            "init": str(init) if init else None,
+        },
+        seeds={"train": train_config.seed},
+    )
+    # Dynamics are learned from what was executed (DART demos label other actions).
+    trajectories = [
+        t for path in data for t in load_trajectories(path, OBS_LAYOUT, executed_actions=True)
+    ]
+    started = time.perf_counter()
+    _, result = train_latent_world_model(
+        trajectories,
+        model_config,
+        train_config,
+        sequence_length,
+        run.path,
+        initial=initial,
+        progress=progress,
+    )
+    run.record_output("model.safetensors", "world-model weights and normalizers")
+    return TrainingReport(
+        run.path,
+        len(trajectories),
+        result.steps,
+        result.final_loss,
+        time.perf_counter() - started,
+        result.resumed_from,
+    )
+
+
+@dataclass(frozen=True)
+class FidelityReport:
+    world_model: str
+    policy: str
+    held_out: Path
+    replay: list[PhaseFidelity]
+    """Recorded held-out actions imagined open loop."""
+    proposals: list[PhaseFidelity]
+    """Interleaved proposals executed in the simulator: what steering relies on."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "world_model": self.world_model,
+            "policy": self.policy,
+            "held_out": str(self.held_out),
+            "replay": [asdict(r) for r in self.replay],
+            "proposals": [asdict(r) for r in self.proposals],
+        }
+
+
+def short_labels() -> dict[str, str]:
+    """Narration sentence -> its outcome key (``grasp_success``, ``place_left``, ...)."""
+    from ups.tasks.nut_square.narrator import TASK
+    from ups.tasks.templates import task_phases
+
+    return {o.text: o.key for t in task_phases(TASK) for o in t.outcomes}
+
+
+def measure_fidelity(
+    root: TaskRoot,
+    world_model: str | None,
+    policy: str | None,
+    held_out: Path | None,
+    starts: int,
+    k: int,
+    seed: int,
+) -> FidelityReport:
+    """Imagined vs real outcomes on held-out trajectories, per phase."""
+    from ups.policies.dataset import load_trajectories
+    from ups.policies.rollouts import ROLLOUTS_FILE
+    from ups.tasks.nut_square.layout import OBS_LAYOUT
+    from ups.tasks.nut_square.narrator import NutSquareNarrator
+    from ups.world_models.latent_fidelity import (
+        phase_windows,
+        proposal_comparisons,
+        replay_comparisons,
+        score,
+    )
+    from ups.world_models.simulator import SimulatorWorldModel
+
+    single_thread()
+    model, model_name = load_world_model(world_model, root)
+    loaded_policy, policy_name = load_policy(policy, root)
+    path = held_out or root.held_out / ROLLOUTS_FILE
+    trajectories = load_trajectories(path, OBS_LAYOUT, with_states=True)
+    narrator = NutSquareNarrator()
+    generator = np.random.default_rng(seed)
+    labels = short_labels()
+    replay = score(replay_comparisons(model, trajectories, generator), narrator, labels)
+    histories: list[tuple[str, list[Observation]]] = []
+    for trajectory in trajectories[:starts]:
+        assert trajectory.states is not None
+        for phase, (start, _) in phase_windows(trajectory.observations).items():
+            history = [
+                Observation(trajectory.observations[i], sim_state=trajectory.states[i])
+                for i in (max(start - 1, 0), start)
+            ]
+            histories.append((phase, history))
+    comparisons = proposal_comparisons(
+        loaded_policy, model, SimulatorWorldModel(), histories, k, generator
+    )
+    return FidelityReport(
+        model_name, policy_name, path, replay, score(comparisons, narrator, labels)
+    )

@@ -1,0 +1,109 @@
+"""``ups reproduce sim --quick``: every step runs once, on the models the run itself trains."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from rich.console import Console
+from typer.testing import CliRunner
+
+from ups.bench.reproduce import STEPS_FILE, ReproduceConfig, Reproduction
+from ups.cli.main import app
+from ups.records import read_records
+from ups.runs import RunDirMismatchError
+from ups.tasks.nut_square import pipeline
+
+STEPS = (
+    "demos",
+    "policy",
+    "evaluation",
+    "rollouts",
+    "world_model",
+    "interleaved",
+    "finetune",
+    "held_out",
+    "fidelity",
+    "bench_latent",
+    "bench_simulator",
+)
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("reproduce") / "run"
+    result = CliRunner().invoke(
+        app, ["reproduce", "sim", "--quick", "--root", str(folder), "--no-progress"]
+    )
+    assert result.exit_code == 0, result.output + repr(result.exception)
+    return folder
+
+
+def _quiet() -> Console:
+    return Console(quiet=True)
+
+
+def test_every_step_finishes_once_in_order(root: Path) -> None:
+    records = list(read_records(root / STEPS_FILE))
+    assert tuple(r["step"] for r in records) == STEPS
+    by_step = {r["step"]: r for r in records}
+    quick = ReproduceConfig.quick()
+    assert by_step["evaluation"]["episodes"] == quick.evaluation_episodes
+    assert by_step["rollouts"]["episodes"] == quick.n_rollouts
+    # the world model saw the demos and the rollouts; the fine-tune only the interleaved ones
+    assert by_step["world_model"]["trajectories"] == quick.n_demos + quick.n_rollouts
+    assert by_step["finetune"]["trajectories"] == quick.n_interleaved
+    assert by_step["policy"]["steps"] == quick.policy["train"]["steps"]
+    report = (root / "report.md").read_text()
+    for step in STEPS:
+        assert f"**{step}**" in report
+
+
+def test_benchmarks_use_the_reproduced_models(root: Path) -> None:
+    for world_model in ("latent", "simulator"):
+        manifest = json.loads((root / f"bench-{world_model}" / "manifest.json").read_text())
+        config = manifest["config"]
+        assert config["world_model"] == world_model
+        assert config["policy_dir"] == str(root / "policy")
+        assert config["world_model_dir"] == str(root / "world_model_finetuned")
+        assert (root / f"bench-{world_model}" / "results.md").exists()
+    fine_tune = json.loads((root / "world_model_finetuned" / "manifest.json").read_text())
+    assert fine_tune["config"]["init"] == str(root / "world_model")
+
+
+def test_a_rerun_redoes_only_the_unfinished_steps(
+    root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    records = list(read_records(root / STEPS_FILE))
+    # an interruption during the fidelity step: its record and the later ones are missing
+    kept = records[: STEPS.index("fidelity")]
+    (root / STEPS_FILE).write_text("".join(json.dumps(r) + "\n" for r in kept))
+    calls: list[str] = []
+
+    def forbidden(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a finished step ran again")
+
+    monkeypatch.setattr(pipeline, "train_policy", forbidden)
+    monkeypatch.setattr(pipeline, "collect_policy_rollouts", forbidden)
+    original = pipeline.measure_fidelity
+
+    def counted(*args: object, **kwargs: object) -> pipeline.FidelityReport:
+        calls.append("fidelity")
+        return original(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(pipeline, "measure_fidelity", counted)
+    episodes = root / "bench-latent" / "episodes" / "calibration.jsonl"
+    before = episodes.read_text()
+    Reproduction(ReproduceConfig.quick(), root, _quiet(), progress=False).run_all()
+    assert calls == ["fidelity"]
+    assert tuple(r["step"] for r in read_records(root / STEPS_FILE)) == STEPS
+    # the benchmark step resumed from its stored episodes instead of collecting them again
+    assert episodes.read_text() == before
+
+
+def test_another_configuration_in_the_same_folder_is_refused(root: Path) -> None:
+    other = replace(ReproduceConfig.quick(), n_demos=4)
+    with pytest.raises(RunDirMismatchError, match="another configuration"):
+        Reproduction(other, root, _quiet(), progress=False)
