@@ -72,6 +72,18 @@ def test_sequence_windows_cover_and_pad_trajectories() -> None:
     np.testing.assert_array_equal(obs[..., 0], [[0, 1, 2, 2], [10, 11, 12, 13], [11, 12, 13, 14]])
 
 
+def test_front_padding_repeats_the_first_step_like_a_fresh_history() -> None:
+    short = Trajectory("a", np.arange(3, dtype=np.float32)[:, None], np.ones((3, 1), np.float32))
+    long = Trajectory(
+        "b", 10 + np.arange(4, dtype=np.float32)[:, None], np.ones((4, 1), np.float32)
+    )
+    windows = SequenceWindows.from_trajectories([short, long], 4, front_padding=1)
+    # short: 1 + 3 = 4 steps -> one window; long: 1 + 4 = 5 steps -> two windows
+    assert len(windows) == 3
+    obs, _ = windows.gather(np.arange(3))
+    np.testing.assert_array_equal(obs[..., 0], [[0, 0, 1, 2], [10, 10, 11, 12], [10, 11, 12, 13]])
+
+
 def test_imagination_shapes_and_reproducibility(trained: LatentWorldModel) -> None:
     assert isinstance(trained, WorldModel)
     history = [

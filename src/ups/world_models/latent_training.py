@@ -23,12 +23,17 @@ class SequenceWindows:
     """Every window of ``length`` consecutive steps of a set of trajectories, gathered lazily.
 
     A trajectory shorter than ``length`` yields one window padded by repeating its last step,
-    which teaches the model that a finished episode stays where it is. Only start indices are
-    stored: 600 trajectories of windows would be most of a gigabyte if materialised.
+    which teaches the model that a finished episode stays where it is. With ``front_padding``
+    p, each trajectory also starts with p copies of its first step: that is the history a
+    fresh episode gives :meth:`~ups.world_models.latent.LatentWorldModel.start` (its first
+    observation repeated), which would otherwise never occur in training. The padded steps sit
+    where the model's hidden actions are, so their action values never matter. Only start
+    indices are stored: 600 trajectories of windows would be most of a gigabyte if
+    materialised.
     """
 
     observations: np.ndarray
-    """All trajectories' observations concatenated, (sum L, D)."""
+    """All (front-padded) trajectories' observations concatenated, (sum L, D)."""
     actions: np.ndarray
     starts: np.ndarray
     """Index of each window's first step in the concatenated arrays."""
@@ -37,17 +42,22 @@ class SequenceWindows:
     length: int
 
     @classmethod
-    def from_trajectories(cls, trajectories: Sequence[Trajectory], length: int) -> SequenceWindows:
-        starts, lasts = [], []
+    def from_trajectories(
+        cls, trajectories: Sequence[Trajectory], length: int, front_padding: int = 0
+    ) -> SequenceWindows:
+        starts, lasts, observations, actions = [], [], [], []
         offset = 0
         for trajectory in trajectories:
-            count = max(len(trajectory) - length, 0) + 1
+            padded = front_padding + len(trajectory)
+            observations.append(_repeat_first(trajectory.observations, front_padding))
+            actions.append(_repeat_first(trajectory.actions, front_padding))
+            count = max(padded - length, 0) + 1
             starts.append(offset + np.arange(count))
-            lasts.append(np.full(count, offset + len(trajectory) - 1))
-            offset += len(trajectory)
+            lasts.append(np.full(count, offset + padded - 1))
+            offset += padded
         return cls(
-            observations=np.concatenate([t.observations for t in trajectories]),
-            actions=np.concatenate([t.actions for t in trajectories]),
+            observations=np.concatenate(observations),
+            actions=np.concatenate(actions),
             starts=np.concatenate(starts),
             lasts=np.concatenate(lasts),
             length=length,
@@ -61,6 +71,10 @@ class SequenceWindows:
         index = self.starts[windows, None] + np.arange(self.length)[None, :]
         index = np.minimum(index, self.lasts[windows, None])
         return self.observations[index], self.actions[index]
+
+
+def _repeat_first(steps: np.ndarray, copies: int) -> np.ndarray:
+    return np.concatenate([np.repeat(steps[:1], copies, axis=0), steps])
 
 
 def train_latent_world_model(
@@ -90,7 +104,9 @@ def train_latent_world_model(
         if initial.config != config:
             raise ValueError("fine-tuning must keep the initial model's configuration")
         model = initial
-    windows = SequenceWindows.from_trajectories(trajectories, sequence_length)
+    windows = SequenceWindows.from_trajectories(
+        trajectories, sequence_length, front_padding=config.context - 1
+    )
     normalised = replace(
         windows,
         observations=model.obs_normalizer.normalize(windows.observations),

@@ -1,0 +1,44 @@
+"""Which checkpoints the pipeline stages pick up (the stages themselves: tests/cli/test_task.py)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ups.policies.normalizer import MinMaxNormalizer
+from ups.tasks.nut_square.pipeline import SHIPPED, TaskRoot, load_world_model
+from ups.world_models.latent import LatentWorldModel
+from ups.world_models.latent_presets import NUT_SQUARE_WORLD_MODEL
+
+TINY = replace(NUT_SQUARE_WORLD_MODEL, embed_dim=8, deter_dim=8, stoch_dim=2, hidden_dim=8)
+
+
+def _save_tiny(directory: Path, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    model = LatentWorldModel.create(
+        TINY,
+        MinMaxNormalizer.fit(rng.normal(size=(10, TINY.obs_dim))),
+        MinMaxNormalizer.fit(rng.normal(size=(10, TINY.action_dim))),
+        seed=seed,
+    )
+    model.save(directory)
+
+
+def test_the_newest_world_model_of_the_root_wins(tmp_path: Path) -> None:
+    root = TaskRoot(tmp_path)
+    assert load_world_model(None, root)[1] == SHIPPED
+    _save_tiny(root.world_model, seed=1)
+    assert load_world_model(None, root)[1] == str(root.world_model)
+    _save_tiny(root.world_model_finetuned, seed=2)
+    model, name = load_world_model(None, root)
+    assert name == str(root.world_model_finetuned) and model.config == TINY
+    # an explicit choice overrides the root's own
+    assert load_world_model(str(root.world_model), root)[1] == str(root.world_model)
+
+
+def test_a_directory_without_weights_says_what_to_pass(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="train-world-model"):
+        load_world_model(str(tmp_path / "missing"), TaskRoot(tmp_path))
