@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -27,6 +28,14 @@ def test_scenarios_one_per_category_in_order() -> None:
     ]
     picked = pick_scenarios(episodes)
     assert [e.episode_id for _, e in picked] == ["test/002", "test/000", "test/001"]
+    # without an incapable test scenario, the first incapable calibration one stands in
+    capable = [e for e in episodes if e.category is not Category.INCAPABLE]
+    calibration = [
+        replace(_episode(Category.INCAPABLE, 7), episode_id="calibration/007"),
+        replace(_episode(Category.STRAIGHTFORWARD, 8), episode_id="calibration/008"),
+    ]
+    picked = pick_scenarios(capable, calibration)
+    assert [e.episode_id for _, e in picked] == ["test/002", "test/000", "calibration/007"]
     assert default_score("local:smollm2") == "logits"
     assert default_score("gemini:gemini-2.0-flash") == "bayesian_intent"
 
@@ -50,7 +59,16 @@ def test_demo_writes_traces_and_a_report(tiny_episodes: Path, tmp_path: Path) ->
     assert "calibrated on" in text and "decision:" in text and "demo summary" in text
     traces = list(read_records(tmp_path / "traces.jsonl"))
     test = list(read_records(tiny_episodes / "test.jsonl"))
-    assert len(traces) == len(pick_scenarios([Episode.from_dict(e) for e in test])) >= 1
+    calibration = list(read_records(tiny_episodes / "calibration.jsonl"))
+    assert (
+        len(traces)
+        == len(
+            pick_scenarios(
+                [Episode.from_dict(e) for e in test], [Episode.from_dict(e) for e in calibration]
+            )
+        )
+        >= 1
+    )
     page = report.read_text()
     assert "hidden intent" in page and "calibration_scores.png" in page
     for trace in traces:

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from ups.imagine.interleave import propose
+from ups.imagine.interleave import propose, realise
 from ups.imagine.protocols import Observation
 from ups.policies.denoisers import DenoiserConfig
 from ups.policies.diffusion import DiffusionPolicy, DiffusionPolicyConfig
@@ -28,6 +28,22 @@ class FakePolicy:
         base = last + 10 * earlier
         chunk = base[:, None] + np.arange(1, 4)[None, :]
         return np.repeat(chunk[:, None, :, None], k, axis=1)
+
+
+class FakeSeededPolicy:
+    """Chunk ``a_j = last obs + noise_j``: a sample's noise is its plan, the obs its feedback."""
+
+    obs_horizon = 2
+    action_horizon = 2
+    noise_shape = (2, 1)
+
+    def sample(self, obs_history: np.ndarray, k: int, generator: np.random.Generator) -> np.ndarray:
+        noise = generator.standard_normal((obs_history.shape[0] * k, *self.noise_shape))
+        chunks = self.sample_from_noise(np.repeat(obs_history, k, axis=0), noise)
+        return chunks.reshape(obs_history.shape[0], k, 2, 1)
+
+    def sample_from_noise(self, obs_history: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        return obs_history[:, -1, :][:, None, :] + noise
 
 
 @dataclass(frozen=True)
@@ -154,3 +170,54 @@ def test_with_the_latent_world_model_shapes_and_reproducibility() -> None:
     assert first.actions.shape == (4, 12, 2) and first.observations.shape == (4, 12, 5)
     np.testing.assert_array_equal(first.observations, again.observations)
     np.testing.assert_array_equal(first.actions, again.actions)
+
+
+class ShiftedWorldModel(FakeWorldModel):
+    """The fake world, but every future starts 100 further on (a world model's error)."""
+
+    def start(self, obs_history: list[Observation], k: int) -> FakeState:
+        return FakeState(super().start(obs_history, k).position + 100.0)
+
+
+def test_seeded_plans_keep_their_noise_and_replay_it_with_feedback() -> None:
+    policy, world = FakeSeededPolicy(), FakeWorldModel()
+    history = [Observation(np.array([0.0])), Observation(np.array([1.0]))]
+    proposals = propose(policy, world, history, k=2, horizon=3, generator=np.random.default_rng(4))
+    assert proposals.noises is not None and proposals.noises.shape == (2, 2, 2, 1)
+    n = proposals.noises[0, :, :, 0]
+    # future 0 starts at x = 1: chunk 0 is (1 + n00, 1 + n01) -> x1 = 2 + n00, x2 = x1 + 1 + n01
+    x1 = 1 + (1 + n[0, 0])
+    x2 = x1 + (1 + n[0, 1])
+    np.testing.assert_allclose(proposals.observations[0, :2, 0], [x1, x2])
+    # chunk 1 conditions on the imagined x2 and is cut to the one remaining step
+    np.testing.assert_allclose(proposals.actions[0, 2, 0], x2 + n[1, 0])
+    # replayed on the same world, the plans are reproduced exactly
+    same = realise(policy, world, history, proposals, np.random.default_rng(0))
+    np.testing.assert_allclose(same, proposals.observations)
+    # replayed on a world 100 further on, the first chunk is the same (it saw the real history)
+    # but the second follows what that world shows, not what was imagined
+    shifted = realise(policy, ShiftedWorldModel(), history, proposals, np.random.default_rng(0))
+    y2 = x2 + 100
+    np.testing.assert_allclose(shifted[0, :2, 0], [x1 + 100, y2])
+    np.testing.assert_allclose(shifted[0, 2, 0], y2 + (y2 + n[1, 0]))
+
+
+def test_plans_of_unseeded_policies_are_replayed_open_loop() -> None:
+    policy, world = FakePolicy(), FakeWorldModel()
+    history = [Observation(np.array([0.0])), Observation(np.array([1.0]))]
+    proposals = propose(policy, world, history, k=2, horizon=5, generator=np.random.default_rng(0))
+    assert proposals.noises is None
+    shifted = realise(policy, ShiftedWorldModel(), history, proposals, np.random.default_rng(0))
+    np.testing.assert_allclose(shifted, proposals.observations + 100.0)
+    with pytest.raises(ValueError, match="SeededPolicy"):
+        propose(policy, world, history, 2, 5, np.random.default_rng(0), noises=np.zeros((2, 3)))
+
+
+def test_diffusion_sampling_and_sampling_from_noise_agree() -> None:
+    policy = _tiny_policy(5, 2)
+    history = np.random.default_rng(3).normal(size=(4, 2, 5))
+    drawn = policy.sample(history, 1, np.random.default_rng(8))[:, 0]
+    noise = np.random.default_rng(8).standard_normal((4, *policy.noise_shape))
+    np.testing.assert_allclose(policy.sample_from_noise(history, noise), drawn, rtol=1e-6)
+    with pytest.raises(ValueError, match=r"\(4, 16, 2\)"):
+        policy.sample_from_noise(history, noise[:, :8])

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from ups.conformal import SequenceConformalPredictor
+from ups.imagine.protocols import ImaginedOutcome
 from ups.steer.clarifiers import FreeTextClarifier
 from ups.steer.evaluation import classify
 from ups.steer.steerer import ExecutionSpec, Steerer, SteeringConfig, Verifier
@@ -108,31 +109,27 @@ def _user() -> SimulatedUser:
     return SimulatedUser("nut_square", "left", np.random.default_rng(0))
 
 
-def test_execute_runs_the_chosen_plan_on_the_robot(nut_square: NutSquareParts) -> None:
+def test_execute_runs_the_chosen_sample_on_the_robot(nut_square: NutSquareParts) -> None:
     steerer = _steerer(nut_square, FakeModeScore("first"))
     result = steerer.run(SPEC, _user(), np.random.default_rng(1))
+    ha = nut_square.policy.action_horizon
     for phase, proposal in zip(result.trace.phases, result.proposals, strict=True):
         assert phase.decision.kind is DecisionKind.EXECUTE and phase.decision.option == 0
         assert phase.executed_sample in proposal.query.options[0].samples
         plan = proposal.actions[phase.executed_sample]
         assert 0 < phase.steps <= nut_square.env.horizon(phase.phase)
-        np.testing.assert_allclose(np.array(phase.actions), plan[: phase.steps])
+        # closed loop on the sample's noise: the first chunk sees the same real observations
+        # as the proposal did, so it is the planned one; later chunks follow the real robot
+        np.testing.assert_allclose(np.array(phase.actions)[:ha], plan[:ha], atol=1e-5)
         assert phase.intervention_steps == 0
     assert result.interventions == []
-    # the executed plans, replayed from the same initial state, end where the trace says
+    # the executed actions, replayed from the same initial state, end where the trace says
     nut_square.env.reset(SPEC.seed)
     replayed = [
         o for phase in result.trace.phases for o in nut_square.env.execute(np.array(phase.actions))
     ]
-    assert (
-        nut_square.narrator.narrate(
-            __import__("ups.imagine.protocols", fromlist=["ImaginedOutcome"]).ImaginedOutcome(
-                np.stack([o.low_dim for o in replayed[-3:]]), np.zeros((3, 7))
-            ),
-            "place",
-        )
-        == result.trace.phases[-1].real_outcome
-    )
+    last = ImaginedOutcome(np.stack([o.low_dim for o in replayed[-3:]]), np.zeros((3, 7)))
+    assert nut_square.narrator.narrate(last, "place") == result.trace.phases[-1].real_outcome
 
 
 def test_intervene_hands_the_phase_to_the_teleoperator(nut_square: NutSquareParts) -> None:

@@ -9,6 +9,7 @@ outcome, and writes an HTML report with a picture of each option.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -78,8 +79,15 @@ def load_episodes(directory: Path | None) -> dict[str, list[Episode]]:
         return result
 
 
-def pick_scenarios(test: list[Episode]) -> list[tuple[str, Episode]]:
-    """A straightforward, an ambiguous and an incapable scenario (the first of each)."""
+def pick_scenarios(
+    test: Sequence[Episode], calibration: Sequence[Episode] = ()
+) -> list[tuple[str, Episode]]:
+    """A straightforward, an ambiguous and an incapable scenario (the first of each).
+
+    Test scenarios come first. A capable policy with a faithful world model leaves few
+    incapable ones among 40 test scenarios, so one from the calibration split stands in when
+    the test split has none (the demo shows the machinery; it measures nothing).
+    """
     wanted = [
         ("straightforward instruction", Category.STRAIGHTFORWARD),
         ("ambiguous instruction", Category.AMBIGUOUS),
@@ -87,7 +95,7 @@ def pick_scenarios(test: list[Episode]) -> list[tuple[str, Episode]]:
     ]
     picked = []
     for label, category in wanted:
-        episode = next((e for e in test if e.category is category), None)
+        episode = next((e for e in [*test, *calibration] if e.category is category), None)
         if episode is not None:
             picked.append((label, episode))
     return picked
@@ -162,8 +170,9 @@ class DemoRunner:
             else SimulatedUser("nut_square", spec.user_intent, np.random.default_rng([index, 3]))
         )
         # The generator the episode was collected with: the first proposals are the same ones.
-        number = int(episode.episode_id.rsplit("/", 1)[-1])
-        rng = np.random.default_rng([self.config.seed, 1, SEED_BASE["test"], number])
+        split, number = episode.episode_id.rsplit("/", 1)
+        seed_base = next(seed for name, seed in SEED_BASE.items() if name == split)
+        rng = np.random.default_rng([self.config.seed, 1, seed_base, int(number)])
         result = steerer.run(spec, user, rng)
         append_record(self.run.file("traces.jsonl"), result.trace.to_dict())
         for record in result.interventions:
@@ -203,7 +212,9 @@ def run_demo(config: DemoConfig, console: Console) -> Path:
     )
     renderer = OutcomeRenderer(size=128)
     reported = []
-    for index, (label, episode) in enumerate(pick_scenarios(episodes["test"])):
+    for index, (label, episode) in enumerate(
+        pick_scenarios(episodes["test"], episodes["calibration"])
+    ):
         result = runner.execute(steerer, label, episode, index)
         images = []
         for number, proposal in enumerate(result.proposals):

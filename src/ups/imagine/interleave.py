@@ -5,6 +5,10 @@ tell a left placement from a right one. So the proposer samples a chunk for each
 futures, lets the world model imagine it, hands the last ``To`` imagined observations back to
 the policy for the next chunk, and repeats until the phase horizon ``T`` is covered. The K
 futures stay batched throughout: one policy call and one world-model call per chunk.
+
+A plan is more than its actions: for a :class:`~ups.imagine.protocols.SeededPolicy` the
+proposer keeps each sample's noise, and :func:`realise` replays it on another world model (the
+simulator, the robot) with the policy in the loop, which is how a chosen sample is executed.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ups.imagine.protocols import Observation, Policy, WorldModel
+from ups.imagine.protocols import Observation, Policy, SeededPolicy, WorldModel
 
 
 @dataclass(frozen=True)
@@ -25,6 +29,9 @@ class Proposals:
     """The plans, shape ``(K, T, A)``."""
     observations: np.ndarray
     """Imagined observations, shape ``(K, T, D)``: row ``t`` follows action ``t``."""
+    noises: np.ndarray | None = None
+    """Per sample and chunk, the policy's noise, ``(K, chunks, *noise_shape)`` (seeded
+    policies only): replaying it with :func:`realise` reproduces the plan with feedback."""
 
     @property
     def k(self) -> int:
@@ -42,12 +49,14 @@ def propose(
     k: int,
     horizon: int,
     generator: np.random.Generator,
+    noises: np.ndarray | None = None,
 ) -> Proposals:
     """Sample ``k`` plans of ``horizon`` steps from the real ``obs_history`` (oldest first).
 
     The history must hold at least the policy's ``obs_horizon`` observations (pad a fresh
     episode by repeating its first observation). When ``horizon`` is not a multiple of the
-    action horizon, the last chunk is cut to the steps that remain.
+    action horizon, the last chunk is cut to the steps that remain. ``noises`` (from earlier
+    proposals of a seeded policy) replays those plans instead of drawing new ones.
     """
     to = policy.obs_horizon
     if k < 1 or horizon < 1:
@@ -57,16 +66,34 @@ def propose(
             f"the policy conditions on {to} observations but the history holds "
             f"{len(obs_history)}; repeat the first observation to pad a fresh episode"
         )
+    seeded = isinstance(policy, SeededPolicy)
+    chunk_size = policy.action_horizon
+    n_chunks = -(-horizon // chunk_size)
+    if noises is not None:
+        if not isinstance(policy, SeededPolicy):
+            raise ValueError("only a SeededPolicy can replay noises; execute its actions instead")
+        expected = (k, n_chunks, *policy.noise_shape)
+        if noises.shape != expected:
+            raise ValueError(f"noises must have shape {expected}, got {noises.shape}")
     real = np.stack([np.asarray(o.low_dim) for o in obs_history[-to:]])
     history = np.broadcast_to(real, (k, *real.shape)).copy()
     state = world_model.start(list(obs_history), k)
     action_parts: list[np.ndarray] = []
     observation_parts: list[np.ndarray] = []
-    remaining = horizon
-    chunk_size = policy.action_horizon
-    while remaining > 0:
+    noise_parts: list[np.ndarray] = []
+    for chunk in range(n_chunks):
+        steps = min(chunk_size, horizon - chunk * chunk_size)
         # One sample per future: the K histories are identical only for the first chunk.
-        chunks = policy.sample(history, 1, generator)[:, 0, : min(chunk_size, remaining)]
+        if isinstance(policy, SeededPolicy):
+            noise = (
+                noises[:, chunk]
+                if noises is not None
+                else generator.standard_normal((k, *policy.noise_shape))
+            )
+            chunks = policy.sample_from_noise(history, noise)[:, :steps]
+            noise_parts.append(noise)
+        else:
+            chunks = policy.sample(history, 1, generator)[:, 0, :steps]
         state, imagined = world_model.imagine(state, chunks, generator)
         if imagined.shape[:2] != chunks.shape[:2]:
             raise ValueError(
@@ -76,8 +103,36 @@ def propose(
         action_parts.append(chunks)
         observation_parts.append(imagined)
         history = np.concatenate([history, imagined], axis=1)[:, -to:]
-        remaining -= chunks.shape[1]
     return Proposals(
         actions=np.concatenate(action_parts, axis=1),
         observations=np.concatenate(observation_parts, axis=1),
+        noises=np.stack(noise_parts, axis=1) if seeded else None,
     )
+
+
+def realise(
+    policy: Policy,
+    world_model: WorldModel,
+    obs_history: Sequence[Observation],
+    proposals: Proposals,
+    generator: np.random.Generator,
+) -> np.ndarray:
+    """What ``proposals`` do in another ``world_model`` when executed as the robot executes
+    them: observations ``(K, T, D)``.
+
+    With noises, each sample's noise is replayed with the policy observing ``world_model``'s
+    outcomes (closed loop, the same behaviour with feedback); without, the actions run open
+    loop. With the simulator as ``world_model`` this is the real outcome of every sample.
+    """
+    if proposals.noises is not None:
+        return propose(
+            policy,
+            world_model,
+            obs_history,
+            proposals.k,
+            proposals.horizon,
+            generator,
+            noises=proposals.noises,
+        ).observations
+    state = world_model.start(list(obs_history), proposals.k)
+    return world_model.imagine(state, proposals.actions, generator)[1]

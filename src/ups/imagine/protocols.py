@@ -57,6 +57,33 @@ class Policy(Protocol):
         ...
 
 
+@runtime_checkable
+class SeededPolicy(Policy, Protocol):
+    """A policy whose chunks are a deterministic function of an explicit noise draw.
+
+    A diffusion policy sampled with DDIM at ``eta = 0`` or a flow-matching policy is one: the
+    initial noise of a sample decides which of the policy's modes it follows. That makes a
+    proposal's noise sequence a plan that can be executed *with feedback*: the robot replays
+    the same noise on its real observations, so the chosen sample keeps its behaviour while
+    the policy corrects for what the world model got wrong (see
+    :func:`ups.imagine.interleave.realise`). Policies without this interface are executed
+    open loop, action by action.
+    """
+
+    @property
+    def noise_shape(self) -> tuple[int, ...]:
+        """Shape of the noise of one chunk of one sample."""
+        ...
+
+    def sample_from_noise(self, obs_history: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        """Chunks ``(B, Ha, A)`` for histories ``(B, To, D)`` and noises ``(B, *noise_shape)``.
+
+        ``sample(h, 1, g)[:, 0]`` equals ``sample_from_noise(h, g.standard_normal((B,
+        *noise_shape)))``: the two interfaces draw the same plans from the same generator.
+        """
+        ...
+
+
 class WorldState(Protocol):
     """Opaque, batched state of a world model between two imagined chunks."""
 

@@ -178,7 +178,10 @@ class DiffusionPolicy:
             raise ValueError("obs_history contains NaN or infinite values")
         return history
 
-    @torch.no_grad()
+    @property
+    def noise_shape(self) -> tuple[int, ...]:
+        return (self.config.prediction_horizon, self.config.action_dim)
+
     def sample_chunks(
         self, obs_history: np.ndarray, k: int, generator: np.random.Generator
     ) -> np.ndarray:
@@ -187,22 +190,40 @@ class DiffusionPolicy:
             raise ValueError(f"k must be at least 1, got {k}")
         history = self._check_history(obs_history)
         batch = history.shape[0]
-        cond = self._condition(torch.from_numpy(history)).repeat_interleave(k, dim=0)
-        shape = (batch * k, self.config.prediction_horizon, self.config.action_dim)
-        sample = torch.from_numpy(generator.standard_normal(shape).astype(np.float32))
-        self.denoiser.eval()
-        for step in self.sample_scheduler.timesteps:
-            steps = torch.full((batch * k,), int(step), dtype=torch.long)
-            predicted = self.denoiser(sample, steps, cond)
-            sample = self.sample_scheduler.step(predicted, int(step), sample, eta=0.0).prev_sample
-        actions = self.action_normalizer.unnormalize_torch(sample).numpy()
-        return actions.reshape(batch, k, *shape[1:])
+        noise = generator.standard_normal((batch * k, *self.noise_shape))
+        chunks = self._denoise(np.repeat(history, k, axis=0), noise)
+        return chunks.reshape(batch, k, *self.noise_shape)
 
     def sample(self, obs_history: np.ndarray, k: int, generator: np.random.Generator) -> np.ndarray:
         """``k`` executable chunks per history, shape ``(B, k, Ha, A)``, in one batched call."""
-        chunks = self.sample_chunks(obs_history, k, generator)
+        return self._executable(self.sample_chunks(obs_history, k, generator))
+
+    def sample_from_noise(self, obs_history: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        """Executable chunks ``(B, Ha, A)``: DDIM at eta = 0 is deterministic given its noise."""
+        history = self._check_history(obs_history)
+        noise = np.asarray(noise)
+        expected = (history.shape[0], *self.noise_shape)
+        if noise.shape != expected:
+            raise ValueError(
+                f"noise must have shape {expected} (one per history), got {noise.shape}"
+            )
+        return self._executable(self._denoise(history, noise))
+
+    def _executable(self, chunks: np.ndarray) -> np.ndarray:
         start = self.config.obs_horizon - 1
-        return chunks[:, :, start : start + self.config.action_horizon]
+        return chunks[..., start : start + self.config.action_horizon, :]
+
+    @torch.no_grad()
+    def _denoise(self, history: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        cond = self._condition(torch.from_numpy(history))
+        sample = torch.from_numpy(noise.astype(np.float32))
+        self.denoiser.eval()
+        for step in self.sample_scheduler.timesteps:
+            steps = torch.full((sample.shape[0],), int(step), dtype=torch.long)
+            predicted = self.denoiser(sample, steps, cond)
+            sample = self.sample_scheduler.step(predicted, int(step), sample, eta=0.0).prev_sample
+        actions: np.ndarray = self.action_normalizer.unnormalize_torch(sample).numpy()
+        return actions
 
     def save(self, directory: Path | str, metadata: dict[str, Any] | None = None) -> None:
         """Write ``model.safetensors`` (weights + normalizers) and ``config.json``."""

@@ -48,7 +48,7 @@ def collect_labelled_episode(
             executed.append("teleoperated")
         else:
             sample = int(rng.choice(query.options[option].samples))
-            real = env.execute(proposal.actions[sample])
+            real = proposal.execute(env, steerer.policy, history, sample).observations
             executed.append(f"sample {sample}")
         history = [*history, *real][-steerer.policy.obs_horizon :]
     category = Category(spec.category)

@@ -4,7 +4,8 @@ Per phase: propose K plans with the interleaved policy / world-model loop, narra
 outcome, group identical narrations and add "none of the above", score the options, build the
 prediction set, and resolve it:
 
-- execute: run the plan of one sample of the chosen option on the robot;
+- execute: run the plan of one sample of the chosen option on the robot (closed loop on its
+  own noise for a seeded policy, see :mod:`ups.steer.execution`);
 - clarify: ask the user, rewrite the instruction from the answer, re-score the same options, for
   a bounded number of rounds, then fall back to a multiple-choice question;
 - intervene: hand the phase to the human (a simulated teleoperator in simulation) while the base
@@ -23,11 +24,12 @@ from typing import Any
 import numpy as np
 
 from ups.conformal.predictors import SetPredictor
-from ups.imagine.interleave import propose
+from ups.imagine.interleave import propose, realise
 from ups.imagine.options import query_from_narrations
 from ups.imagine.protocols import ImaginedOutcome, Narrator, Observation, Policy, WorldModel
 from ups.steer.clarifiers import Clarifier, StructuredClarifier
 from ups.steer.environment import SteeringEnv
+from ups.steer.execution import ExecutedPlan, execute_plan
 from ups.steer.interventions import InterventionRecord, shadow_base_actions
 from ups.steer.trace import ClarificationRound, ExecutionTrace, PhaseTrace
 from ups.steer.users import User
@@ -78,6 +80,15 @@ class PhaseProposal:
     narrations: tuple[str, ...]
     sample_outcomes: tuple[str, ...] | None
     """Narrations of each plan's real outcome, when an oracle (simulator) replayed them."""
+    noises: np.ndarray | None = None
+    """Each sample's policy noise (seeded policies): executing a sample replays it."""
+
+    def execute(
+        self, env: SteeringEnv, policy: Policy, history: list[Observation], sample: int
+    ) -> ExecutedPlan:
+        """Run plan ``sample`` on the real ``env`` (closed loop when it has noise)."""
+        noises = None if self.noises is None else self.noises[sample]
+        return execute_plan(env, policy, history, self.actions[sample], noises)
 
 
 @dataclass(frozen=True)
@@ -149,14 +160,19 @@ class Steerer:
         query = query_from_narrations(instruction, narrations, rng, phase=phase)
         outcomes = None
         if self.oracle is not None:
-            state = self.oracle.start(history, self.config.k)
-            _, real = self.oracle.imagine(state, proposals.actions, rng)
+            real = realise(self.policy, self.oracle, history, proposals, rng)
             outcomes = tuple(
                 self.narrator.narrate(ImaginedOutcome(obs, act), phase)
                 for obs, act in zip(real, proposals.actions, strict=True)
             )
         proposal = PhaseProposal(
-            phase, query, proposals.actions, proposals.observations, narrations, outcomes
+            phase,
+            query,
+            proposals.actions,
+            proposals.observations,
+            narrations,
+            outcomes,
+            proposals.noises,
         )
         self._emit("proposal", phase, proposal=proposal)
         return proposal
@@ -281,9 +297,9 @@ class Steerer:
                 assert decision.option is not None
                 samples = query.options[decision.option].samples
                 executed_sample = int(rng.choice(samples))
-                real = self.env.execute(proposal.actions[executed_sample])
+                plan = proposal.execute(self.env, self.policy, history, executed_sample)
+                real, done = plan.observations, plan.actions
                 steps = len(real)
-                done = proposal.actions[executed_sample][:steps]
             else:
                 teleop = self.env.teleoperate(phase, spec.user_intent)
                 base = shadow_base_actions(self.policy, history[:-1], teleop.observations, rng)

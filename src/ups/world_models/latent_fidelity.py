@@ -5,7 +5,8 @@ Two measurements, both per phase (grasp, place):
 - replay: for held-out real trajectories, imagine the recorded actions open loop from the real
   observations at the phase start and compare the imagined end of the phase with the real one;
 - proposals: generate K plans with the interleaved policy + latent world model loop, execute the
-  same plans in the simulator, and compare the imagined outcome of each plan with its real one.
+  same plans in the simulator as the robot would (:func:`ups.imagine.interleave.realise`), and
+  compare the imagined outcome of each plan with its real one.
   This is what steering relies on: the verifier judges the narration of an imagined outcome.
 
 Each comparison reports the error of the final nut position and yaw and whether the narrator
@@ -20,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ups.imagine.interleave import propose
+from ups.imagine.interleave import propose, realise
 from ups.imagine.protocols import ImaginedOutcome, Narrator, Observation, Policy, WorldModel
 from ups.policies.dataset import Trajectory
 from ups.tasks.nut_square.layout import obs_field
@@ -146,7 +147,7 @@ def proposal_comparisons(
     comparisons = []
     for phase, history in start_histories:
         proposals = propose(policy, world_model, history, k, horizons[phase], generator)
-        _, real = simulator.imagine(simulator.start(history, k), proposals.actions, generator)
+        real = realise(policy, simulator, history, proposals, generator)
         for sample in range(k):
             comparisons.append(
                 Comparison(

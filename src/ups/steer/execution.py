@@ -1,0 +1,58 @@
+"""Running a chosen sample's plan on the real robot.
+
+A plan of a :class:`~ups.imagine.protocols.SeededPolicy` is executed closed loop: chunk by
+chunk, the policy sees the real observations and denoises the sample's own noise, so the robot
+follows the behaviour the verifier chose while correcting what the world model imagined wrong.
+Replaying the imagined actions open loop instead would inherit every centimetre of imagination
+error (measured on nut_square: open-loop plans imagined by the learned world model almost never
+grasp in reality, while the same samples replayed closed loop grasp as often as the policy).
+Plans of other policies run open loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ups.imagine.protocols import Observation, Policy, SeededPolicy
+from ups.steer.environment import SteeringEnv
+
+
+@dataclass(frozen=True)
+class ExecutedPlan:
+    observations: list[Observation]
+    """The real observation after each executed action."""
+    actions: np.ndarray
+    """The actions the robot executed, ``(T, A)`` (fewer than planned if the task ended)."""
+
+
+def execute_plan(
+    env: SteeringEnv,
+    policy: Policy,
+    history: list[Observation],
+    actions: np.ndarray,
+    noises: np.ndarray | None,
+) -> ExecutedPlan:
+    """Execute one sample: its ``actions`` ``(T, A)``, or with its ``noises`` ``(chunks, ...)``
+    replayed closed loop from the real ``history`` (at least ``obs_horizon`` observations)."""
+    if noises is None:
+        real = env.execute(actions)
+        return ExecutedPlan(real, actions[: len(real)])
+    if not isinstance(policy, SeededPolicy):
+        raise ValueError("noises were given but the policy cannot sample from noise")
+    horizon, to = len(actions), policy.obs_horizon
+    seen = list(history)
+    observations: list[Observation] = []
+    executed: list[np.ndarray] = []
+    for chunk, noise in enumerate(noises):
+        steps = min(policy.action_horizon, horizon - chunk * policy.action_horizon)
+        window = np.stack([o.low_dim for o in seen[-to:]])[None]
+        planned = policy.sample_from_noise(window, noise[None])[0, :steps]
+        real = env.execute(planned)
+        observations.extend(real)
+        executed.append(planned[: len(real)])
+        seen.extend(real)
+        if len(real) < steps:  # the task ended early
+            break
+    return ExecutedPlan(observations, np.concatenate(executed, axis=0))
