@@ -52,9 +52,11 @@ def test_every_step_finishes_once_in_order(root: Path) -> None:
     quick = ReproduceConfig.quick()
     assert by_step["evaluation"]["episodes"] == quick.evaluation_episodes
     assert by_step["rollouts"]["episodes"] == quick.n_rollouts
-    # the world model saw the demos and the rollouts; the fine-tune only the interleaved ones
+    # the world model saw the demos and the rollouts; the fine-tune the interleaved ones too
     assert by_step["world_model"]["trajectories"] == quick.n_demos + quick.n_rollouts
-    assert by_step["finetune"]["trajectories"] == quick.n_interleaved
+    assert by_step["finetune"]["trajectories"] == (
+        quick.n_demos + quick.n_rollouts + quick.n_interleaved
+    )
     assert by_step["policy"]["steps"] == quick.policy["train"]["steps"]
     report = (root / "report.md").read_text()
     for step in STEPS:

@@ -172,7 +172,7 @@ class Reproduction:
             return _training(
                 pipeline.train_world_model(
                     task,
-                    [task.interleaved / ROLLOUTS_FILE],
+                    [task.demos, task.rollouts / ROLLOUTS_FILE, task.interleaved / ROLLOUTS_FILE],
                     config.finetune,
                     init=task.world_model,
                     progress=progress,

@@ -182,8 +182,8 @@ def train_world_model(
     data: Annotated[
         list[Path] | None,
         typer.Option(
-            help="Datasets (default ROOT/demos.hdf5 and ROOT/rollouts/rollouts.hdf5, or with "
-            "--init ROOT/interleaved/rollouts.hdf5)."
+            help="Datasets (default ROOT/demos.hdf5 and ROOT/rollouts/rollouts.hdf5, plus "
+            "ROOT/interleaved/rollouts.hdf5 with --init)."
         ),
     ] = None,
     init: Annotated[
@@ -205,12 +205,11 @@ def train_world_model(
     from ups.tasks.nut_square import pipeline
 
     task_root = pipeline.TaskRoot(root)
-    default = (
-        [task_root.demos, task_root.rollouts / ROLLOUTS_FILE]
-        if init is None
-        else [task_root.interleaved / ROLLOUTS_FILE]
-    )
-    paths = data or default
+    paths = data or [
+        task_root.demos,
+        task_root.rollouts / ROLLOUTS_FILE,
+        *([task_root.interleaved / ROLLOUTS_FILE] if init is not None else []),
+    ]
     report = pipeline.train_world_model(
         task_root, paths, _overrides(config, steps, seed), init=init, out=out
     )

@@ -32,12 +32,17 @@ NUT_SQUARE_WORLD_MODEL_TRAINING = TrainConfig(
     seed=0,
     checkpoint_every=100,
 )
+"""Measured on the 120 demos + 480 rollouts, as the narration agreement between imagined and
+real outcomes of proposals replayed closed loop (50 grasp / 40 place cases from held-out
+states): this recipe 42% / 25%; 4000 steps with batches of 128 and windows of 64 steps
+32% / 0%; 3000 steps with windows of 96 about 10% / 3%. Longer training made the imagined
+futures more confidently wrong: the policy, planning on them, drifts further."""
 
 NUT_SQUARE_SEQUENCE_LENGTH = 48
 """Training windows of 2.4 s (sized for CPU training time; the phases are longer)."""
 
 NUT_SQUARE_WORLD_MODEL_FINETUNING = TrainConfig(
-    steps=400,
+    steps=300,
     batch_size=32,
     learning_rate=3e-4,
     weight_decay=1e-6,
@@ -46,4 +51,6 @@ NUT_SQUARE_WORLD_MODEL_FINETUNING = TrainConfig(
     seed=0,
     checkpoint_every=100,
 )
-"""Fine-tuning on the interleaved rollouts (the paper's last world-model stage)."""
+"""Fine-tuning with the interleaved rollouts added to the training data (the paper's last
+world-model stage); keeping the earlier data in the mix keeps the model from forgetting the
+closed-loop behaviour it learned there."""
