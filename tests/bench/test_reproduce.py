@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import pytest
 from rich.console import Console
@@ -63,13 +64,25 @@ def test_every_step_finishes_once_in_order(root: Path) -> None:
         assert f"**{step}**" in report
 
 
+def _agreement(report: dict[str, Any]) -> float:
+    phases = report["proposals"]
+    return sum(p["narration_agreement"] * p["cases"] for p in phases) / sum(
+        p["cases"] for p in phases
+    )
+
+
 def test_benchmarks_use_the_reproduced_models(root: Path) -> None:
+    fidelity = {r["step"]: r for r in read_records(root / STEPS_FILE)}["fidelity"]
+    # the world model kept for steering is the one whose proposals narrated more faithfully
+    candidates = {"base": root / "world_model", "finetuned": root / "world_model_finetuned"}
+    best = max(candidates, key=lambda name: _agreement(fidelity[name]))
+    assert fidelity["selected"] == str(candidates[best])
     for world_model in ("latent", "simulator"):
         manifest = json.loads((root / f"bench-{world_model}" / "manifest.json").read_text())
         config = manifest["config"]
         assert config["world_model"] == world_model
         assert config["policy_dir"] == str(root / "policy")
-        assert config["world_model_dir"] == str(root / "world_model_finetuned")
+        assert config["world_model_dir"] == fidelity["selected"]
         assert (root / f"bench-{world_model}" / "results.md").exists()
     fine_tune = json.loads((root / "world_model_finetuned" / "manifest.json").read_text())
     assert fine_tune["config"]["init"] == str(root / "world_model")
@@ -99,7 +112,7 @@ def test_a_rerun_redoes_only_the_unfinished_steps(
     episodes = root / "bench-latent" / "episodes" / "calibration.jsonl"
     before = episodes.read_text()
     Reproduction(ReproduceConfig.quick(), root, _quiet(), progress=False).run_all()
-    assert calls == ["fidelity"]
+    assert calls == ["fidelity", "fidelity"]  # the base and the fine-tuned world model
     assert tuple(r["step"] for r in read_records(root / STEPS_FILE)) == STEPS
     # the benchmark step resumed from its stored episodes instead of collecting them again
     assert episodes.read_text() == before

@@ -119,16 +119,18 @@ class Reproduction:
         self.task = pipeline.TaskRoot(self.root)
 
     def bench_config(self, world_model: str) -> SimBenchConfig:
+        """The benchmark on the reproduced policy and the world model the fidelity step chose."""
+        selected = self.finished()["fidelity"]["selected"]
         return replace(
             self.config.bench,
             world_model=world_model,
             policy_dir=str(self.task.policy),
-            world_model_dir=str(self.task.world_model_finetuned),
+            world_model_dir=str(selected),
         )
 
     def steps(self) -> list[Step]:
         config, task, progress = self.config, self.task, self.progress
-        policy, fine_tuned = str(task.policy), str(task.world_model_finetuned)
+        policy = str(task.policy)
 
         def demos() -> dict[str, Any]:
             path = pipeline.make_demos(
@@ -186,10 +188,22 @@ class Reproduction:
             return _summary(summary)
 
         def fidelity() -> dict[str, Any]:
-            report = pipeline.measure_fidelity(
-                task, fine_tuned, policy, None, config.fidelity_starts, config.fidelity_k, 0
-            )
-            return report.to_dict()
+            reports = {
+                name: pipeline.measure_fidelity(
+                    task, str(path), policy, None, config.fidelity_starts, config.fidelity_k, 0
+                )
+                for name, path in (
+                    ("base", task.world_model),
+                    ("finetuned", task.world_model_finetuned),
+                )
+            }
+            # Held-out model selection: steering trusts imagined narrations, so the model
+            # whose proposals narrate like their real outcomes most often is the one to use.
+            best = max(reports, key=lambda name: proposal_agreement(reports[name]))
+            return {
+                "selected": reports[best].world_model,
+                **{name: report.to_dict() for name, report in reports.items()},
+            }
 
         def bench(world_model: str) -> Callable[[], dict[str, Any]]:
             def run() -> dict[str, Any]:
@@ -214,7 +228,11 @@ class Reproduction:
             Step("interleaved", "executed imagined plans (fine-tuning data)", interleaved),
             Step("finetune", "world model fine-tuned on interleaved rollouts", finetune),
             Step("held_out", "held-out rollouts for the fidelity benchmark", held_out),
-            Step("fidelity", "imagined vs real outcomes of the fine-tuned model", fidelity),
+            Step(
+                "fidelity",
+                "imagined vs real outcomes; the more faithful world model is kept",
+                fidelity,
+            ),
             Step(
                 "bench_latent", "calibration, UQ and steering, learned world model", bench("latent")
             ),
@@ -264,15 +282,23 @@ def _outcomes_line(record: dict[str, Any]) -> str:
     return f"{record['episodes']} episodes, success {record['success_rate']:.0%} ({outcomes})"
 
 
+def proposal_agreement(report: pipeline.FidelityReport) -> float:
+    """Narration agreement of proposals, averaged over cases of all phases."""
+    cases = sum(p.cases for p in report.proposals)
+    agreeing = sum(p.narration_agreement * p.cases for p in report.proposals)
+    return agreeing / cases if cases else 0.0
+
+
 def _fidelity_lines(record: dict[str, Any]) -> list[str]:
-    lines = []
-    for kind in ("replay", "proposals"):
-        for phase in record[kind]:
-            lines.append(
-                f"  - {kind}, {phase['phase']}: narration agreement "
-                f"{phase['narration_agreement']:.0%} over {phase['cases']} cases, final nut "
-                f"position error {phase['nut_position_error'] * 100:.1f} cm"
-            )
+    lines = [f"  - selected for steering: `{record['selected']}`"]
+    for model in ("base", "finetuned"):
+        for kind in ("replay", "proposals"):
+            for phase in record[model][kind]:
+                lines.append(
+                    f"  - {model} world model, {kind}, {phase['phase']}: narration agreement "
+                    f"{phase['narration_agreement']:.0%} over {phase['cases']} cases, final "
+                    f"nut position error {phase['nut_position_error'] * 100:.1f} cm"
+                )
     return lines
 
 
@@ -289,7 +315,7 @@ def render_report(steps: list[Step], done: dict[str, dict[str, Any]]) -> str:
                 f"{head}: {record['steps']} steps on {record['trajectories']} trajectories, "
                 f"final loss {record['final_loss']:.4f}"
             )
-        elif "replay" in record:
+        elif "selected" in record:
             lines.extend([head, *_fidelity_lines(record)])
         elif "report" in record:
             lines.append(f"{head}: see `{record['report']}`")
