@@ -8,9 +8,16 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from ups.bench.demo import DemoConfig, default_score, pick_scenarios, run_demo
+from ups.bench.demo import (
+    DemoConfig,
+    default_clarifier,
+    default_score,
+    pick_scenarios,
+    run_demo,
+)
 from ups.bench.sim import SimBenchConfig, SimBenchmark
 from ups.records import read_records
+from ups.steer.clarifiers import FreeTextClarifier, StructuredClarifier
 from ups.types import Category, Episode, Query
 
 
@@ -38,6 +45,13 @@ def test_scenarios_one_per_category_in_order() -> None:
     assert [e.episode_id for _, e in picked] == ["test/002", "test/000", "calibration/007"]
     assert default_score("local:smollm2") == "logits"
     assert default_score("gemini:gemini-2.0-flash") == "bayesian_intent"
+
+
+def test_offline_demo_asks_structured_questions() -> None:
+    backend = object()  # never called: choosing a clarifier must not touch the model
+    assert isinstance(default_clarifier("local:smollm2", backend), StructuredClarifier)  # type: ignore[arg-type]
+    online = default_clarifier("gemini:gemini-2.0-flash", backend)  # type: ignore[arg-type]
+    assert isinstance(online, FreeTextClarifier) and online.backend is backend
 
 
 @pytest.fixture(scope="module")

@@ -29,10 +29,11 @@ from ups.bench.uq import informativeness
 from ups.conformal.predictors import SequenceConformalPredictor
 from ups.records import append_record, read_records
 from ups.runs import RunDir
-from ups.steer.clarifiers import FreeTextClarifier
+from ups.steer.clarifiers import Clarifier, FreeTextClarifier, StructuredClarifier
 from ups.steer.steerer import ExecutionResult, ExecutionSpec, Steerer, SteeringConfig, Verifier
 from ups.steer.users import ConsoleUser, SimulatedUser, User
 from ups.types import Category, Episode
+from ups.verify.backends.base import Backend
 
 SHIPPED_EPISODES = ("nut_square", "benchmark")
 LOCAL_PREFIX = "local:"
@@ -42,6 +43,15 @@ def default_score(llm: str) -> str:
     """The paper's score needs a model that reports probabilities; the small local models
     cannot (see the notes), so offline the demo uses the letter logits they do expose."""
     return "logits" if llm.startswith(LOCAL_PREFIX) else "bayesian_intent"
+
+
+def default_clarifier(llm: str, backend: Backend) -> Clarifier:
+    """The local models' questions and rewritten instructions are not usable (a rewrite
+    replaces the user's instruction for the phases after it), so offline the demo asks the
+    structured multiple-choice question, which needs no language model."""
+    if llm.startswith(LOCAL_PREFIX):
+        return StructuredClarifier()
+    return FreeTextClarifier(backend)
 
 
 @dataclass(frozen=True)
@@ -205,7 +215,7 @@ def run_demo(config: DemoConfig, console: Console) -> Path:
         policy=load_shipped_policy(),
         world_model=load_shipped_world_model(),
         narrator=NutSquareNarrator(),
-        verifier=Verifier(score, predictor, FreeTextClarifier(backend)),
+        verifier=Verifier(score, predictor, default_clarifier(config.llm, backend)),
         method="ups",
         config=SteeringConfig(k=SimBenchConfig().k),
         observer=LiveSteeringView(console),
@@ -255,15 +265,22 @@ def run_demo(config: DemoConfig, console: Console) -> Path:
 
 def demo_notes(config: DemoConfig) -> list[str]:
     notes = [
-        "Policy and world model: the diffusion policy and latent world model shipped with ups; "
-        "plans run open loop on the simulator; interventions are performed by the scripted "
-        "expert of the user's intended mode acting as the teleoperator.",
+        "Policy and world model: the diffusion policy and latent world model shipped with ups. "
+        "A chosen sample runs closed loop on its own diffusion noise; interventions are "
+        "performed by the scripted expert of the user's intended mode acting as the "
+        "teleoperator.",
+        "The learned world model is pessimistic: from held-out states, the imagined outcome of "
+        "a proposal narrates like its real outcome in about 40% of grasp and 25% of place "
+        "cases, most often by imagining a failure the robot would not make. Many options read "
+        "'fails' and many executions are labelled incapable; `ups bench sim --world-model "
+        "simulator` shows the same loop without this error.",
     ]
     if config.llm.startswith(LOCAL_PREFIX):
         notes.append(
             "The verifier is the small offline model. It cannot follow the probability-reporting "
             "prompts of the paper's score functions, so the demo scores with its letter logits, "
-            "which barely depend on the instruction: the sets, questions and decisions below show "
+            "which barely depend on the instruction, and asks structured multiple-choice "
+            "questions instead of free-text ones: the sets, questions and decisions below show "
             "the machinery, not a capable verifier. Run `ups demo --llm gemini:gemini-2.0-flash` "
             "or `--llm openai:<url>#<model>` for a real one."
         )
