@@ -1,7 +1,8 @@
 """The square-nut task as the steering loop drives it (:class:`ups.steer.environment.SteeringEnv`).
 
-Plans run open loop on the simulator, as the paper executes a verified action sequence until the
-next verification. The simulated teleoperator is the scripted expert of the user's intended
+``execute`` runs the actions it is given on the simulator; the steering loop feeds it one chunk
+at a time when it replays a sample closed loop (:mod:`ups.steer.execution`). The simulated
+teleoperator is the scripted expert of the user's intended
 mode, completing the current phase from wherever the robot is. After the last phase the task's
 closing primitive opens the gripper and lifts it clear, because success is judged only once the
 nut has been released.
