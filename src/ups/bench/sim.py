@@ -367,6 +367,13 @@ class SimBenchmark:
                 )
         if config.world_model == "simulator":
             sections.append("- the simulator world model imagines the real outcome exactly")
+        elif not any(fidelity.values()):
+            sections.append(
+                "- not measured: this run had no oracle (rerun without --no-oracle, or see "
+                "`ups task nut-square fidelity`). Without an oracle, TN / FN are also judged "
+                "from the imagined options, so a world model that imagines failures turns "
+                "unnecessary interventions (FN) into TN."
+            )
         payload = {
             "config": asdict(config),
             "uq": {score: evaluation.to_dict() for score, evaluation in uq.items()},
