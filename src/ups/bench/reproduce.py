@@ -19,6 +19,7 @@ from rich.console import Console
 
 from ups.bench.sim import SimBenchConfig, SimBenchmark
 from ups.policies.rollouts import ROLLOUTS_FILE
+from ups.policies.runner import EvaluationSummary
 from ups.records import append_record, read_records
 from ups.runs import RunDir
 from ups.tasks.nut_square import pipeline
@@ -97,7 +98,7 @@ class Step:
     """Runs (or resumes) the step and returns its summary (JSON-serialisable)."""
 
 
-def _summary(summary: Any) -> dict[str, Any]:
+def _summary(summary: EvaluationSummary) -> dict[str, Any]:
     return {
         "episodes": summary.episodes,
         "success_rate": summary.success_rate,
