@@ -9,11 +9,16 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from ups.tasks.nut_square.demos import DART_ACTION_NOISE
+
+if TYPE_CHECKING:  # the commands import their stages lazily, to start fast
+    from ups.policies.runner import EvaluationSummary
+    from ups.tasks.nut_square.pipeline import TrainingReport
+    from ups.world_models.latent_fidelity import PhaseFidelity
 
 app = typer.Typer(help="Simulated tasks.", no_args_is_help=True)
 nut_square = typer.Typer(
@@ -63,7 +68,7 @@ def _overrides(
     return {**loaded, "train": train}
 
 
-def _print_summary(summary: Any) -> None:
+def _print_summary(summary: EvaluationSummary) -> None:
     from ups.tasks.nut_square.outcomes import MODES
 
     typer.echo(f"episodes: {summary.episodes}")
@@ -76,7 +81,7 @@ def _print_summary(summary: Any) -> None:
     typer.echo(f"failure: {summary.rate('failure'):.1%}")
 
 
-def _print_training(name: str, report: Any) -> None:
+def _print_training(name: str, report: TrainingReport) -> None:
     typer.echo(
         f"{name}: {report.path} ({report.trajectories} trajectories, {report.steps} steps, "
         f"final loss {report.final_loss:.4f}, {report.seconds:.0f} s in this run, "
@@ -84,7 +89,7 @@ def _print_training(name: str, report: Any) -> None:
     )
 
 
-def _print_fidelity(title: str, results: Any) -> None:
+def _print_fidelity(title: str, results: list[PhaseFidelity]) -> None:
     typer.echo(title)
     for result in results:
         pairs = ", ".join(f"{pair}: {count}" for pair, count in sorted(result.confusion.items()))
