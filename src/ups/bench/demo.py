@@ -181,8 +181,8 @@ class DemoRunner:
         )
         # The generator the episode was collected with: the first proposals are the same ones.
         split, number = episode.episode_id.rsplit("/", 1)
-        seed_base = next(seed for name, seed in SEED_BASE.items() if name == split)
-        rng = np.random.default_rng([self.config.seed, 1, seed_base, int(number)])
+        seed_bases: dict[str, int] = {str(name): seed for name, seed in SEED_BASE.items()}
+        rng = np.random.default_rng([self.config.seed, 1, seed_bases[split], int(number)])
         result = steerer.run(spec, user, rng)
         append_record(self.run.file("traces.jsonl"), result.trace.to_dict())
         for record in result.interventions:

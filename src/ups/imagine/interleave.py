@@ -66,7 +66,6 @@ def propose(
             f"the policy conditions on {to} observations but the history holds "
             f"{len(obs_history)}; repeat the first observation to pad a fresh episode"
         )
-    seeded = isinstance(policy, SeededPolicy)
     chunk_size = policy.action_horizon
     n_chunks = -(-horizon // chunk_size)
     if noises is not None:
@@ -106,7 +105,7 @@ def propose(
     return Proposals(
         actions=np.concatenate(action_parts, axis=1),
         observations=np.concatenate(observation_parts, axis=1),
-        noises=np.stack(noise_parts, axis=1) if seeded else None,
+        noises=np.stack(noise_parts, axis=1) if noise_parts else None,
     )
 
 

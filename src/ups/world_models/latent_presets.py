@@ -52,5 +52,6 @@ NUT_SQUARE_WORLD_MODEL_FINETUNING = TrainConfig(
     checkpoint_every=100,
 )
 """Fine-tuning with the interleaved rollouts added to the training data (the paper's last
-world-model stage); keeping the earlier data in the mix keeps the model from forgetting the
-closed-loop behaviour it learned there."""
+world-model stage); the earlier data stays in the mix so that the model is not trained on
+failures alone. Measured as above: 8% / 3%, worse than the base model, which is why
+``ups reproduce sim`` chooses between the two on held-out fidelity."""

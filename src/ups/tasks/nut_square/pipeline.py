@@ -22,6 +22,7 @@ import numpy as np
 from ups.imagine.protocols import Observation
 from ups.policies.diffusion import DiffusionPolicy
 from ups.policies.runner import EvaluationSummary
+from ups.policies.training import TrainResult
 from ups.world_models.latent import LatentWorldModel
 from ups.world_models.latent_fidelity import PhaseFidelity
 
@@ -62,7 +63,7 @@ class TaskRoot:
 
     @property
     def world_model_finetuned(self) -> Path:
-        """The base world model fine-tuned on interleaved rollouts: the one steering uses."""
+        """The base world model fine-tuned with the interleaved rollouts added."""
         return self.path / "world_model_finetuned"
 
     @property
@@ -80,6 +81,20 @@ class TrainingReport:
     final_loss: float
     seconds: float
     resumed_from: int
+
+    @classmethod
+    def of(
+        cls, path: Path, trajectories: int, result: TrainResult, started: float
+    ) -> TrainingReport:
+        """The report of a training call that began at ``time.perf_counter() == started``."""
+        return cls(
+            path,
+            trajectories,
+            result.steps,
+            result.final_loss,
+            time.perf_counter() - started,
+            result.resumed_from,
+        )
 
 
 def single_thread() -> None:
@@ -169,14 +184,7 @@ def train_policy(
     )
     run.record_output("model.safetensors", "EMA weights and normalizers of the policy")
     run.record_output("config.json", "policy configuration and training metadata")
-    return TrainingReport(
-        run.path,
-        len(trajectories),
-        result.steps,
-        result.final_loss,
-        time.perf_counter() - started,
-        result.resumed_from,
-    )
+    return TrainingReport.of(run.path, len(trajectories), result, started)
 
 
 def evaluate_policy(
@@ -350,14 +358,7 @@ def train_world_model(
         progress=progress,
     )
     run.record_output("model.safetensors", "world-model weights and normalizers")
-    return TrainingReport(
-        run.path,
-        len(trajectories),
-        result.steps,
-        result.final_loss,
-        time.perf_counter() - started,
-        result.resumed_from,
-    )
+    return TrainingReport.of(run.path, len(trajectories), result, started)
 
 
 @dataclass(frozen=True)
