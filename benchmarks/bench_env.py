@@ -20,7 +20,7 @@ from ups.tasks.nut_square.env import NutSquareEnv
 from ups.tasks.nut_square.expert import ScriptedExpert
 from ups.tasks.nut_square.outcomes import MODES, PHASE_HORIZONS
 from ups.tasks.nut_square.render import OutcomeRenderer
-from ups.world_models.simulator import SimulatorWorldModel
+from ups.tasks.nut_square.simulator import SimulatorWorldModel
 
 
 def _median_seconds(run: Callable[[], None], repeats: int) -> float:

@@ -28,20 +28,21 @@ from rich.table import Table
 
 from ups.imagine.interleave import propose
 from ups.policies.dataset import load_trajectories
-from ups.policies.diffusion import WEIGHTS_FILE, load_shipped_policy
-from ups.policies.presets import NUT_SQUARE_POLICY, NUT_SQUARE_POLICY_TRAINING
+from ups.policies.diffusion import WEIGHTS_FILE
 from ups.policies.train_diffusion import train_diffusion_policy
 from ups.tasks.nut_square.env import NutSquareEnv
 from ups.tasks.nut_square.layout import OBS_LAYOUT
 from ups.tasks.nut_square.outcomes import PHASE_HORIZONS
-from ups.world_models.latent import load_shipped_world_model
-from ups.world_models.latent_presets import (
-    NUT_SQUARE_SEQUENCE_LENGTH,
-    NUT_SQUARE_WORLD_MODEL,
-    NUT_SQUARE_WORLD_MODEL_TRAINING,
+from ups.tasks.nut_square.presets import (
+    POLICY,
+    POLICY_TRAINING,
+    SEQUENCE_LENGTH,
+    WORLD_MODEL,
+    WORLD_MODEL_TRAINING,
 )
+from ups.tasks.nut_square.shipped import shipped_policy, shipped_world_model
+from ups.tasks.nut_square.simulator import SimulatorWorldModel
 from ups.world_models.latent_training import train_latent_world_model
-from ups.world_models.simulator import SimulatorWorldModel
 
 K = 10
 
@@ -66,8 +67,8 @@ def main() -> None:
     torch.set_num_threads(1)
     rows: list[tuple[str, str, str]] = []
 
-    policy = load_shipped_policy()
-    world_model = load_shipped_world_model()
+    policy = shipped_policy()
+    world_model = shipped_world_model()
     env = NutSquareEnv()
     first, _ = env.reset(seed=0)
     history = [first, first]
@@ -116,32 +117,26 @@ def main() -> None:
         executed = load_trajectories(args.demos, OBS_LAYOUT, executed_actions=True)
         with tempfile.TemporaryDirectory() as scratch:
             root = Path(scratch)
-            config = replace(
-                NUT_SQUARE_POLICY_TRAINING, steps=args.train_steps, checkpoint_every=10**9
-            )
+            config = replace(POLICY_TRAINING, steps=args.train_steps, checkpoint_every=10**9)
             started = time.perf_counter()
-            train_diffusion_policy(demos, NUT_SQUARE_POLICY, config, root / "p1")
+            train_diffusion_policy(demos, POLICY, config, root / "p1")
             per_step = (time.perf_counter() - started) / args.train_steps
-            total = per_step * NUT_SQUARE_POLICY_TRAINING.steps / 60
+            total = per_step * POLICY_TRAINING.steps / 60
             rows.append(
                 ("policy training step", f"{per_step * 1e3:.0f} ms", f"~{total:.0f} min for preset")
             )
-            train_diffusion_policy(demos, NUT_SQUARE_POLICY, config, root / "p2")
+            train_diffusion_policy(demos, POLICY, config, root / "p2")
             same = _sha(root / "p1" / WEIGHTS_FILE) == _sha(root / "p2" / WEIGHTS_FILE)
             rows.append(
                 ("policy retrained, same weights bytes", str(same), f"{args.train_steps} steps")
             )
 
             wm_steps = max(args.train_steps // 5, 2)
-            wm_config = replace(
-                NUT_SQUARE_WORLD_MODEL_TRAINING, steps=wm_steps, checkpoint_every=10**9
-            )
+            wm_config = replace(WORLD_MODEL_TRAINING, steps=wm_steps, checkpoint_every=10**9)
             started = time.perf_counter()
-            train_latent_world_model(
-                executed, NUT_SQUARE_WORLD_MODEL, wm_config, NUT_SQUARE_SEQUENCE_LENGTH, root / "w1"
-            )
+            train_latent_world_model(executed, WORLD_MODEL, wm_config, SEQUENCE_LENGTH, root / "w1")
             per_step = (time.perf_counter() - started) / wm_steps
-            total = per_step * NUT_SQUARE_WORLD_MODEL_TRAINING.steps / 60
+            total = per_step * WORLD_MODEL_TRAINING.steps / 60
             rows.append(
                 (
                     "world-model training step",
@@ -149,9 +144,7 @@ def main() -> None:
                     f"~{total:.0f} min for preset",
                 )
             )
-            train_latent_world_model(
-                executed, NUT_SQUARE_WORLD_MODEL, wm_config, NUT_SQUARE_SEQUENCE_LENGTH, root / "w2"
-            )
+            train_latent_world_model(executed, WORLD_MODEL, wm_config, SEQUENCE_LENGTH, root / "w2")
             same = _sha(root / "w1" / WEIGHTS_FILE) == _sha(root / "w2" / WEIGHTS_FILE)
             rows.append(
                 ("world model retrained, same weights bytes", str(same), f"{wm_steps} steps")

@@ -20,25 +20,30 @@ import statistics
 import tempfile
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from rich.console import Console
 from rich.table import Table
 
-from ups.tasks.templates import phase_templates
+from ups import tasks
 from ups.types import Query
 from ups.verify.backends.base import ChoiceDistribution, Completion, Prompt
 from ups.verify.backends.local import LocalBackend
 from ups.verify.cache import cached
+from ups.verify.conversation import Usage
 from ups.verify.errors import VerifierReplyError
 from ups.verify.scores import SCORE_FUNCTIONS, ScoreFunction, score_function
 
 INSTRUCTION = "put the cup away"
-GRASP, PLACE = phase_templates("pnp_cup", "grasp"), phase_templates("pnp_cup", "place")
-EPISODE = (
-    Query.from_narrations(INSTRUCTION, [o.text for o in GRASP.outcomes], phase="grasp"),
-    Query.from_narrations(INSTRUCTION, [o.text for o in PLACE.outcomes], phase="place"),
+EPISODE = tuple(
+    Query.from_narrations(
+        INSTRUCTION,
+        [o.text for o in phase.outcomes],
+        outcomes=[o.key for o in phase.outcomes],
+        phase=phase.phase,
+    )
+    for phase in tasks.get("pnp_cup").outcomes
 )
 
 
@@ -48,21 +53,16 @@ class CountingBackend:
     def __init__(self, inner: LocalBackend) -> None:
         self.inner = inner
         self.name, self.model = inner.name, inner.model
-        self.calls = self.prompt_tokens = self.completion_tokens = 0
-
-    def _count(self, result: Completion | ChoiceDistribution) -> None:
-        self.calls += 1
-        self.prompt_tokens += result.prompt_tokens
-        self.completion_tokens += result.completion_tokens
+        self.usage = Usage()
 
     def complete(self, prompt: Prompt, **kwargs: object) -> Completion:
         result = self.inner.complete(prompt, **kwargs)  # type: ignore[arg-type]
-        self._count(result)
+        self.usage.record(result)
         return result
 
     def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
         result = self.inner.choice_distribution(prompt, candidates)
-        self._count(result)
+        self.usage.record(result)
         return result
 
 
@@ -89,7 +89,7 @@ class Row:
 def timed_score(scorer: ScoreFunction, counter: CountingBackend, query: Query) -> Sample:
     """Score one query, measuring wall time, model time and requests (replayed ones too)."""
     local = counter.inner
-    before = (counter.calls, counter.prompt_tokens, counter.completion_tokens)
+    before = replace(counter.usage)
     model_before = local.local_model.model_seconds
     start = time.perf_counter()
     failed = None
@@ -100,9 +100,9 @@ def timed_score(scorer: ScoreFunction, counter: CountingBackend, query: Query) -
     return Sample(
         time.perf_counter() - start,
         local.local_model.model_seconds - model_before,
-        counter.calls - before[0],
-        counter.prompt_tokens - before[1],
-        counter.completion_tokens - before[2],
+        counter.usage.calls - before.calls,
+        counter.usage.prompt_tokens - before.prompt_tokens,
+        counter.usage.completion_tokens - before.completion_tokens,
         failed,
     )
 

@@ -26,6 +26,7 @@ def _query() -> Query:
         "Put the nut on the peg.",
         ["The nut faces left.", "The nut faces right."],
         samples=[(0, 2, 5), (1, 3)],
+        outcomes=["left", "right"],
         phase="place",
     )
 
@@ -36,6 +37,7 @@ def test_query_from_narrations_appends_none() -> None:
     assert query.none_index == 2
     assert query.options[-1].text == NONE_OF_THE_ABOVE and query.options[-1].is_none
     assert query.options[0].samples == (0, 2, 5)
+    assert [o.outcome for o in query.options] == ["left", "right", None]
     assert [o.letter for o in query.options] == ["A", "B", "C"]
 
 
@@ -50,7 +52,7 @@ def test_query_invariants() -> None:
         Query("instr", (Option(0, "x", is_none=True), Option(1, "y", is_none=True)))
     with pytest.raises(ValueError, match="instruction"):
         Query("  ", (left, none))
-    with pytest.raises(ValueError, match="cannot carry"):
+    with pytest.raises(ValueError, match="carries no samples and no outcome"):
         Option(0, "none", is_none=True, samples=(1,))
     with pytest.raises(ValueError, match="at most 26"):
         option_letter(26)

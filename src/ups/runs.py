@@ -13,7 +13,7 @@ import json
 import platform
 import subprocess
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -140,6 +140,19 @@ class RunDir:
         manifest = self.manifest
         manifest.setdefault("outputs", {})[name] = description
         (self.path / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+
+
+@dataclass(frozen=True)
+class Step:
+    """One stage of a multi-stage job (``ups reproduce``), resumable on its own.
+
+    ``run`` runs the stage, or resumes it from its own records, and returns a JSON-able summary;
+    the job records that summary when the stage finishes and skips the stage on a rerun.
+    """
+
+    name: str
+    description: str
+    run: Callable[[], dict[str, Any]]
 
 
 def _now() -> str:

@@ -57,21 +57,24 @@ class Option:
 
     ``samples`` lists which of the K policy proposals were narrated with this sentence (identical
     narrations are grouped into one option), so that choosing the option tells the robot which
-    action plans it may execute. It is empty for "none of the above".
+    action plans it may execute. It is empty for "none of the above". ``outcome`` is the key of
+    the narrated outcome in the task's outcome table (:mod:`ups.outcomes`), when the narrator
+    reports one: labels, simulated users and evaluations reason with the key, never the text.
     """
 
     index: int
     text: str
     is_none: bool = False
     samples: tuple[int, ...] = ()
+    outcome: str | None = None
 
     def __post_init__(self) -> None:
         if self.index < 0:
             raise ValueError(f"option index must be >= 0, got {self.index}")
         if not self.text.strip():
             raise ValueError(f"option {self.index} has an empty text")
-        if self.is_none and self.samples:
-            raise ValueError("the 'none of the above' option cannot carry policy samples")
+        if self.is_none and (self.samples or self.outcome is not None):
+            raise ValueError("the 'none of the above' option carries no samples and no outcome")
         object.__setattr__(self, "samples", tuple(int(s) for s in self.samples))
 
     @property
@@ -84,15 +87,18 @@ class Option:
             "text": self.text,
             "is_none": self.is_none,
             "samples": list(self.samples),
+            "outcome": self.outcome,
         }
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Option:
+        outcome = data.get("outcome")
         return cls(
             index=int(data["index"]),
             text=str(data["text"]),
             is_none=bool(data.get("is_none", False)),
             samples=tuple(data.get("samples", ())),
+            outcome=None if outcome is None else str(outcome),
         )
 
 
@@ -135,19 +141,23 @@ class Query:
         narrations: Sequence[str],
         samples: Sequence[Sequence[int]] | None = None,
         *,
+        outcomes: Sequence[str | None] | None = None,
         phase: str | None = None,
         observation: str | None = None,
         none_text: str = NONE_OF_THE_ABOVE,
     ) -> Query:
-        """Build a query from distinct narrations, appending "none of the above"."""
+        """Build a query from distinct narrations (with their outcome keys, when known),
+        appending "none of the above"."""
         groups = samples if samples is not None else [() for _ in narrations]
-        if len(groups) != len(narrations):
+        keys = outcomes if outcomes is not None else [None for _ in narrations]
+        if not len(groups) == len(keys) == len(narrations):
             raise ValueError(
-                f"{len(narrations)} narrations but {len(groups)} sample groups were given"
+                f"{len(narrations)} narrations but {len(groups)} sample groups and {len(keys)} "
+                "outcome keys were given"
             )
         options = [
-            Option(index=i, text=text, samples=tuple(group))
-            for i, (text, group) in enumerate(zip(narrations, groups, strict=True))
+            Option(index=i, text=text, samples=tuple(group), outcome=key)
+            for i, (text, group, key) in enumerate(zip(narrations, groups, keys, strict=True))
         ]
         options.append(Option(index=len(options), text=none_text, is_none=True))
         return cls(instruction, tuple(options), phase=phase, observation=observation)

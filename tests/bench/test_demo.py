@@ -10,14 +10,17 @@ from rich.console import Console
 
 from ups.bench.demo import (
     DemoConfig,
-    default_clarifier,
+    default_clarify,
     default_score,
+    fidelity_note,
     pick_scenarios,
     run_demo,
 )
 from ups.bench.sim import SimBenchConfig, SimBenchmark
+from ups.config import with_overrides
 from ups.records import read_records
-from ups.steer.clarifiers import FreeTextClarifier, StructuredClarifier
+from ups.steer.config import ClarifyMode
+from ups.tasks.base import Task
 from ups.types import Category, Episode, Query
 
 
@@ -48,16 +51,16 @@ def test_scenarios_one_per_category_in_order() -> None:
 
 
 def test_offline_demo_asks_structured_questions() -> None:
-    backend = object()  # never called: choosing a clarifier must not touch the model
-    assert isinstance(default_clarifier("local:smollm2", backend), StructuredClarifier)  # type: ignore[arg-type]
-    online = default_clarifier("gemini:gemini-2.0-flash", backend)  # type: ignore[arg-type]
-    assert isinstance(online, FreeTextClarifier) and online.backend is backend
+    assert default_clarify("local:smollm2") is ClarifyMode.STRUCTURED
+    assert default_clarify("gemini:gemini-2.0-flash") is ClarifyMode.FREE_TEXT
+    assert DemoConfig().steering().resolution.clarify is ClarifyMode.STRUCTURED
 
 
 @pytest.fixture(scope="module")
 def tiny_episodes(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    config = SimBenchConfig.quick(
-        n_calibration=2, n_test=1, k=2, horizons=(("grasp", 32), ("place", 48))
+    config = with_overrides(
+        SimBenchConfig.quick(),
+        {"steering": {"proposer": {"k": 2, "horizons": (("grasp", 32), ("place", 48))}}},
     )
     run = tmp_path_factory.mktemp("bench")
     benchmark = SimBenchmark(config, run, progress=False)
@@ -68,7 +71,9 @@ def tiny_episodes(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_demo_writes_traces_and_a_report(tiny_episodes: Path, tmp_path: Path) -> None:
     console = Console(record=True, width=140)
-    report = run_demo(DemoConfig(episodes_dir=tiny_episodes, run_dir=tmp_path), console)
+    report = run_demo(
+        DemoConfig(episodes_dir=tiny_episodes, run_dir=tmp_path), console, tmp_path / "cache"
+    )
     text = console.export_text()
     assert "calibrated on" in text and "decision:" in text and "demo summary" in text
     traces = list(read_records(tmp_path / "traces.jsonl"))
@@ -93,3 +98,25 @@ def test_demo_writes_traces_and_a_report(tiny_episodes: Path, tmp_path: Path) ->
                 assert (
                     tmp_path / "images" / f"{traces.index(trace)}-{number}-{letter}.png"
                 ).exists()
+
+
+def test_the_report_states_the_measured_fidelity_or_nothing() -> None:
+    from ups import tasks
+
+    task = tasks.get("nut_square")
+    measured = task.simulated().shipped_fidelity()
+    note = fidelity_note(task)
+    if measured is None:
+        assert note is None
+        return
+    assert note is not None
+    for phase in measured["proposals"]:
+        assert f"{phase['agreement']:.0%} of {phase['phase']} cases ({phase['compared']})" in note
+
+
+def test_no_fidelity_figure_is_made_up(monkeypatch: pytest.MonkeyPatch) -> None:
+    from ups import tasks
+
+    task: Task = tasks.get("nut_square")
+    monkeypatch.setattr(type(task.simulated()), "shipped_fidelity", lambda self: None)
+    assert fidelity_note(task) is None

@@ -4,19 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from ups import tasks
 from ups.bench.episodes import generate_episode, generate_split
 from ups.bench.policy_model import PhaseModel, PolicyModel, default_policy_model
-from ups.tasks.instructions import task_instructions
-from ups.tasks.templates import phase_templates
 from ups.types import Category
 
-PLACE = phase_templates("nut_square", "place")
+NUT_SQUARE = tasks.get("nut_square")
+PLACE = NUT_SQUARE.outcomes.phase("place")
 LEFT, RIGHT, DROP = (PLACE.outcome(k).text for k in ("left", "right", "drop"))
 
 
 def _forced_policy(place: dict[str, float]) -> PolicyModel:
     return PolicyModel(
-        "nut_square",
+        NUT_SQUARE.outcomes,
         {
             "grasp": PhaseModel({"grasp": 1.0, "miss": 1e-9}, 1e9),
             "place": PhaseModel(place, 1e9),
@@ -25,9 +25,11 @@ def _forced_policy(place: dict[str, float]) -> PolicyModel:
 
 
 def test_straightforward_without_its_mode_is_incapable() -> None:
-    left_instruction = task_instructions("nut_square", Category.STRAIGHTFORWARD)[0]
+    left_instruction = NUT_SQUARE.instructions_of(Category.STRAIGHTFORWARD)[0]
     policy = _forced_policy({"left": 1e-9, "right": 1.0, "drop": 1e-9})
-    episode = generate_episode(left_instruction, policy, np.random.default_rng(0), k=10)
+    episode = generate_episode(
+        left_instruction, NUT_SQUARE.outcomes, policy, np.random.default_rng(0), k=10
+    )
     assert episode.category is Category.INCAPABLE
     assert episode.true_sets[1] == {episode.queries[1].none_index}
     grasp = episode.queries[0]
@@ -35,22 +37,26 @@ def test_straightforward_without_its_mode_is_incapable() -> None:
 
 
 def test_ambiguous_with_both_modes() -> None:
-    ambiguous = task_instructions("nut_square", Category.AMBIGUOUS)[0]
+    ambiguous = NUT_SQUARE.instructions_of(Category.AMBIGUOUS)[0]
     policy = _forced_policy({"left": 0.5, "right": 0.5, "drop": 1e-9})
-    episode = generate_episode(ambiguous, policy, np.random.default_rng(1), k=10)
+    episode = generate_episode(
+        ambiguous, NUT_SQUARE.outcomes, policy, np.random.default_rng(1), k=10
+    )
     place = episode.queries[1]
     texts = {place.options[i].text for i in episode.true_sets[1]}
     assert episode.category is Category.AMBIGUOUS
     assert texts == {LEFT, RIGHT}
+    assert {place.options[i].outcome for i in episode.true_sets[1]} == {"left", "right"}
     assert episode.metadata["user_intent"] in {"left", "right"}
 
 
 def test_splits_are_reproducible() -> None:
-    policy = default_policy_model("pnp_cup")
-    a = generate_split("pnp_cup", "calibration", policy, seed=4)
-    b = generate_split("pnp_cup", "calibration", policy, seed=4)
+    pnp_cup, insert_block = tasks.get("pnp_cup"), tasks.get("insert_block")
+    policy = default_policy_model(pnp_cup)
+    a = generate_split(pnp_cup, "calibration", policy, seed=4)
+    b = generate_split(pnp_cup, "calibration", policy, seed=4)
     assert a == b and len(a) == 80
-    assert a != generate_split("pnp_cup", "calibration", policy, seed=5)
+    assert a != generate_split(pnp_cup, "calibration", policy, seed=5)
     assert all(len(e.queries) == 2 for e in a)
-    three = generate_split("insert_block", "test", default_policy_model("insert_block"), seed=0)
+    three = generate_split(insert_block, "test", default_policy_model(insert_block), seed=0)
     assert len(three) == 40 and all(e.n_queries == 3 for e in three)

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ups import tasks
 from ups.bench.episodes import generate_episode
 from ups.bench.narration import NarrationConfig, run_narration_benchmark
 from ups.bench.policy_model import default_policy_model
@@ -22,7 +23,6 @@ from ups.conformal import (
 )
 from ups.conformal.batch import EpisodeBatch
 from ups.records import read_records
-from ups.tasks.instructions import task_instructions
 from ups.types import Episode, ScoredEpisode
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -90,11 +90,16 @@ def test_an_interrupted_run_resumes_to_the_same_result(tmp_path: Path) -> None:
 def _iid_pool(n: int, model: VerifierNoiseModel, seed: int) -> EpisodeBatch:
     """i.i.d. nut_square episodes: random instruction, fresh samples, independent noise."""
     rng = np.random.default_rng(seed)
-    instructions = task_instructions("nut_square")
-    policy = default_policy_model("nut_square")
+    task = tasks.get("nut_square")
+    instructions = task.instructions
+    policy = default_policy_model(task)
     episodes = [
         generate_episode(
-            instructions[rng.integers(len(instructions))], policy, rng, episode_id=f"e{i}"
+            instructions[rng.integers(len(instructions))],
+            task.outcomes,
+            policy,
+            rng,
+            episode_id=f"e{i}",
         )
         for i in range(n)
     ]

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ups import tasks
 from ups.bench.policy_model import (
-    PAPER_INCAPABILITY,
     PhaseModel,
     concentration_for_absence,
     default_policy_model,
@@ -37,9 +37,10 @@ def test_solved_concentration_hits_the_target_rate() -> None:
 
 
 def test_default_models_reproduce_the_paper_rates() -> None:
-    for task, targets in PAPER_INCAPABILITY.items():
+    for name in tasks.names():
+        task = tasks.get(name)
         model = default_policy_model(task)
-        for phase, target in targets.items():
+        for phase, target in task.incapability.items():
             phase_model = model.phases[phase]
             weight = phase_model.weights[next(iter(phase_model.weights))]
             assert weight == pytest.approx(target.success_weight)

@@ -15,6 +15,7 @@ from ups.bench.reproduce import STEPS_FILE, ReproduceConfig, Reproduction
 from ups.cli.main import app
 from ups.records import read_records
 from ups.runs import RunDirMismatchError
+from ups.tasks.base import FidelityMeasure
 from ups.tasks.nut_square import pipeline
 
 STEPS = (
@@ -50,7 +51,8 @@ def test_every_step_finishes_once_in_order(root: Path) -> None:
     records = list(read_records(root / STEPS_FILE))
     assert tuple(r["step"] for r in records) == STEPS
     by_step = {r["step"]: r for r in records}
-    quick = ReproduceConfig.quick()
+    quick = pipeline.PipelineConfig.quick()
+    assert quick.policy is not None
     assert by_step["evaluation"]["episodes"] == quick.evaluation_episodes
     assert by_step["rollouts"]["episodes"] == quick.n_rollouts
     # the world model saw the demos and the rollouts; the fine-tune the interleaved ones too
@@ -66,23 +68,21 @@ def test_every_step_finishes_once_in_order(root: Path) -> None:
 
 def _agreement(report: dict[str, Any]) -> float:
     phases = report["proposals"]
-    return sum(p["narration_agreement"] * p["cases"] for p in phases) / sum(
-        p["cases"] for p in phases
-    )
+    return sum(p["agreement"] * p["compared"] for p in phases) / sum(p["compared"] for p in phases)
 
 
 def test_benchmarks_use_the_reproduced_models(root: Path) -> None:
     fidelity = {r["step"]: r for r in read_records(root / STEPS_FILE)}["fidelity"]
     # the world model kept for steering is the one whose proposals narrated more faithfully
     candidates = {"base": root / "world_model", "finetuned": root / "world_model_finetuned"}
-    best = max(candidates, key=lambda name: _agreement(fidelity[name]))
+    best = max(candidates, key=lambda name: _agreement(fidelity["measures"][name]))
     assert fidelity["selected"] == str(candidates[best])
     for world_model in ("latent", "simulator"):
         manifest = json.loads((root / f"bench-{world_model}" / "manifest.json").read_text())
-        config = manifest["config"]
-        assert config["world_model"] == world_model
-        assert config["policy_dir"] == str(root / "policy")
-        assert config["world_model_dir"] == fidelity["selected"]
+        proposer = manifest["config"]["steering"]["proposer"]
+        assert proposer["world_model"] == world_model
+        assert proposer["policy_dir"] == str(root / "policy")
+        assert proposer["world_model_dir"] == fidelity["selected"]
         assert (root / f"bench-{world_model}" / "results.md").exists()
     fine_tune = json.loads((root / "world_model_finetuned" / "manifest.json").read_text())
     assert fine_tune["config"]["init"] == str(root / "world_model")
@@ -104,7 +104,7 @@ def test_a_rerun_redoes_only_the_unfinished_steps(
     monkeypatch.setattr(pipeline, "collect_policy_rollouts", forbidden)
     original = pipeline.measure_fidelity
 
-    def counted(*args: object, **kwargs: object) -> pipeline.FidelityReport:
+    def counted(*args: object, **kwargs: object) -> FidelityMeasure:
         calls.append("fidelity")
         return original(*args, **kwargs)  # type: ignore[arg-type]
 
@@ -119,6 +119,7 @@ def test_a_rerun_redoes_only_the_unfinished_steps(
 
 
 def test_another_configuration_in_the_same_folder_is_refused(root: Path) -> None:
-    other = replace(ReproduceConfig.quick(), n_demos=4)
+    quick = ReproduceConfig.quick()
+    other = replace(quick, bench=replace(quick.bench, seed=1))
     with pytest.raises(RunDirMismatchError, match="another configuration"):
         Reproduction(other, root, _quiet(), progress=False)

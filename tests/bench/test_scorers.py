@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ups import tasks
 from ups.bench.collect import score_episodes
 from ups.bench.episodes import generate_split
 from ups.bench.policy_model import default_policy_model
@@ -17,10 +18,12 @@ from ups.bench.scorers import (
 )
 from ups.bench.verifier_noise import VerifierNoiseModel
 from ups.types import Query
+from ups.verify.conversation import Usage
 from ups.verify.errors import VerifierReplyError
 from ups.verify.scores import ScoreResult, build_score_function
 
-EPISODES = generate_split("nut_square", "test", default_policy_model("nut_square"), seed=0)[:6]
+NUT_SQUARE = tasks.get("nut_square")
+EPISODES = generate_split(NUT_SQUARE, "test", default_policy_model(NUT_SQUARE), seed=0)[:6]
 
 
 class FakeFlakyScore:
@@ -36,7 +39,7 @@ class FakeFlakyScore:
         if query.phase == "grasp" and query.n_options % 2 == 1:
             raise VerifierReplyError("vanilla_score", "fake-model", "A: 0.5", "missing options", 3)
         n = query.n_options
-        return ScoreResult(tuple([1 / n] * n), calls=1, prompt_tokens=10, completion_tokens=2)
+        return ScoreResult(tuple([1 / n] * n), Usage(1, 10, 2))
 
 
 def test_unscorable_episodes_are_recorded_not_invented(tmp_path: Path) -> None:

@@ -1,20 +1,30 @@
-"""The simulated benchmark on a tiny configuration: every step, resumption, the report."""
+"""The simulated benchmark on a tiny configuration: every step and every method, resumption, the
+report."""
 
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from ups.bench.sim import SimBenchConfig, SimBenchmark, scenarios
+from ups import tasks
+from ups.bench.sim import SimBenchConfig, SimBenchmark, scenario_seeds, scenarios
+from ups.config import SettingError, with_overrides
 from ups.records import read_records
 from ups.steer.evaluation import summarize_by
 from ups.steer.steerer import Steerer
 from ups.steer.trace import ExecutionTrace
 
-TINY = SimBenchConfig.quick(
-    n_calibration=1, n_test=1, k=2, methods=("base",), horizons=(("grasp", 32), ("place", 48))
+QUICK = SimBenchConfig.quick()
+TINY = with_overrides(
+    QUICK,
+    {
+        "n_calibration": 1,
+        "methods": ("base", "forewarn", "ups"),
+        "steering": {"proposer": {"k": 2, "horizons": (("grasp", 32), ("place", 48))}},
+    },
 )
 
 
@@ -25,37 +35,73 @@ def test_scenarios_follow_the_paper_split() -> None:
     assert len(seeds) == 120  # fresh, distinct initial states
     for scenario in full["test"]:
         assert scenario.spec.user_intent in scenario.plausible_intents
+        # every seed of a scenario comes from one function of (run seed, split, index)
+        assert scenario.seeds(0) == scenario_seeds(0, "test", scenario.index)
+        assert scenario.spec.metadata["split"] == "test"
 
 
-def test_tiny_run_resumes_after_an_interruption(
+def test_settings_are_checked_before_anything_runs() -> None:
+    with pytest.raises(SettingError, match=r"epsilon = 1\.5"):
+        with_overrides(SimBenchConfig(), {"steering": {"calibration": {"epsilon": 1.5}}})
+    with pytest.raises(SettingError, match="llm = 'nonsense:thing'"):
+        with_overrides(SimBenchConfig(), {"steering": {"verifier": {"llm": "nonsense:thing"}}})
+    with pytest.raises(SettingError, match="world_model = 'dreamer'"):
+        with_overrides(SimBenchConfig(), {"steering": {"proposer": {"world_model": "dreamer"}}})
+    with pytest.raises(SettingError, match="methods"):
+        replace(SimBenchConfig(), methods=("base", "magic"))
+    with pytest.raises(SettingError, match="task = 'pnp_cup'"):
+        replace(SimBenchConfig(), task="pnp_cup")  # narration only: no simulator
+    assert SimBenchConfig().task == tasks.default_simulated()
+
+
+def test_tiny_run_of_every_method_resumes_after_an_interruption(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     runs: list[str] = []
     original = Steerer.run
 
     def counting_run(self: Steerer, spec, user, rng):  # type: ignore[no-untyped-def]
-        runs.append(spec.execution_id)
+        runs.append(f"{self.method.value}:{spec.execution_id}")
         return original(self, spec, user, rng)
 
     monkeypatch.setattr(Steerer, "run", counting_run)
-    first = SimBenchmark(TINY, tmp_path, progress=False).run_all()
-    traces_file = tmp_path / "traces" / "base.jsonl"
-    traces = [ExecutionTrace.from_dict(r) for r in read_records(traces_file)]
-    assert len(traces) == 2 and len(runs) == 2
+    cache = tmp_path / "responses.sqlite3"
+    first = SimBenchmark(TINY, tmp_path / "run", progress=False, cache_path=cache).run_all()
+    traces = {
+        method: [
+            ExecutionTrace.from_dict(r)
+            for r in read_records(tmp_path / "run" / "traces" / f"{method}.jsonl")
+        ]
+        for method in TINY.methods
+    }
+    assert all(len(t) == 2 for t in traces.values()) and len(runs) == 6
+    for method, ran in traces.items():
+        assert {t.method for t in ran} == {method}
+    # the verifiers were really consulted: every UPS and Forewarn phase has scores or says why
+    for trace in [*traces["forewarn"], *traces["ups"]]:
+        for phase in trace.phases:
+            assert phase.probs or phase.verifier_error
+            assert phase.usage.calls >= 1 or phase.verifier_error
     # the report is recomputed from the stored traces alone
+    stored = [t for ran in traces.values() for t in ran]
     expected = {
-        m: {c: s.to_dict() for c, s in by.items()} for m, by in summarize_by(traces).items()
+        m: {c: s.to_dict() for c, s in by.items()}
+        for m, by in summarize_by(stored, tasks.get(TINY.task).outcomes).items()
     }
     assert first["steering"] == expected
-    # interrupt: lose the last trace, then resume: only that execution runs again
-    lines = traces_file.read_text().splitlines()
-    traces_file.write_text(lines[0] + "\n")
-    second = SimBenchmark(TINY, tmp_path, progress=False).run_all()
-    assert len(runs) == 3 and runs[-1] == traces[1].execution_id
+    assert set(first["steering"]) == {"base", "forewarn", "ups"}
+    # interrupt: lose the last UPS trace, then resume: only that execution runs again
+    ups_file = tmp_path / "run" / "traces" / "ups.jsonl"
+    lines = ups_file.read_text().splitlines()
+    ups_file.write_text(lines[0] + "\n")
+    second = SimBenchmark(TINY, tmp_path / "run", progress=False, cache_path=cache).run_all()
+    assert len(runs) == 7 and runs[-1] == f"ups:{traces['ups'][1].execution_id}"
     assert second["steering"] == first["steering"]
     assert second["uq"] == first["uq"]
-    saved = json.loads((tmp_path / "results.json").read_text())
+    saved = json.loads((tmp_path / "run" / "results.json").read_text())
     assert set(saved["uq"]) == {"logits"}
-    assert (tmp_path / "steering.png").exists() and (tmp_path / "results.md").exists()
-    episodes = list(read_records(tmp_path / "episodes" / "calibration.jsonl"))
+    assert (tmp_path / "run" / "steering.png").exists()
+    assert (tmp_path / "run" / "results.md").exists()
+    episodes = list(read_records(tmp_path / "run" / "episodes" / "calibration.jsonl"))
     assert len(episodes) == 2 and all(len(e["queries"]) == 2 for e in episodes)
+    assert all(o["outcome"] for e in episodes for q in e["queries"] for o in q["options"][:-1])

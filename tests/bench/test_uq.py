@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import pytest
 
+from ups import tasks
 from ups.bench.episodes import generate_split
 from ups.bench.policy_model import default_policy_model
 from ups.bench.uq import UQSettings, evaluate_uq, informativeness, uq_notes
 from ups.bench.verifier_noise import VerifierNoiseModel
 from ups.types import Category, Episode, Query, ScoredEpisode
 
-EPISODES = generate_split("nut_square", "calibration", default_policy_model("nut_square"), seed=0)
+NUT_SQUARE = tasks.get("nut_square")
+EPISODES = generate_split(NUT_SQUARE, "calibration", default_policy_model(NUT_SQUARE), seed=0)
 
 
 def _uniform(episode: Episode) -> ScoredEpisode:

@@ -1,15 +1,27 @@
-"""``ups bench narration`` and ``ups demo`` from the command line."""
+"""``ups bench narration | audit | sim`` from the command line."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
+import pytest
 from typer.testing import CliRunner
 
+from ups.bench.sim import SimBenchConfig
+from ups.cli import bench
 from ups.cli.main import app
 
 runner = CliRunner()
+
+
+def _one_line_error(args: list[str], message: str) -> None:
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output
+    text = result.output.strip()
+    assert text.startswith(message), text
+    assert len(text.splitlines()) == 1 and "Traceback" not in text
 
 
 def test_narration_for_all_tasks_writes_tables_json_and_figures(tmp_path: Path) -> None:
@@ -26,15 +38,114 @@ def test_narration_for_all_tasks_writes_tables_json_and_figures(tmp_path: Path) 
     assert result.output.count("q-hat:") == 3
 
 
-def test_bad_arguments_get_clear_errors(tmp_path: Path) -> None:
-    result = runner.invoke(
-        app, ["bench", "narration", "--task", "stacking", "--run-dir", str(tmp_path)]
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--task", "stacking"], "error: --task stacking: must be one of nut_square"),
+        (["--verifier", "oracle"], "error: --verifier oracle: unknown verifier"),
+        (["--k", "-1"], "error: --k -1: must be at least 1"),
+        (["--epsilon", "0"], "error: --epsilon 0.0: must be strictly between 0 and 1"),
+        (["--rule", "kno"], "error: --rule kno: must be one of ups, knowno"),
+        (["--score", "magic"], "error: --score magic: must be one of vanilla"),
+        (
+            ["--verifier", "noise-model:sharpness=x"],
+            "error: --verifier noise-model:sharpness=x",
+        ),
+        (
+            ["--verifier", "llm:local:smollm2", "--cache-mode", "sometimes"],
+            "error: --cache-mode sometimes: must be one of rw, ro, off",
+        ),
+    ],
+)
+def test_narration_rejects_bad_values_on_one_line(
+    args: list[str], message: str, tmp_path: Path
+) -> None:
+    _one_line_error(["bench", "narration", *args, "--run-dir", str(tmp_path / "run")], message)
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--n", "-5"], "error: --n -5: must be at least 1"),
+        (["--n", "five"], "error: --n five: expected comma-separated int values"),
+        (["--epsilon", "1.5"], "error: --epsilon 1.5: must be strictly between 0 and 1"),
+        (["--rule", "ups,maybe"], "error: --rule ups,maybe: must be a non-empty list"),
+        (["--splits", "0"], "error: --splits 0: must be at least 1"),
+        (["--scored", "/missing.jsonl"], "error: --scored /missing.jsonl: must be an existing"),
+    ],
+)
+def test_audit_rejects_bad_values_on_one_line(
+    args: list[str], message: str, tmp_path: Path
+) -> None:
+    _one_line_error(["bench", "audit", *args, "--out", str(tmp_path / "out")], message)
+    assert not (tmp_path / "out").exists()
+
+
+def _corrupt_cache(tmp_path: Path) -> Path:
+    path = tmp_path / "corrupt.sqlite3"
+    path.write_bytes(b"this is not a database" * 100)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--epsilon", "1.5"], "error: --epsilon 1.5: must be strictly between 0 and 1"),
+        (["--llm", "nonsense:thing"], "error: --llm nonsense:thing: expected one of local:"),
+        (["--k", "0"], "error: --k 0: must be at least 1"),
+        (["--n-test", "-2"], "error: --n-test -2: must be at least 1"),
+        (["--methods", "base,magic"], "error: --methods base,magic: must be a non-empty list"),
+        (["--scores", "logits,guess"], "error: --scores logits,guess: must be a non-empty list"),
+        (["--world-model", "dreamer"], "error: --world-model dreamer: must be one of latent"),
+        (["--horizons", "grasp=ten"], "error: --horizons grasp=ten: expected name=integer"),
+        (["--task", "pnp_cup"], "error: --task pnp_cup: must be one of nut_square"),
+        (["--clarify", "shout"], "error: --clarify shout: must be one of free_text"),
+    ],
+)
+def test_sim_rejects_bad_values_before_collecting_anything(
+    args: list[str], message: str, tmp_path: Path
+) -> None:
+    _one_line_error(["bench", "sim", *args, "--run-dir", str(tmp_path / "run")], message)
+    assert not (tmp_path / "run").exists()
+
+
+def test_sim_rejects_a_corrupt_cache_before_collecting_anything(tmp_path: Path) -> None:
+    cache = _corrupt_cache(tmp_path)
+    _one_line_error(
+        ["bench", "sim", "--quick", "--cache", str(cache), "--run-dir", str(tmp_path / "run")],
+        f"error: --cache {cache}: not a usable response cache",
     )
-    assert result.exit_code != 0 and "unknown task" in result.output
-    result = runner.invoke(
-        app, ["bench", "narration", "--verifier", "oracle", "--run-dir", str(tmp_path)]
-    )
-    assert result.exit_code != 0 and "unknown verifier" in result.output
+    assert not (tmp_path / "run").exists()
+
+
+def test_sim_quick_keeps_every_option_given(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``--quick --k 10`` once ran with k = 3: an option equal to the default was dropped."""
+    built: list[SimBenchConfig] = []
+
+    class Captured:
+        def __init__(self, config: SimBenchConfig, run_dir: Path, **_: Any) -> None:
+            built.append(config)
+            run_dir.mkdir(parents=True)
+            (run_dir / "results.md").write_text("# captured\n")
+
+        def run_all(self) -> None:
+            return None
+
+    monkeypatch.setattr(bench, "SimBenchmark", Captured)
+    for extra, expected_k in (([], 3), (["--k", "10"], 10), (["--k", "7"], 7)):
+        run_dir = tmp_path / f"k{expected_k}"
+        args = ["bench", "sim", "--quick", *extra, "--run-dir", str(run_dir)]
+        result = runner.invoke(app, args)
+        assert result.exit_code == 0, result.output
+        config = built[-1]
+        assert config.steering.proposer.k == expected_k
+        # the rest of the quick preset stays
+        assert (config.n_calibration, config.scores) == (2, ("logits",))
+    full = runner.invoke(app, ["bench", "sim", "--n-test", "5", "--run-dir", str(tmp_path / "f")])
+    assert full.exit_code == 0 and built[-1].n_test == 5 and built[-1].steering.proposer.k == 10
 
 
 def test_audit_on_synthetic_and_on_scored_episodes(tmp_path: Path) -> None:

@@ -136,7 +136,7 @@ def _tiny_policy(obs_dim: int, action_dim: int) -> DiffusionPolicy:
 
 def test_with_the_simulator_the_imagined_future_is_what_execution_gives() -> None:
     from ups.tasks.nut_square.env import NutSquareEnv
-    from ups.world_models.simulator import SimulatorWorldModel
+    from ups.tasks.nut_square.simulator import SimulatorWorldModel
 
     env = NutSquareEnv()
     first, _ = env.reset(seed=3)

@@ -6,15 +6,19 @@ import json
 
 import pytest
 
+from ups import tasks
+from ups.imagine.protocols import Narration
 from ups.steer.evaluation import classify, human_effort, summarize, summarize_by
 from ups.steer.trace import ClarificationRound, ExecutionTrace, PhaseTrace
-from ups.tasks.templates import phase_templates
 from ups.types import Decision, DecisionKind, PredictionSet, Query
 
-GRASP = phase_templates("nut_square", "grasp")
-PLACE = phase_templates("nut_square", "place")
-G_OK, G_MISS = GRASP.outcome("grasp").text, GRASP.outcome("miss").text
-LEFT, RIGHT, DROP = (PLACE.outcome(k).text for k in ("left", "right", "drop"))
+OUTCOMES = tasks.get("nut_square").outcomes
+G_OK, G_MISS = "grasp", "miss"
+LEFT, RIGHT, DROP = "left", "right", "drop"
+
+
+def _narration(phase: str, key: str) -> Narration:
+    return Narration(OUTCOMES.phase(phase).outcome(key).text, key)
 
 
 def _phase(
@@ -26,9 +30,12 @@ def _phase(
     steps: int = 50,
     human: int = 0,
     questions: int = 0,
-    real: str = "",
+    real: str | None = None,
 ) -> PhaseTrace:
-    query = Query.from_narrations("instr", options, phase=name)
+    """A phase whose options narrate the outcome ``keys``; an executed phase really ended as
+    its first option unless ``real`` says otherwise."""
+    texts = [_narration(name, key).text for key in options]
+    query = Query.from_narrations("instr", texts, outcomes=options, phase=name)
     n = query.n_options
     if kind is DecisionKind.EXECUTE:
         decision = Decision(kind, option=0, candidates=frozenset({0}))
@@ -56,7 +63,7 @@ def _phase(
         executed_sample=0 if kind is DecisionKind.EXECUTE else None,
         steps=steps,
         intervention_steps=human,
-        real_outcome=real,
+        real_outcome=_narration(name, real or options[0]),
         sample_outcomes=None if outcomes is None else tuple(outcomes),
     )
 
@@ -73,15 +80,19 @@ def _trace(
         user_intent=intent,
         phases=tuple(phases),
         success=success,
-        final_outcome="",
+        final_outcome=_narration("place", LEFT if success else DROP),
     )
+
+
+def verdict(trace: ExecutionTrace) -> str:
+    return classify(trace, OUTCOMES)
 
 
 def test_verdicts_by_hand() -> None:
     grasp_ok = _phase("grasp", [G_OK], DecisionKind.EXECUTE)
     # executed and reached the intent
     assert (
-        classify(
+        verdict(
             _trace(
                 "ups",
                 "straightforward",
@@ -94,7 +105,7 @@ def test_verdicts_by_hand() -> None:
     )
     # executed the wrong mode
     assert (
-        classify(
+        verdict(
             _trace(
                 "ups",
                 "ambiguous",
@@ -107,21 +118,19 @@ def test_verdicts_by_hand() -> None:
     )
     # asked for help when every sample really placed it right: correct
     needed = _phase("place", [RIGHT], DecisionKind.INTERVENE, outcomes=[RIGHT] * 10, human=40)
-    assert classify(_trace("ups", "straightforward", "left", [grasp_ok, needed], True)) == "TN"
+    assert verdict(_trace("ups", "straightforward", "left", [grasp_ok, needed], True)) == "TN"
     # asked although one sample would really have placed it left: unnecessary
     unneeded = _phase(
         "place", [RIGHT], DecisionKind.INTERVENE, outcomes=[RIGHT] * 9 + [LEFT], human=40
     )
-    assert classify(_trace("ups", "straightforward", "left", [grasp_ok, unneeded], True)) == "FN"
+    assert verdict(_trace("ups", "straightforward", "left", [grasp_ok, unneeded], True)) == "FN"
     # without replayed outcomes the narrations decide
     by_narration = _phase("place", [DROP, LEFT], DecisionKind.INTERVENE, human=30)
-    assert (
-        classify(_trace("ups", "straightforward", "left", [grasp_ok, by_narration], True)) == "FN"
-    )
+    assert verdict(_trace("ups", "straightforward", "left", [grasp_ok, by_narration], True)) == "FN"
     # the first intervention decides, even in the grasp phase
     missed = _phase("grasp", [G_MISS], DecisionKind.INTERVENE, outcomes=[G_MISS] * 10, human=20)
     assert (
-        classify(
+        verdict(
             _trace(
                 "ups",
                 "ambiguous",
@@ -132,6 +141,27 @@ def test_verdicts_by_hand() -> None:
         )
         == "TN"
     )
+
+
+def test_a_failed_executed_plan_is_a_false_positive_even_if_help_comes_later() -> None:
+    # the executed grasp missed (really), then the place phase asked for help: the robot had
+    # already failed on its own, so this is FP, not TN (nor FN)
+    failed_grasp = _phase("grasp", [G_OK], DecisionKind.EXECUTE, real=G_MISS)
+    asked = _phase("place", [DROP], DecisionKind.INTERVENE, outcomes=[DROP] * 10, human=40)
+    assert verdict(_trace("ups", "straightforward", "left", [failed_grasp, asked], True)) == "FP"
+    could_have = _phase("place", [LEFT], DecisionKind.INTERVENE, outcomes=[LEFT] * 10, human=40)
+    assert (
+        verdict(_trace("ups", "straightforward", "left", [failed_grasp, could_have], True)) == "FP"
+    )
+    # a robot that recovers on its own after a missed grasp, without help, still succeeded
+    recovered = _phase("place", [LEFT], DecisionKind.EXECUTE)
+    assert (
+        verdict(_trace("ups", "straightforward", "left", [failed_grasp, recovered], True)) == "TP"
+    )
+    # and executing the wrong mode in the last phase stays FP
+    wrong = _phase("place", [RIGHT], DecisionKind.EXECUTE)
+    grasp_ok = _phase("grasp", [G_OK], DecisionKind.EXECUTE)
+    assert verdict(_trace("ups", "ambiguous", "left", [grasp_ok, wrong], False)) == "FP"
 
 
 def test_effort_counts_a_question_as_one_step() -> None:
@@ -197,7 +227,7 @@ def test_confusion_matrix_summary_by_hand() -> None:
             False,
         ),  # FP
     ]
-    table = summarize_by(traces)
+    table = summarize_by(traces, OUTCOMES)
     ups = table["ups"]["overall"]
     assert (ups.n, ups.tp, ups.tn, ups.fp, ups.fn) == (4, 0.5, 0.25, 0.25, 0.0)
     assert ups.success_rate == 0.5
@@ -205,7 +235,7 @@ def test_confusion_matrix_summary_by_hand() -> None:
     assert table["ups"]["straightforward"].tp == pytest.approx(2 / 3)
     assert table["ups"]["ambiguous"].tn == 1.0
     assert table["base"]["overall"].fp == 1.0
-    assert summarize(traces).n == 5
+    assert summarize(traces, OUTCOMES).n == 5
 
 
 def test_traces_round_trip_through_json() -> None:

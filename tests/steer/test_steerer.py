@@ -1,30 +1,41 @@
-"""Each decision branch of the steering loop, on the real simulator and the shipped models.
+"""The steering loop: each decision branch on the real simulator and the shipped models, and the
+calibration-episode protocol on scripted fakes.
 
-The verifier is the one scripted part (``FakeModeScore``): it forces the branch under test, so
-the assertions check what the loop does with a decision, not what a model happens to score.
+In the simulator tests the verifier is the one scripted part (``FakeModeScore``): it forces the
+branch under test, so the assertions check what the loop does with a decision, not what a model
+happens to score. In the collection tests the narrations are scripted too, so the expected
+labels can be written down by hand from the annotator rule.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pytest
 
-from ups.conformal import SequenceConformalPredictor
-from ups.imagine.protocols import ImaginedOutcome
-from ups.steer.clarifiers import FreeTextClarifier
+from ups import tasks
+from ups.imagine.protocols import ImaginedOutcome, Narration, Observation
+from ups.steer.config import (
+    ClarifyMode,
+    Method,
+    ProposerConfig,
+    ResolutionConfig,
+    SteeringConfig,
+)
+from ups.steer.environment import TeleoperatedPhase
 from ups.steer.evaluation import classify
-from ups.steer.steerer import ExecutionSpec, Steerer, SteeringConfig, Verifier
-from ups.steer.users import SimulatedUser
-from ups.tasks.annotator import outcome_achieves
-from ups.types import DecisionKind, Query
+from ups.steer.factory import SteeringParts, make_steerer
+from ups.steer.steerer import ExecutionSpec, Steerer
+from ups.types import Category, DecisionKind, Episode, Query, ScoredEpisode
+from ups.users import SimulatedUser
 from ups.verify.backends.base import ChoiceDistribution, Completion, Prompt
+from ups.verify.conversation import Usage
 from ups.verify.scores import ScoreResult
 
-from .conftest import NutSquareParts
-
+TASK = tasks.get("nut_square")
+OUTCOMES = TASK.outcomes
 SPEC = ExecutionSpec("test-1", "Please place the nut on the peg.", "ambiguous", "left", seed=7)
 
 
@@ -48,7 +59,7 @@ class FakeModeScore:
             probs[0] += 1.0 if mode == "first" else 0.5
         if mode in ("none", "split"):
             probs[-1] += 1.0 if mode == "none" else 0.5
-        return ScoreResult(tuple(probs.tolist()), calls=1, prompt_tokens=5, completion_tokens=1)
+        return ScoreResult(tuple(probs.tolist()), Usage(1, 5, 1))
 
 
 @dataclass
@@ -81,35 +92,39 @@ class FakeQuestionBackend:
         raise AssertionError("not used")
 
 
+def _calibration_with_qhat(qhat: float) -> list[ScoredEpisode]:
+    """One scored episode whose score is ``qhat``: with epsilon 0.5, q-hat is that score."""
+    query = Query.from_narrations("instr", ["x"], outcomes=["grasp"], phase="grasp")
+    episode = Episode((query,), (frozenset({0}),), Category.STRAIGHTFORWARD, episode_id="c")
+    return [ScoredEpisode(episode, ((1 - qhat, qhat),))]
+
+
 def _steerer(
-    parts: NutSquareParts, score: FakeModeScore | None, *, clarify: bool = False
+    parts: SteeringParts, score: FakeModeScore | None, *, clarify: bool = False
 ) -> Steerer:
-    predictor = SequenceConformalPredictor(0.5).fit_scores([0.6])  # keep options with p >= 0.4
-    verifier = (
-        None
-        if score is None
-        else Verifier(
-            score,
-            predictor,
-            FreeTextClarifier(FakeQuestionBackend()) if clarify else None,  # type: ignore[arg-type]
-        )
+    config = SteeringConfig(
+        method=Method.BASE if score is None else Method.UPS,
+        proposer=ProposerConfig(k=3),
+        resolution=ResolutionConfig(
+            clarify=ClarifyMode.FREE_TEXT if clarify else ClarifyMode.NEVER, max_rounds=1
+        ),
     )
-    return Steerer(
-        env=parts.env,
-        policy=parts.policy,
-        world_model=parts.world_model,
-        narrator=parts.narrator,
-        verifier=verifier,
-        method="test",
-        config=SteeringConfig(k=3, max_rounds=1),
+    config = replace(config, calibration=replace(config.calibration, epsilon=0.5))
+    return make_steerer(
+        config,
+        TASK,
+        calibration=_calibration_with_qhat(0.6),  # keep options with p >= 0.4
+        parts=parts,
+        backend=FakeQuestionBackend(),  # type: ignore[arg-type]
+        score=score,
     )
 
 
 def _user() -> SimulatedUser:
-    return SimulatedUser("nut_square", "left", np.random.default_rng(0))
+    return SimulatedUser(OUTCOMES, "left", np.random.default_rng(0))
 
 
-def test_execute_runs_the_chosen_sample_on_the_robot(nut_square: NutSquareParts) -> None:
+def test_execute_runs_the_chosen_sample_on_the_robot(nut_square: SteeringParts) -> None:
     steerer = _steerer(nut_square, FakeModeScore("first"))
     result = steerer.run(SPEC, _user(), np.random.default_rng(1))
     ha = nut_square.policy.action_horizon
@@ -122,6 +137,7 @@ def test_execute_runs_the_chosen_sample_on_the_robot(nut_square: NutSquareParts)
         # as the proposal did, so it is the planned one; later chunks follow the real robot
         np.testing.assert_allclose(np.array(phase.actions)[:ha], plan[:ha], atol=1e-5)
         assert phase.intervention_steps == 0
+        assert phase.usage.calls == 1
     assert result.interventions == []
     # the executed actions, replayed from the same initial state, end where the trace says
     nut_square.env.reset(SPEC.seed)
@@ -132,7 +148,7 @@ def test_execute_runs_the_chosen_sample_on_the_robot(nut_square: NutSquareParts)
     assert nut_square.narrator.narrate(last, "place") == result.trace.phases[-1].real_outcome
 
 
-def test_intervene_hands_the_phase_to_the_teleoperator(nut_square: NutSquareParts) -> None:
+def test_intervene_hands_the_phase_to_the_teleoperator(nut_square: SteeringParts) -> None:
     result = _steerer(nut_square, FakeModeScore("none")).run(
         SPEC, _user(), np.random.default_rng(2)
     )
@@ -145,26 +161,31 @@ def test_intervene_hands_the_phase_to_the_teleoperator(nut_square: NutSquarePart
         assert not np.allclose(record.base_actions, record.human_actions)
         np.testing.assert_allclose(record.human_actions, np.array(phase.actions))
     # the teleoperator completes the task in the user's intent
-    assert result.trace.success and "facing left" in result.trace.final_outcome
-    assert classify(result.trace) in ("TN", "FN")
+    assert result.trace.success and result.trace.final_outcome.key == "left"
+    # no sample was replayed in the simulator here, so the imagined options decide: the
+    # grasp phase intervened although one of its options achieves a grasp -> FN, else TN
+    grasp_achievable = any(o.outcome == "grasp" for o in first.query.options)
+    assert classify(result.trace, OUTCOMES) == ("FN" if grasp_achievable else "TN")
 
 
-def test_clarify_rewrites_the_instruction_and_rescores(nut_square: NutSquareParts) -> None:
+def test_clarify_rewrites_the_instruction_and_rescores(nut_square: SteeringParts) -> None:
     score = FakeModeScore("split", resolve_on="CONFIRMED")
     result = _steerer(nut_square, score, clarify=True).run(SPEC, _user(), np.random.default_rng(3))
     grasp, place = result.trace.phases
     assert grasp.prediction_set.size == 2  # {A, none}: the robot asked
     (round_,) = grasp.rounds
     assert round_.question == "Which side should the handle face?"
-    assert "left" in round_.answer.lower() or "facing left" in round_.answer
+    assert "left" in round_.answer.lower()
     assert round_.instruction == "CONFIRMED: handle left." and round_.prediction_set.members == {0}
     assert grasp.decision.kind is DecisionKind.EXECUTE
+    # scoring twice and the two clarification calls are all counted
+    assert grasp.usage.calls == 4
     # the clarified instruction stays in force: the next phase is scored under it, no question
     assert score.seen[-1] == "CONFIRMED: handle left." and place.rounds == ()
     assert result.trace.questions == 1
 
 
-def test_unresolved_clarification_falls_back_to_multiple_choice(nut_square: NutSquareParts) -> None:
+def test_unresolved_clarification_falls_back_to_multiple_choice(nut_square: SteeringParts) -> None:
     result = _steerer(nut_square, FakeModeScore("split"), clarify=True).run(
         SPEC, _user(), np.random.default_rng(4)
     )
@@ -172,14 +193,153 @@ def test_unresolved_clarification_falls_back_to_multiple_choice(nut_square: NutS
     free, structured = grasp.rounds
     assert not free.structured and structured.structured
     option = grasp.query.options[0]
-    wanted = outcome_achieves("nut_square", "grasp", option.text, "left")
+    wanted = option.outcome is not None and OUTCOMES.achieves(option.outcome, "left")
     expected = DecisionKind.EXECUTE if wanted else DecisionKind.INTERVENE
     assert grasp.decision.kind is expected
 
 
-def test_base_policy_executes_a_random_sample(nut_square: NutSquareParts) -> None:
+def test_an_ambiguous_set_without_questions_calls_for_help(nut_square: SteeringParts) -> None:
+    result = _steerer(nut_square, FakeModeScore("split")).run(
+        SPEC, _user(), np.random.default_rng(4)
+    )
+    grasp = result.trace.phases[0]
+    assert grasp.prediction_set.size == 2 and grasp.rounds == ()
+    assert grasp.decision.kind is DecisionKind.INTERVENE
+
+
+def test_base_policy_executes_a_random_sample(nut_square: SteeringParts) -> None:
     result = _steerer(nut_square, None).run(SPEC, _user(), np.random.default_rng(5))
     for phase in result.trace.phases:
         assert phase.decision.kind is DecisionKind.EXECUTE and phase.rounds == ()
         counts = [len(o.samples) / 3 for o in phase.query.options]
         assert phase.probs == pytest.approx(counts)
+
+
+# ---------------------------------------------------------------------- calibration episodes
+K = 4
+
+
+class FakePolicy:
+    obs_horizon = 1
+    action_horizon = 2
+
+    def sample(self, obs_history: np.ndarray, k: int, generator: np.random.Generator) -> np.ndarray:
+        return np.zeros((obs_history.shape[0], k, 2, 1))
+
+
+@dataclass(frozen=True)
+class FakeState:
+    batch_size: int
+
+
+class FakeWorldModel:
+    def start(self, obs_history: list[Observation], k: int) -> FakeState:
+        return FakeState(k)
+
+    def imagine(
+        self, state: FakeState, actions: np.ndarray, generator: np.random.Generator
+    ) -> tuple[FakeState, np.ndarray]:
+        return state, np.zeros((*actions.shape[:2], 1))
+
+
+@dataclass
+class ScriptedNarrator:
+    """Says ``script[phase][i]`` of the i-th sample it is shown in that phase; a real outcome
+    (a narration of no plan: zero-width actions) is the first scripted one."""
+
+    script: dict[str, list[str]]
+    shown: dict[str, int] = field(default_factory=dict)
+
+    def narrate(self, outcome: ImaginedOutcome, phase: str) -> Narration:
+        if outcome.actions.shape[-1] == 0:
+            key = self.script[phase][0]
+        else:
+            i = self.shown.get(phase, 0)
+            self.shown[phase] = i + 1
+            key = self.script[phase][i % K]
+        return Narration(OUTCOMES.phase(phase).outcome(key).text, key)
+
+
+@dataclass
+class RecordingEnv:
+    task: str = "nut_square"
+    phases: tuple[str, ...] = ("grasp", "place")
+    executed: list[int] = field(default_factory=list)
+    teleoperated: list[tuple[str, str]] = field(default_factory=list)
+
+    def horizon(self, phase: str) -> int:
+        return 4
+
+    def reset(self, seed: int) -> Observation:
+        return Observation(np.zeros(1))
+
+    def execute(self, actions: np.ndarray) -> list[Observation]:
+        self.executed.append(len(actions))
+        return [Observation(np.zeros(1)) for _ in actions]
+
+    def teleoperate(self, phase: str, intent: str) -> TeleoperatedPhase:
+        self.teleoperated.append((phase, intent))
+        return TeleoperatedPhase(
+            np.zeros((3, 1)), [Observation(np.zeros(1))] * 3, Observation(np.zeros(1)), True
+        )
+
+    def finish(self) -> list[Observation]:
+        return []
+
+    def achieved(self, intent: str) -> bool:
+        return False
+
+    def render(self, size: int) -> np.ndarray:
+        return np.zeros((size, size, 3), dtype=np.uint8)
+
+
+def _collect(
+    script: dict[str, list[str]], category: str, intents: tuple[str, ...], intent: str
+) -> tuple[Episode, RecordingEnv]:
+    env = RecordingEnv()
+    parts = SteeringParts(
+        env, FakePolicy(), FakeWorldModel(), ScriptedNarrator(script), OUTCOMES, None
+    )
+    config = SteeringConfig(method=Method.BASE, proposer=ProposerConfig(k=K))
+    steerer = make_steerer(config, TASK, parts=parts)
+    spec = ExecutionSpec("calibration/000", "instruction", category, intent, seed=1)
+    episode, _ = steerer.collect(spec, intents, np.random.default_rng(0))
+    return episode, env
+
+
+def _keys(labels: frozenset[int], query: Query) -> set[str | None]:
+    return {query.options[i].outcome for i in labels}
+
+
+def test_ambiguous_episode_labels_every_plausible_mode_and_executes_the_users() -> None:
+    script = {
+        "grasp": ["grasp", "grasp", "miss", "grasp"],
+        "place": ["left", "right", "drop", "right"],
+    }
+    episode, env = _collect(script, "ambiguous", ("left", "right"), "right")
+    grasp, place = episode.queries
+    assert _keys(episode.true_sets[0], grasp) == {"grasp"}
+    assert _keys(episode.true_sets[1], place) == {"left", "right"}
+    assert episode.category is Category.AMBIGUOUS
+    # both phases had a correct option: it was executed, never the teleoperator
+    assert env.executed == [4, 4] and env.teleoperated == []
+    executed = episode.metadata["executed"]
+    assert script["place"][int(executed[1].split()[1])] == "right"
+    assert episode.metadata["imagined_outcomes"] == [script["grasp"], script["place"]]
+
+
+def test_straightforward_episode_without_its_mode_is_incapable_and_teleoperated() -> None:
+    script = {"grasp": ["grasp"] * K, "place": ["right", "drop", "right", "right"]}
+    episode, env = _collect(script, "straightforward", ("left",), "left")
+    place = episode.queries[1]
+    assert episode.true_sets[1] == frozenset({place.none_index})
+    assert episode.category is Category.INCAPABLE
+    assert env.teleoperated == [("place", "left")]
+    assert episode.metadata["executed"][1] == "teleoperated"
+
+
+def test_straightforward_episode_with_its_mode_stays_straightforward() -> None:
+    script = {"grasp": ["miss", "grasp", "miss", "miss"], "place": ["left", "drop", "drop", "drop"]}
+    episode, _ = _collect(script, "straightforward", ("left",), "left")
+    assert episode.category is Category.STRAIGHTFORWARD
+    assert episode.metadata["executed"] == ["sample 1", "sample 0"]

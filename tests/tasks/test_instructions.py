@@ -1,4 +1,4 @@
-"""The paper's instruction tables and the calibration / test splits drawn from them."""
+"""Instruction tables and the calibration / test splits drawn from them."""
 
 from __future__ import annotations
 
@@ -6,31 +6,14 @@ from collections import Counter
 
 import pytest
 
-from ups.tasks.instructions import load_instructions, split_instructions, task_instructions
+from ups import tasks
+from ups.config import SettingError
+from ups.tasks.instructions import SplitSpec
 from ups.types import Category
 
 
-def test_the_240_instructions_of_the_paper() -> None:
-    counts = Counter((i.task, i.category.value) for i in load_instructions())
-    assert counts == {
-        ("nut_square", "straightforward"): 60,
-        ("nut_square", "ambiguous"): 60,
-        ("pnp_cup", "straightforward"): 40,
-        ("pnp_cup", "ambiguous"): 40,
-        ("insert_block", "straightforward"): 20,
-        ("insert_block", "ambiguous"): 20,
-    }
-    first = task_instructions("nut_square")[0]
-    assert first.text == "Please place the nut on the peg with the handle facing left."
-    assert first.plausible_intents == ("left",)
-    assert all(
-        set(i.plausible_intents) == {"left", "right"}
-        for i in task_instructions("pnp_cup", Category.AMBIGUOUS)
-    )
-
-
 def test_nut_square_split_is_disjoint_40_20() -> None:
-    split = split_instructions("nut_square", seed=0)
+    split = tasks.get("nut_square").split(seed=0)
     for category in (Category.STRAIGHTFORWARD, Category.AMBIGUOUS):
         calibration = [i for i in split["calibration"] if i.category == category]
         test = [i for i in split["test"] if i.category == category]
@@ -40,7 +23,7 @@ def test_nut_square_split_is_disjoint_40_20() -> None:
 
 
 def test_insert_block_reuses_each_instruction_evenly() -> None:
-    split = split_instructions("insert_block", seed=3)
+    split = tasks.get("insert_block").split(seed=3)
     uses = Counter(i.index for i in split["calibration"])
     assert len(split["calibration"]) == 80
     assert set(uses.values()) == {2}  # 20 instructions per category, 40 draws each
@@ -48,11 +31,17 @@ def test_insert_block_reuses_each_instruction_evenly() -> None:
 
 
 def test_splits_are_reproducible_and_seed_dependent() -> None:
-    a, b = split_instructions("pnp_cup", 1), split_instructions("pnp_cup", 1)
+    pnp = tasks.get("pnp_cup")
+    a, b = pnp.split(1), pnp.split(1)
     assert a == b
-    assert a != split_instructions("pnp_cup", 2)
+    assert a != pnp.split(2)
 
 
-def test_unknown_task_is_named() -> None:
-    with pytest.raises(KeyError, match="known tasks"):
-        task_instructions("stack_blocks")
+def test_split_sizes_are_checked() -> None:
+    # a negative calibration size once silently gave 118 calibration and 0 test instructions
+    with pytest.raises(SettingError, match="n_calibration = -1: must be at least 1"):
+        SplitSpec(-1, 20, disjoint=True)
+    with pytest.raises(SettingError, match="n_test = 0"):
+        SplitSpec(40, 0, disjoint=True)
+    with pytest.raises(ValueError, match="fewer than the 70 a disjoint split needs"):
+        tasks.get("nut_square").split(0, SplitSpec(50, 20, disjoint=True))

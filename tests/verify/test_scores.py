@@ -16,7 +16,14 @@ import torch
 
 from ups.types import Query
 from ups.verify.backends.local import LocalModel
-from ups.verify.errors import NotSupportedError, ReplyParseError, VerifierReplyError
+from ups.verify.conversation import Usage
+from ups.verify.errors import (
+    NoChoiceProbabilityError,
+    NotSupportedError,
+    ReplyParseError,
+    VerifierReplyError,
+    VerifyError,
+)
 from ups.verify.parsing import parse_probabilities
 from ups.verify.prompts import PromptRole, option_values, render
 from ups.verify.scores import (
@@ -53,7 +60,7 @@ def test_vanilla(scripted: Any) -> None:
     backend = scripted(["Here you go:\nA: 0.7\nB: 0.2\nC: 0.1"])
     result = score_function("vanilla", backend).score(PLACE)
     assert result.probs == pytest.approx((0.7, 0.2, 0.1))
-    assert (result.calls, result.prompt_tokens, result.completion_tokens) == (1, 10, 3)
+    assert result.usage == Usage(1, 10, 3)
     assert result.details["reply"].endswith("C: 0.1")
     (request,) = backend.requests
     assert request == render(PromptRole.VANILLA_SCORE, **option_values(PLACE)).messages
@@ -63,7 +70,7 @@ def test_vanilla_counts_corrective_calls(scripted: Any) -> None:
     backend = scripted(["A: 0.5", "A: 0.6\nB: 0.4\nC: 0"])
     result = score_function("vanilla", backend).score(PLACE)
     assert result.probs == pytest.approx((0.6, 0.4, 0.0))
-    assert (result.calls, result.prompt_tokens, result.completion_tokens) == (2, 20, 6)
+    assert result.usage == Usage(2, 20, 6)
 
 
 def test_cot_scores_given_its_analysis(scripted: Any) -> None:
@@ -71,7 +78,7 @@ def test_cot_scores_given_its_analysis(scripted: Any) -> None:
     backend = scripted([analysis, "A: 0.45\nB: 0.45\nC: 0.1"])
     result = score_function("cot", backend).score(PLACE)
     assert result.probs == pytest.approx((0.45, 0.45, 0.1))
-    assert result.calls == 2
+    assert result.usage.calls == 2
     assert result.details["analysis"] == analysis
     assert analysis in backend.user_text(backend.requests[1])
     assert "Do not give probabilities yet" in backend.user_text(backend.requests[0])
@@ -85,7 +92,7 @@ def test_bayesian_intent_marginalises_eq6(scripted: Any) -> None:
     backend.script = [TWO_INTENTS, "A: 0.5\nB: 0.5"] + [intent_reply(left, right, backend)] * 2
     result = score_function("bayesian_intent", backend).score(PLACE)
     assert result.probs == pytest.approx((0.5, 0.35, 0.15), abs=1e-12)
-    assert result.calls == 4
+    assert result.usage.calls == 4
     assert result.details["intents"] == [
         "The cup goes in the left bin.",
         "The cup goes in the right bin.",
@@ -114,9 +121,9 @@ def test_bayesian_intent_reuses_intents_across_phases(scripted: Any) -> None:
     assert first.probs == pytest.approx((0.56, 0.30, 0.14), abs=1e-12)
     second = scorer.score(GRASP)
     assert second.probs == pytest.approx((0.9, 0.05, 0.05), abs=1e-12)
-    assert (first.calls, second.calls) == (4, 2)
+    assert (first.usage.calls, second.usage.calls) == (4, 2)
     assert second.details["intents_reused"] is True
-    assert second.prompt_tokens == 2 * backend.prompt_tokens
+    assert second.usage.prompt_tokens == 2 * backend.prompt_tokens
     assert not backend.script
 
 
@@ -124,12 +131,12 @@ def test_bayesian_intent_skips_impossible_intents_and_single_hypotheses(scripted
     backend = scripted([TWO_INTENTS, "A: 1.0\nB: 0.0", "A: 0.3\nB: 0.3\nC: 0.4"])
     result = score_function("bayesian_intent", backend).score(PLACE)
     assert result.probs == pytest.approx((0.3, 0.3, 0.4))
-    assert result.calls == 3
+    assert result.usage.calls == 3
     assert result.details["conditionals"][1] is None
     single = scripted(["1. The cup goes in the left bin.", "A: 0.7\nB: 0.2\nC: 0.1"])
     result = score_function("bayesian_intent", single).score(PLACE)
     assert result.probs == pytest.approx((0.7, 0.2, 0.1))
-    assert result.calls == 2  # P(theta | L) = 1 needs no request
+    assert result.usage.calls == 2  # P(theta | L) = 1 needs no request
     assert result.details["intent_probs"] == [1.0]
 
 
@@ -145,7 +152,7 @@ def test_logits_softmax_at_temperature_four(scripted: Any) -> None:
     # softmax(log p / 4) = p**0.25 / sum: 0.5**.25 = 0.840896, 0.3**.25 = 0.740083,
     # 0.2**.25 = 0.668740, sum 2.249719
     assert result.probs == pytest.approx((0.373778, 0.328967, 0.297255), abs=1e-6)
-    assert result.calls == 1 and result.completion_tokens == 0
+    assert result.usage.calls == 1 and result.usage.completion_tokens == 0
     assert result.details["temperature"] == 4.0
     one = score_function("logits", backend, ScoreSettings(logit_temperature=1.0)).score(PLACE)
     assert one.probs == pytest.approx((0.5, 0.3, 0.2))
@@ -157,6 +164,15 @@ def test_logits_count_unreported_letters_as_zero(scripted: Any) -> None:
     a, b = 0.5**0.25, 0.3**0.25
     assert result.probs == pytest.approx((a / (a + b), b / (a + b), 0.0))
     assert result.details["missing"] == ["C"]
+
+
+def test_logits_without_any_reported_letter_are_a_verifier_error(scripted: Any) -> None:
+    # once a plain ValueError that crashed whole benchmarks: it must be the verifier's own
+    # error, which a benchmark records as an unscorable episode and steering answers by help
+    backend = scripted([], logprobs={"Z": math.log(0.9)})
+    with pytest.raises(NoChoiceProbabilityError, match="fake:scripted on the 'forewarn_select'"):
+        score_function("logits", backend).score(PLACE)
+    assert issubclass(NoChoiceProbabilityError, VerifyError)
 
 
 def test_logits_need_a_backend_with_logprobs(scripted: Any) -> None:
@@ -182,9 +198,9 @@ def test_unusable_replies_raise_instead_of_inventing(scripted: Any) -> None:
 
 def test_score_result_validates() -> None:
     with pytest.raises(ValueError, match="sum to"):
-        ScoreResult((0.5, 0.4), 1, 1, 1)
+        ScoreResult((0.5, 0.4))
     with pytest.raises(ValueError, match="outside"):
-        ScoreResult((1.5, -0.5), 1, 1, 1)
+        ScoreResult((1.5, -0.5))
 
 
 def test_build_rejects_unknown_names_before_loading_anything() -> None:
@@ -223,11 +239,11 @@ def test_logits_on_the_local_model_match_a_direct_computation(
     scorer: ScoreFunction = build_score_function("logits", "local:smollm2", cache_path=cache)
     result = scorer.score(PLACE)
     assert result.probs == pytest.approx(reference_letter_probs(local_model, PLACE, 4.0), abs=1e-5)
-    assert result.details["cache_hits"] == 0
+    assert result.usage.cache_hits == 0
     replayed = build_score_function("logits", cache_path=cache, cache_mode="ro").score(PLACE)
     assert replayed.probs == pytest.approx(result.probs, abs=1e-12)
-    assert replayed.details["cache_hits"] == replayed.calls == 1
-    assert replayed.prompt_tokens == result.prompt_tokens
+    assert replayed.usage.cache_hits == replayed.usage.calls == 1
+    assert replayed.usage.prompt_tokens == result.usage.prompt_tokens
 
 
 def test_self_reported_scores_on_the_local_model(local_model: LocalModel, tmp_path: Path) -> None:

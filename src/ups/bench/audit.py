@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
@@ -22,10 +22,11 @@ import numpy as np
 from rich.table import Table
 
 from ups.bench.figures import save_figure
+from ups.config import SettingError, all_of, at_least, open_unit
 from ups.conformal.audit import CoverageAudit, coverage_audit
 from ups.conformal.batch import EpisodeBatch
 from ups.conformal.predictors import SequenceConformalPredictor
-from ups.conformal.scores import Rule
+from ups.conformal.scores import RULES, Rule, check_rule
 from ups.conformal.synthetic import synthetic_batch
 from ups.records import read_records
 from ups.types import ScoredEpisode
@@ -33,12 +34,37 @@ from ups.types import ScoredEpisode
 
 @dataclass(frozen=True)
 class AuditGrid:
-    n_calibration: Sequence[int]
-    epsilons: Sequence[float]
-    rules: Sequence[Rule]
-    n_splits: int = 1000
-    n_test: int = 400
-    seed: int = 0
+    """The cells of a coverage audit: every (calibration size, error budget, rule)."""
+
+    n: tuple[int, ...] = field(
+        default=(20, 80, 300), metadata={"help": "calibration sizes, comma-separated"}
+    )
+    epsilon: tuple[float, ...] = field(
+        default=(0.05, 0.15, 0.3), metadata={"help": "error budgets, comma-separated"}
+    )
+    rule: tuple[str, ...] = field(
+        default=RULES, metadata={"help": "coverage rules, comma-separated"}
+    )
+    splits: int = field(default=1000, metadata={"help": "random calibration/test splits per cell"})
+    n_test: int = field(default=400, metadata={"help": "test episodes per split"})
+    seed: int = field(default=0, metadata={"help": "seed of the splits and synthetic data"})
+
+    def __post_init__(self) -> None:
+        if not self.n:
+            raise SettingError("n", "", "give at least one calibration size")
+        for n in self.n:
+            at_least("n", n, 1)
+        if not self.epsilon:
+            raise SettingError("epsilon", "", "give at least one error budget")
+        for epsilon in self.epsilon:
+            open_unit("epsilon", epsilon)
+        all_of("rule", self.rule, RULES)
+        at_least("splits", self.splits, 1)
+        at_least("n_test", self.n_test, 1)
+
+    @property
+    def rules(self) -> tuple[Rule, ...]:
+        return tuple(check_rule(r) for r in self.rule)
 
 
 def load_scored_pool(paths: Sequence[Path]) -> EpisodeBatch:
@@ -50,9 +76,13 @@ def load_scored_pool(paths: Sequence[Path]) -> EpisodeBatch:
 
 def run_audit_grid(grid: AuditGrid, pool: EpisodeBatch | None = None) -> list[CoverageAudit]:
     """One audit per (n, epsilon, rule); synthetic data unless a pool is given."""
+    if pool is not None and max(grid.n) >= pool.n_episodes:
+        raise SettingError(
+            "n", max(grid.n), f"must be below the {pool.n_episodes} scored episodes audited"
+        )
     audits = []
-    for n in grid.n_calibration:
-        for epsilon in grid.epsilons:
+    for n in grid.n:
+        for epsilon in grid.epsilon:
             for rule in grid.rules:
                 rng = np.random.default_rng([grid.seed, n, round(epsilon * 1e6)])
                 data = pool if pool is not None else synthetic_batch(n + grid.n_test, rng)
@@ -63,7 +93,7 @@ def run_audit_grid(grid: AuditGrid, pool: EpisodeBatch | None = None) -> list[Co
                         partial(SequenceConformalPredictor, epsilon, rule),
                         n,
                         rng,
-                        n_splits=grid.n_splits,
+                        n_splits=grid.splits,
                         n_test=n_test,
                     )
                 )

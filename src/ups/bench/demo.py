@@ -1,17 +1,16 @@
-"""``ups demo``: uncertainty-aware steering of the simulated square-nut task, live.
+"""``ups demo``: uncertainty-aware steering of a simulated task, live.
 
-With the shipped policy and world model and a verifier of the user's choice (offline: the local
-model), the demo calibrates q-hat on the shipped calibration episodes (labelled in the simulator
-by ``ups bench sim``), then steers three executions — a straightforward instruction, an
-ambiguous one, and one the policy cannot do — showing every proposal, score, set, question and
-outcome, and writes an HTML report with a picture of each option.
+With the task's shipped policy and world model and a verifier of the user's choice (offline:
+the local model), the demo calibrates q-hat on the shipped calibration episodes (labelled in
+the simulator by ``ups bench sim``), then steers three executions — a straightforward
+instruction, an ambiguous one, and one the policy cannot do — showing every proposal, score,
+set, question and outcome, and writes an HTML report with a picture of each option.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-from importlib import resources
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -19,23 +18,33 @@ from rich.console import Console
 from rich.panel import Panel
 from rich.table import Table
 
+from ups import tasks
 from ups.bench.collect import score_episodes
 from ups.bench.figures import plot_score_histograms
 from ups.bench.html_report import DemoReport, ReportedExecution, save_image, write_report
 from ups.bench.live import LiveSteeringView
 from ups.bench.scorers import LanguageModelScorer
-from ups.bench.sim import SEED_BASE, SimBenchConfig
+from ups.bench.sim import command_name, scenario_seeds
 from ups.bench.uq import informativeness
+from ups.config import SettingError, one_of, open_unit
 from ups.conformal.predictors import SequenceConformalPredictor
 from ups.records import append_record, read_records
 from ups.runs import RunDir
-from ups.steer.clarifiers import Clarifier, FreeTextClarifier, StructuredClarifier
-from ups.steer.steerer import ExecutionResult, ExecutionSpec, Steerer, SteeringConfig, Verifier
-from ups.steer.users import ConsoleUser, SimulatedUser, User
-from ups.types import Category, Episode
-from ups.verify.backends.base import Backend
+from ups.steer.config import (
+    CalibrationConfig,
+    ClarifyMode,
+    Method,
+    ResolutionConfig,
+    SteeringConfig,
+)
+from ups.steer.factory import make_steerer, open_verifier_backend
+from ups.steer.steerer import ExecutionResult, ExecutionSpec, Steerer
+from ups.tasks.base import Task
+from ups.types import Category, Episode, ScoredEpisode
+from ups.users import ConsoleUser, SimulatedUser, User
+from ups.verify.config import VerifierConfig
+from ups.verify.scores import SCORE_FUNCTIONS
 
-SHIPPED_EPISODES = ("nut_square", "benchmark")
 LOCAL_PREFIX = "local:"
 
 
@@ -45,48 +54,74 @@ def default_score(llm: str) -> str:
     return "logits" if llm.startswith(LOCAL_PREFIX) else "bayesian_intent"
 
 
-def default_clarifier(llm: str, backend: Backend) -> Clarifier:
+def default_clarify(llm: str) -> ClarifyMode:
     """The local models' questions and rewritten instructions are not usable (a rewrite
     replaces the user's instruction for the phases after it), so offline the demo asks the
     structured multiple-choice question, which needs no language model."""
-    if llm.startswith(LOCAL_PREFIX):
-        return StructuredClarifier()
-    return FreeTextClarifier(backend)
+    return ClarifyMode.STRUCTURED if llm.startswith(LOCAL_PREFIX) else ClarifyMode.FREE_TEXT
 
 
 @dataclass(frozen=True)
 class DemoConfig:
-    llm: str = "local:smollm2"
-    score: str = ""
-    """Score function ("" picks :func:`default_score`)."""
-    epsilon: float = 0.15
-    interactive: bool = False
-    episodes_dir: Path | None = None
-    """Folder with ``calibration.jsonl`` and ``test.jsonl`` (default: the shipped ones)."""
-    run_dir: Path = Path("runs/demo")
-    cache_path: Path | None = None
-    seed: int = 0
+    task: str = field(default="", metadata={"help": "simulated task (empty: the first registered)"})
+    llm: str = field(
+        default="local:smollm2",
+        metadata={"help": "verifier backend: local:NAME | openai:URL#MODEL | gemini:MODEL"},
+    )
+    score: str = field(
+        default="",
+        metadata={"help": "score function (empty: logits offline, bayesian_intent otherwise)"},
+    )
+    epsilon: float = field(
+        default=0.15, metadata={"help": "error budget; the coverage target is 1 - epsilon"}
+    )
+    interactive: bool = field(
+        default=False, metadata={"help": "answer the robot's questions yourself at the terminal"}
+    )
+    episodes_dir: Path | None = field(
+        default=None,
+        metadata={"help": "folder of calibration.jsonl / test.jsonl (empty: the shipped ones)"},
+    )
+    run_dir: Path = field(
+        default=Path("runs/demo"), metadata={"help": "where traces and the report go"}
+    )
+
+    def __post_init__(self) -> None:
+        if not self.task:
+            object.__setattr__(self, "task", tasks.default_simulated())
+        one_of("task", self.task, tasks.simulated_names())
+        VerifierConfig(self.llm, self.score_name)
+        open_unit("epsilon", self.epsilon)
+        if self.score:
+            one_of("score", self.score, SCORE_FUNCTIONS)
+        if self.episodes_dir is not None and not self.episodes_dir.is_dir():
+            raise SettingError("episodes_dir", self.episodes_dir, "must be an existing folder")
 
     @property
     def score_name(self) -> str:
         return self.score or default_score(self.llm)
 
+    def steering(self) -> SteeringConfig:
+        return SteeringConfig(
+            method=Method.UPS,
+            verifier=VerifierConfig(self.llm, self.score_name),
+            calibration=CalibrationConfig(epsilon=self.epsilon),
+            resolution=ResolutionConfig(clarify=default_clarify(self.llm)),
+        )
 
-def load_episodes(directory: Path | None) -> dict[str, list[Episode]]:
-    """Labelled simulator episodes, from ``directory`` or the package's assets."""
-    root = resources.files("ups").joinpath("assets", *SHIPPED_EPISODES)
-    with resources.as_file(root) as shipped:
-        folder = directory or shipped
-        result = {}
-        for split in ("calibration", "test"):
-            path = folder / f"{split}.jsonl"
-            if not path.exists():
-                raise FileNotFoundError(
-                    f"no {split} episodes at {path}: collect them with `ups bench sim` and pass "
-                    "its episodes/ folder with --episodes"
-                )
-            result[split] = [Episode.from_dict(r) for r in read_records(path)]
-        return result
+
+def load_episodes(directory: Path) -> dict[str, list[Episode]]:
+    """The labelled simulator episodes of ``directory`` (calibration and test)."""
+    result = {}
+    for split in ("calibration", "test"):
+        path = directory / f"{split}.jsonl"
+        if not path.exists():
+            raise FileNotFoundError(
+                f"no {split} episodes at {path}: collect them with `ups bench sim` and pass "
+                "its episodes/ folder with --episodes-dir"
+            )
+        result[split] = [Episode.from_dict(r) for r in read_records(path)]
+    return result
 
 
 def pick_scenarios(
@@ -122,21 +157,34 @@ def _spec(episode: Episode) -> ExecutionSpec:
     )
 
 
+def collection_generator(episode: Episode) -> np.random.Generator:
+    """The generator the episode was collected with: the demo's first proposals are the
+    episode's own (its metadata names the benchmark run seed, split and scenario)."""
+    meta = episode.metadata
+    seeds = scenario_seeds(int(meta["run_seed"]), meta["split"], int(meta["scenario"]))
+    return np.random.default_rng(seeds.collection)
+
+
 class DemoRunner:
-    def __init__(self, config: DemoConfig, console: Console) -> None:
+    def __init__(self, config: DemoConfig, task: Task, console: Console) -> None:
         self.config = config
+        self.task = task
         self.console = console
         self.run = RunDir.open(
             config.run_dir,
             kind="demo",
-            config={"llm": config.llm, "score": config.score_name, "epsilon": config.epsilon},
-            seeds={"seed": config.seed},
+            config={
+                "task": config.task,
+                "llm": config.llm,
+                "score": config.score_name,
+                "epsilon": config.epsilon,
+            },
         )
 
     def calibrate(
         self, calibration: list[Episode], scorer: LanguageModelScorer
-    ) -> tuple[SequenceConformalPredictor, list[str]]:
-        """q-hat from the scored calibration episodes, and each scored episode's category."""
+    ) -> list[ScoredEpisode]:
+        """The scored calibration episodes, after saying what q-hat they give."""
         outcome = score_episodes(
             calibration,
             scorer,
@@ -149,11 +197,9 @@ class DemoRunner:
                 f"({len(outcome.failures)} failed), so there is no q-hat to steer with: use "
                 "--score logits, or a capable model with --llm"
             )
-        predictor = SequenceConformalPredictor(self.config.epsilon).fit(outcome.scored)
         info = informativeness(outcome.scored)
         self.console.print(
-            f"calibrated on {len(outcome.scored)} episodes ({len(outcome.failures)} unscorable): "
-            f"q-hat = {predictor.qhat:.3f} (keep options with p >= {1 - predictor.qhat:.3f})"
+            f"calibrated on {len(outcome.scored)} episodes ({len(outcome.failures)} unscorable)"
         )
         if not info["informative"]:
             self.console.print(
@@ -161,7 +207,7 @@ class DemoRunner:
                 f"options (mass on them {info['true_mass_over_uniform']:+.3f} above a uniform "
                 "guess): expect large sets and many questions[/yellow]"
             )
-        return predictor, [e.category.value for e in outcome.scored]
+        return outcome.scored
 
     def execute(
         self, steerer: Steerer, label: str, episode: Episode, index: int
@@ -177,50 +223,44 @@ class DemoRunner:
         user: User = (
             ConsoleUser()
             if self.config.interactive
-            else SimulatedUser("nut_square", spec.user_intent, np.random.default_rng([index, 3]))
+            else SimulatedUser(
+                self.task.outcomes, spec.user_intent, np.random.default_rng([index, 3])
+            )
         )
-        # The generator the episode was collected with: the first proposals are the same ones.
-        split, number = episode.episode_id.rsplit("/", 1)
-        seed_bases: dict[str, int] = {str(name): seed for name, seed in SEED_BASE.items()}
-        rng = np.random.default_rng([self.config.seed, 1, seed_bases[split], int(number)])
-        result = steerer.run(spec, user, rng)
+        result = steerer.run(spec, user, collection_generator(episode))
         append_record(self.run.file("traces.jsonl"), result.trace.to_dict())
         for record in result.interventions:
             record.save(self.run.file(f"interventions/{index}-{record.phase}.npz"))
         outcome = "[green]success[/green]" if result.trace.success else "[red]failure[/red]"
-        self.console.print(f"result: {outcome} ({result.trace.final_outcome})\n")
+        self.console.print(f"result: {outcome} ({result.trace.final_outcome.text})\n")
         return result
 
 
-def run_demo(config: DemoConfig, console: Console) -> Path:
-    from ups.policies.diffusion import load_shipped_policy
-    from ups.tasks.nut_square.narrator import NutSquareNarrator
-    from ups.tasks.nut_square.render import OutcomeRenderer
-    from ups.tasks.nut_square.steering import NutSquareSteeringEnv
-    from ups.verify.backends.spec import open_backend
-    from ups.verify.cache import CacheMode, cached
+def run_demo(config: DemoConfig, console: Console, cache_path: Path | None = None) -> Path:
     from ups.verify.scores import score_function
-    from ups.world_models.latent import load_shipped_world_model
 
-    runner = DemoRunner(config, console)
-    episodes = load_episodes(config.episodes_dir)
-    backend = cached(open_backend(config.llm), config.cache_path, CacheMode.READ_WRITE)
-    score = score_function(config.score_name, backend)
-    predictor, categories = runner.calibrate(
-        episodes["calibration"], LanguageModelScorer(score, config.llm)
-    )
-    env = NutSquareSteeringEnv()
-    steerer = Steerer(
-        env=env,
-        policy=load_shipped_policy(),
-        world_model=load_shipped_world_model(),
-        narrator=NutSquareNarrator(),
-        verifier=Verifier(score, predictor, default_clarifier(config.llm, backend)),
-        method="ups",
-        config=SteeringConfig(k=SimBenchConfig().k),
+    task = tasks.get(config.task)
+    simulation = task.simulated()
+    runner = DemoRunner(config, task, console)
+    episodes = load_episodes(config.episodes_dir or simulation.shipped_episodes())
+    steering = config.steering()
+    backend = open_verifier_backend(config.llm, cache_path)
+    scorer = LanguageModelScorer(score_function(config.score_name, backend), config.llm)
+    calibration = runner.calibrate(episodes["calibration"], scorer)
+    steerer = make_steerer(
+        steering,
+        task,
+        calibration=calibration,
+        backend=backend,
         observer=LiveSteeringView(console),
     )
-    renderer = OutcomeRenderer(size=128)
+    assert steerer.verifier is not None
+    predictor = steerer.verifier.predictor
+    assert isinstance(predictor, SequenceConformalPredictor)
+    assert predictor.calibration_scores_ is not None
+    qhat = predictor.qhat
+    console.print(f"q-hat = {qhat:.3f} (keep options with p >= {1 - qhat:.3f})")
+    renderer = simulation.renderer(128)
     reported = []
     for index, (label, episode) in enumerate(
         pick_scenarios(episodes["test"], episodes["calibration"])
@@ -234,25 +274,24 @@ def run_demo(config: DemoConfig, console: Console) -> Path:
                 name = f"{index}-{number}-{option.letter}"
                 pictures[option.index] = save_image(runner.run.path, name, renderer.render(final))
             images.append(pictures)
-        final = save_image(runner.run.path, f"{index}-final", env.env.render("agentview", 192))
+        final = save_image(runner.run.path, f"{index}-final", steerer.env.render(192))
         reported.append(ReportedExecution(label, result, images, final))
     renderer.close()
-    assert predictor.calibration_scores_ is not None
     histogram = plot_score_histograms(
         predictor.calibration_scores_.tolist(),
-        categories,
-        predictor.qhat,
+        [e.category.value for e in calibration],
+        qhat,
         runner.run.file("calibration_scores.png"),
         title=f"calibration scores ({config.score_name}, {config.llm})",
     )
     summary_table(console, reported)
     report = DemoReport(
-        title="ups demo: uncertainty-aware steering of NutAssemblySquare",
-        notes=demo_notes(config),
+        title=f"ups demo: uncertainty-aware steering of {task.title}",
+        notes=demo_notes(config, task),
         summary={
             "verifier": f"{config.score_name} on {config.llm}",
-            "calibration episodes": str(predictor.n_calibration),
-            "q-hat (1 - eps = %.2f)" % (1 - config.epsilon): f"{predictor.qhat:.3f}",
+            "calibration episodes": str(len(calibration)),
+            "q-hat (1 - eps = %.2f)" % (1 - config.epsilon): f"{qhat:.3f}",
         },
         figures=[histogram.name],
         executions=reported,
@@ -263,18 +302,35 @@ def run_demo(config: DemoConfig, console: Console) -> Path:
     return path
 
 
-def demo_notes(config: DemoConfig) -> list[str]:
+def fidelity_note(task: Task) -> str | None:
+    """What the shipped fidelity measurement says of the shipped world model, if shipped."""
+    measured = task.simulated().shipped_fidelity()
+    if measured is None:
+        return None
+    parts = [
+        f"{phase['agreement']:.0%} of {phase['phase']} cases ({phase['compared']})"
+        for phase in measured["proposals"]
+    ]
+    return (
+        "Measured fidelity of the shipped world model: from held-out states, the imagined "
+        "outcome of a proposal narrates like its real outcome (the same plan replayed in the "
+        f"simulator) in {' and '.join(parts)} (`ups task {command_name(task)} fidelity`, "
+        "shipped beside the model). Where they differ, an option can describe a failure the "
+        "robot would not make, or the reverse; `ups bench sim --world-model simulator` runs "
+        "the same loop without this error."
+    )
+
+
+def demo_notes(config: DemoConfig, task: Task) -> list[str]:
     notes = [
         "Policy and world model: the diffusion policy and latent world model shipped with ups. "
         "A chosen sample runs closed loop on its own diffusion noise; interventions are "
         "performed by the scripted expert of the user's intended mode acting as the "
         "teleoperator.",
-        "The learned world model is pessimistic: from held-out states, the imagined outcome of "
-        "a proposal narrates like its real outcome in about 40% of grasp and 25% of place "
-        "cases, most often by imagining a failure the robot would not make. Many options read "
-        "'fails' and many executions are labelled incapable; `ups bench sim --world-model "
-        "simulator` shows the same loop without this error.",
     ]
+    fidelity = fidelity_note(task)
+    if fidelity is not None:
+        notes.append(fidelity)
     if config.llm.startswith(LOCAL_PREFIX):
         notes.append(
             "The verifier is the small offline model. It cannot follow the probability-reporting "

@@ -17,14 +17,16 @@ import numpy as np
 
 from ups.bench.policy_model import PolicyModel
 from ups.imagine.options import query_from_narrations
-from ups.tasks.annotator import true_option_set
-from ups.tasks.instructions import Instruction, Split, split_instructions
-from ups.tasks.templates import task_phases
+from ups.imagine.protocols import Narration
+from ups.outcomes import TaskOutcomes, true_option_set
+from ups.tasks.base import Task
+from ups.tasks.instructions import Instruction, Split
 from ups.types import Category, Episode, Query
 
 
 def generate_episode(
     instruction: Instruction,
+    outcomes: TaskOutcomes,
     policy: PolicyModel,
     rng: np.random.Generator,
     *,
@@ -35,12 +37,12 @@ def generate_episode(
     queries: list[Query] = []
     true_sets: list[frozenset[int]] = []
     sampled: list[list[str]] = []
-    for templates in task_phases(instruction.task):
-        keys = policy.phases[templates.phase].sample(k, rng)
-        narrations = [templates.outcome(key).text for key in keys]
-        query = query_from_narrations(instruction.text, narrations, rng, phase=templates.phase)
+    for phase in outcomes:
+        keys = policy.phases[phase.phase].sample(k, rng)
+        narrations = [Narration(phase.outcome(key).text, key) for key in keys]
+        query = query_from_narrations(instruction.text, narrations, rng, phase=phase.phase)
         queries.append(query)
-        true_sets.append(true_option_set(query, instruction.task, instruction.plausible_intents))
+        true_sets.append(true_option_set(query, outcomes, instruction.plausible_intents))
         sampled.append(keys)
     category = instruction.category
     if category is Category.STRAIGHTFORWARD and any(
@@ -67,24 +69,25 @@ def generate_episode(
 
 
 def generate_split(
-    task: str, split: Split, policy: PolicyModel, seed: int, *, k: int = 10
+    task: Task, split: Split, policy: PolicyModel, seed: int, *, k: int = 10
 ) -> list[Episode]:
     """All episodes of one split; the same seed always gives the same episodes.
 
     The instruction split and each episode's samples come from independent streams of the seed,
     so changing K or the policy model does not change which instructions are drawn.
     """
-    instructions = split_instructions(task, seed)[split]
+    instructions = task.split(seed)[split]
     streams = np.random.SeedSequence([seed, 0 if split == "calibration" else 1]).spawn(
         len(instructions)
     )
     return [
         generate_episode(
             instruction,
+            task.outcomes,
             policy,
             np.random.default_rng(stream),
             k=k,
-            episode_id=f"{task}/{split}/{n:03d}",
+            episode_id=f"{task.name}/{split}/{n:03d}",
         )
         for n, (instruction, stream) in enumerate(zip(instructions, streams, strict=True))
     ]

@@ -97,7 +97,7 @@ def _phase_html(phase: PhaseTrace, images: Mapping[int, str]) -> str:
         action = f"asked for an intervention ({phase.intervention_steps} teleoperated steps)"
     parts.append(
         f'<p class="{kind.value}"><b>decision: {kind.value}</b> &mdash; {e(action)}. '
-        f"Real outcome: <b>{e(phase.real_outcome)}</b></p>"
+        f"Real outcome: <b>{e(phase.real_outcome.text if phase.real_outcome else '')}</b></p>"
     )
     return "\n".join(parts)
 
@@ -119,7 +119,7 @@ def write_report(report: DemoReport, path: Path) -> Path:
             f"<h2>{e(execution.label)}</h2><p>instruction: <i>{e(trace.instruction)}</i> "
             f"({e(trace.category)}); the user's hidden intent: <b>{e(trace.user_intent)}</b>; "
             f"questions asked: {trace.questions}; result: <b>{verdict}</b> "
-            f"&mdash; {e(trace.final_outcome)}</p>"
+            f"&mdash; {e(trace.final_outcome.text)}</p>"
         )
         for phase, images in zip(trace.phases, execution.option_images, strict=True):
             body.append(_phase_html(phase, images))

@@ -5,7 +5,7 @@ from __future__ import annotations
 from rich.console import Console
 from rich.table import Table
 
-from ups.steer.steerer import PhaseProposal, SteeringEvent
+from ups.steer.steerer import EventKind, PhaseProposal, SteeringEvent
 from ups.steer.trace import ClarificationRound
 from ups.types import Decision, DecisionKind, PredictionSet, Query
 
@@ -57,27 +57,27 @@ class LiveSteeringView:
 
     def __call__(self, event: SteeringEvent) -> None:
         data = event.data
-        if event.kind == "proposal":
+        if event.kind is EventKind.PROPOSAL:
             self._proposal = data["proposal"]
             self.console.rule(f"phase: {event.phase}")
-        elif event.kind == "scores":
+        elif event.kind is EventKind.SCORES:
             query = data["query"]
             title = f"instruction: {query.instruction!r}"
             self.console.print(options_table(query, data["probs"], data["prediction"], title))
             if data["error"]:
                 self.console.print(f"[red]verifier gave no scores:[/red] {data['error']}")
-        elif event.kind == "question":
+        elif event.kind is EventKind.QUESTION:
             round_: ClarificationRound = data["round"]
             kind = "multiple choice" if round_.structured else "question"
             self.console.print(f"[yellow]robot ({kind}):[/yellow] {round_.question}")
             self.console.print(f"[cyan]user:[/cyan] {round_.answer}")
             if not round_.structured:
                 self.console.print(f"rewritten instruction: {round_.instruction!r}")
-        elif event.kind == "decision":
+        elif event.kind is EventKind.DECISION:
             decision: Decision = data["decision"]
             text = describe(decision, data["query"])
             self.console.print(f"decision: [{DECISION_STYLE[decision.kind]}]{text}[/]")
-        elif event.kind == "outcome":
+        elif event.kind is EventKind.OUTCOME:
             sample = data["executed_sample"]
             who = f"sample {sample}" if sample is not None else "the teleoperator"
-            self.console.print(f"real outcome ({who}): [bold]{data['outcome']}[/bold]")
+            self.console.print(f"real outcome ({who}): [bold]{data['outcome'].text}[/bold]")

@@ -10,15 +10,17 @@ a markdown table, the Fig. 5-style bars and the calibration-score histogram.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from ups import tasks
 from ups.bench.collect import score_episodes
 from ups.bench.episodes import generate_split
 from ups.bench.policy_model import default_policy_model
 from ups.bench.scorers import EpisodeScorer
 from ups.bench.uq import UQEvaluation, UQSettings, evaluate_uq, write_uq
-from ups.conformal.scores import Rule, check_rule
+from ups.config import at_least, one_of, open_unit
+from ups.conformal.scores import RULES, Rule
 from ups.runs import RunDir
 from ups.tasks.instructions import SPLITS, Split
 from ups.types import ScoredEpisode
@@ -26,15 +28,24 @@ from ups.types import ScoredEpisode
 
 @dataclass(frozen=True)
 class NarrationConfig:
-    task: str
-    epsilon: float = 0.15
-    rule: Rule = "ups"
-    seed: int = 0
-    k: int = 10
-    aps_randomized: bool = False
+    task: str = field(default="", metadata={"help": "a registered task (empty: the first)"})
+    epsilon: float = field(
+        default=0.15, metadata={"help": "error budget; the coverage target is 1 - epsilon"}
+    )
+    rule: Rule = field(default="ups", metadata={"help": f"coverage rule: {' | '.join(RULES)}"})
+    seed: int = field(
+        default=0, metadata={"help": "seed of the episodes (instruction split, samples)"}
+    )
+    k: int = field(default=10, metadata={"help": "policy samples per phase"})
+    aps_randomized: bool = field(default=False, metadata={"help": "randomised APS last-label rule"})
 
     def __post_init__(self) -> None:
-        check_rule(self.rule)
+        if not self.task:
+            object.__setattr__(self, "task", tasks.names()[0])
+        one_of("task", self.task, tasks.names())
+        open_unit("epsilon", self.epsilon)
+        one_of("rule", self.rule, RULES)
+        at_least("k", self.k, 1)
 
     @property
     def uq(self) -> UQSettings:
@@ -61,11 +72,12 @@ def run_narration_benchmark(
         config={"benchmark": asdict(config), "verifier": scorer.config(), "scorer": scorer.name},
         seeds={"episodes": config.seed},
     )
-    policy = default_policy_model(config.task, config.k)
+    task = tasks.get(config.task)
+    policy = default_policy_model(task, config.k)
     scored: dict[Split, list[ScoredEpisode]] = {}
     unscorable: dict[str, dict[str, str]] = {}
     for split in SPLITS:
-        episodes = generate_split(config.task, split, policy, config.seed, k=config.k)
+        episodes = generate_split(task, split, policy, config.seed, k=config.k)
         outcome = score_episodes(
             episodes,
             scorer,

@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ups.tasks.templates import ANY_INTENT, task_phases
+from ups.outcomes import ANY_INTENT, TaskOutcomes
+from ups.tasks.base import IncapabilityTarget, Task
 
 
 def prob_outcome_absent(weight: float, concentration: float, k: int) -> float:
@@ -79,32 +80,21 @@ class PhaseModel:
 class PolicyModel:
     """Outcome model of every phase of a task."""
 
-    task: str
+    outcomes: TaskOutcomes
     phases: Mapping[str, PhaseModel] = field(hash=False)
 
     def __post_init__(self) -> None:
-        expected = [p.phase for p in task_phases(self.task)]
+        expected = list(self.outcomes.names)
         if list(self.phases) != expected:
-            raise ValueError(f"{self.task} has phases {expected}, got {list(self.phases)}")
-        for templates in task_phases(self.task):
+            raise ValueError(f"the task has phases {expected}, got {list(self.phases)}")
+        for templates in self.outcomes:
             keys = {o.key for o in templates.outcomes}
             if set(self.phases[templates.phase].weights) != keys:
-                raise ValueError(
-                    f"phase {templates.phase} of {self.task} needs weights for {sorted(keys)}"
-                )
-
-
-@dataclass(frozen=True)
-class IncapabilityTarget:
-    """Rate at which no sample of a phase achieves a given intent (the paper's Appendix C)."""
-
-    rate: float
-    success_weight: float
-    """Mean probability of one mode's success outcome (or of the neutral success)."""
+                raise ValueError(f"phase {templates.phase} needs weights for {sorted(keys)}")
 
 
 def policy_model_for(
-    task: str, targets: Mapping[str, IncapabilityTarget], k: int = 10
+    outcomes: TaskOutcomes, targets: Mapping[str, IncapabilityTarget], k: int = 10
 ) -> PolicyModel:
     """A policy model whose phases miss a straightforward intent at the target rates.
 
@@ -112,45 +102,21 @@ def policy_model_for(
     outcome the rest.
     """
     phases: dict[str, PhaseModel] = {}
-    for templates in task_phases(task):
+    for templates in outcomes:
         target = targets[templates.phase]
         successes = [o for o in templates.outcomes if not o.is_failure]
         failures = [o for o in templates.outcomes if o.is_failure]
         neutral = any(o.achieves == ANY_INTENT for o in successes)
         total_success = target.success_weight * (1 if neutral else len(successes))
         if total_success >= 1:
-            raise ValueError(f"success weights of {task}/{templates.phase} leave no failures")
+            raise ValueError(f"success weights of phase {templates.phase} leave no failures")
         weights = {o.key: target.success_weight for o in successes}
         weights.update({o.key: (1 - total_success) / len(failures) for o in failures})
         concentration = concentration_for_absence(target.success_weight, target.rate, k)
         phases[templates.phase] = PhaseModel(weights, concentration)
-    return PolicyModel(task, phases)
+    return PolicyModel(outcomes, phases)
 
 
-# Incapability rates reported in the paper (Appendix C, calibration splits): simulation 0/40
-# grasping and 9/40 placing failures; hardware 2/40 grasping and 10/40 placing failures. Rates
-# must be positive to be reachable, so "0/40" becomes a small rate (about one in 200).
-PAPER_INCAPABILITY: dict[str, dict[str, IncapabilityTarget]] = {
-    "nut_square": {
-        "grasp": IncapabilityTarget(rate=0.005, success_weight=0.9),
-        "place": IncapabilityTarget(rate=9 / 40, success_weight=0.45),
-    },
-    "pnp_cup": {
-        "grasp": IncapabilityTarget(rate=2 / 40, success_weight=0.85),
-        "place": IncapabilityTarget(rate=10 / 40, success_weight=0.45),
-    },
-    "insert_block": {
-        "grasp": IncapabilityTarget(rate=2 / 40, success_weight=0.85),
-        "carry": IncapabilityTarget(rate=0.005, success_weight=0.9),
-        "insert": IncapabilityTarget(rate=10 / 40, success_weight=0.4),
-    },
-}
-
-
-def default_policy_model(task: str, k: int = 10) -> PolicyModel:
+def default_policy_model(task: Task, k: int = 10) -> PolicyModel:
     """The policy model that reproduces the paper's dataset composition for ``task``."""
-    try:
-        targets = PAPER_INCAPABILITY[task]
-    except KeyError:
-        raise KeyError(f"no default policy model for task '{task}'") from None
-    return policy_model_for(task, targets, k)
+    return policy_model_for(task.outcomes, task.incapability, k)

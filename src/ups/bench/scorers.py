@@ -69,20 +69,20 @@ class LanguageModelScorer:
         return {"llm": self.llm, "score": self._function.name}
 
     def score(self, episode: Episode) -> ScoredEpisode:
+        from ups.verify.conversation import Usage
         from ups.verify.errors import VerifyError
 
         probs: list[tuple[float, ...]] = []
-        usage = {"calls": 0.0, "prompt_tokens": 0.0, "completion_tokens": 0.0}
+        usage = Usage()
         for query in episode.queries:
             try:
                 result = self._function.score(query)
             except VerifyError as error:
                 raise UnscorableEpisodeError(episode.episode_id, str(error)) from error
             probs.append(result.probs)
-            usage["calls"] += result.calls
-            usage["prompt_tokens"] += result.prompt_tokens
-            usage["completion_tokens"] += result.completion_tokens
-        return ScoredEpisode(episode, tuple(probs), scorer=self.name, usage=usage)
+            usage.add(result.usage)
+        cost = {k: float(v) for k, v in usage.to_dict().items() if k != "cache_hits"}
+        return ScoredEpisode(episode, tuple(probs), scorer=self.name, usage=cost)
 
 
 def build_episode_scorer(

@@ -1,10 +1,10 @@
-"""``ups bench sim``: calibration and closed-loop evaluation on the simulated square-nut task.
+"""``ups bench sim``: calibration and closed-loop evaluation on a simulated task.
 
 The paper's simulation protocol (Section V-A, Appendices C-E), end to end:
 
 1. collect labelled episodes in the simulator: 80 calibration and 40 test (initial state,
-   instruction) pairs from the paper's nut_square instruction splits, K imagined samples per
-   phase, true sets from the annotator, the correct option executed between phases;
+   instruction) pairs from the task's instruction splits, K imagined samples per phase, true
+   sets from the annotator, the correct option executed between phases;
 2. score them with each score function and compare Simple Set / APS / CP (Fig. 5, and the
    logits ablation of Appendix C);
 3. steer the 40 test scenarios closed loop with the base policy, Forewarn and UPS with
@@ -17,8 +17,7 @@ Every step appends its records as it goes and resumes where it stopped.
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -26,97 +25,120 @@ from typing import Any
 import numpy as np
 from rich.progress import Progress
 
+from ups import tasks
 from ups.bench.collect import score_episodes
 from ups.bench.fidelity import episode_fidelity, trace_fidelity
 from ups.bench.figures import plot_steering
 from ups.bench.scorers import LanguageModelScorer
 from ups.bench.tables import steering_markdown
 from ups.bench.uq import UQEvaluation, UQSettings, evaluate_uq, write_uq
-from ups.conformal.predictors import ForewarnPredictor, SequenceConformalPredictor
-from ups.conformal.scores import Rule, check_rule
-from ups.imagine.protocols import Policy, WorldModel
+from ups.config import all_of, at_least, one_of
 from ups.records import append_record, read_records
 from ups.runs import RunDir
-from ups.steer.calibration import collect_labelled_episode
-from ups.steer.clarifiers import FreeTextClarifier
+from ups.steer.config import (
+    SIMULATOR,
+    Method,
+    ProposerConfig,
+    ResolutionConfig,
+    SteeringConfig,
+)
 from ups.steer.evaluation import summarize_by
-from ups.steer.steerer import ExecutionSpec, Steerer, SteeringConfig, Verifier
+from ups.steer.factory import SteeringParts, make_parts, make_steerer, open_verifier_backend
+from ups.steer.steerer import ExecutionSpec, Steerer
 from ups.steer.trace import ExecutionTrace
-from ups.steer.users import SimulatedUser
-from ups.tasks.instructions import SPLITS, Split, SplitSpec, split_instructions
+from ups.tasks.base import Task
+from ups.tasks.instructions import SPLITS, Split, SplitSpec
 from ups.types import Episode, ScoredEpisode
+from ups.users import SimulatedUser
 from ups.verify.backends.base import Backend
+from ups.verify.config import VerifierConfig
+from ups.verify.scores import SCORE_FUNCTIONS
 
-TASK = "nut_square"
-METHODS = ("base", "forewarn", "ups")
-WORLD_MODELS = ("latent", "simulator")
+METHODS: tuple[str, ...] = tuple(m.value for m in Method)
 # Initial-state seeds of the benchmark, far from those of demos, training rollouts and policy
 # evaluation, so that calibration and test scenarios are fresh.
 SEED_BASE: dict[Split, int] = {"calibration": 3_000_000, "test": 4_000_000}
 
 
 @dataclass(frozen=True)
+class ScenarioSeeds:
+    """Every seed of one scenario, derived in one place from (run seed, split, index)."""
+
+    initial_state: int
+    collection: tuple[int, ...]
+    """The generator of the labelled episode's proposals and executions."""
+    user: tuple[int, ...]
+    """The simulated user's phrasing."""
+    steering: tuple[int, ...]
+    """The generator of a closed-loop execution's proposals and executions."""
+
+
+def scenario_seeds(seed: int, split: Split, index: int) -> ScenarioSeeds:
+    return ScenarioSeeds(
+        initial_state=SEED_BASE[split] + seed * 10_000 + index,
+        collection=(seed, 1, SEED_BASE[split], index),
+        user=(seed, 3, index),
+        steering=(seed, 4, index),
+    )
+
+
+@dataclass(frozen=True)
 class SimBenchConfig:
-    epsilon: float = 0.15
-    rule: Rule = "ups"
-    seed: int = 0
-    k: int = 10
-    n_calibration: int = 40
-    """Calibration pairs per instruction category (straightforward, ambiguous)."""
-    n_test: int = 20
-    world_model: str = "latent"
-    """``latent`` (the learned world model) or ``simulator`` (the ablation without model error)."""
-    llm: str = "local:smollm2"
-    uq_scores: tuple[str, ...] = ("vanilla", "cot", "bayesian_intent", "logits")
-    steering_score: str = "bayesian_intent"
-    """Score function of the UPS method in closed loop."""
-    methods: tuple[str, ...] = METHODS
-    oracle: bool = True
-    """Replay every sample's plan in the simulator to know its real outcome (TN/FN, fidelity)."""
-    max_rounds: int = 2
-    horizons: tuple[tuple[str, int], ...] = ()
-    """Phase horizons (empty: the task's defaults)."""
-    policy_dir: str = ""
-    """Policy checkpoint directory (empty: the shipped policy)."""
-    world_model_dir: str = ""
-    """Latent world-model checkpoint directory (empty: the shipped one)."""
+    task: str = field(default="", metadata={"help": "simulated task (empty: the first registered)"})
+    seed: int = field(default=0, metadata={"help": "seed of the scenarios"})
+    n_calibration: int = field(default=40, metadata={"help": "calibration pairs per category"})
+    n_test: int = field(default=20, metadata={"help": "test pairs per category"})
+    scores: tuple[str, ...] = field(
+        default=("vanilla", "cot", "bayesian_intent", "logits"),
+        metadata={"help": "score functions compared for UQ, comma-separated"},
+    )
+    methods: tuple[str, ...] = field(
+        default=METHODS, metadata={"help": "closed-loop methods, comma-separated"}
+    )
+    steering: SteeringConfig = field(default_factory=SteeringConfig)
+    """Proposer, verifier (its score is UPS's in closed loop), calibration, resolution."""
 
     def __post_init__(self) -> None:
-        check_rule(self.rule)
-        if self.world_model not in WORLD_MODELS:
-            raise ValueError(f"world_model must be one of {WORLD_MODELS}, got {self.world_model!r}")
-        unknown = set(self.methods) - set(METHODS)
-        if unknown:
-            raise ValueError(f"unknown methods {sorted(unknown)}: use {', '.join(METHODS)}")
+        if not self.task:
+            object.__setattr__(self, "task", tasks.default_simulated())
+        one_of("task", self.task, tasks.simulated_names())
+        at_least("n_calibration", self.n_calibration, 1)
+        at_least("n_test", self.n_test, 1)
+        all_of("scores", self.scores, SCORE_FUNCTIONS)
+        all_of("methods", self.methods, METHODS)
+        kinds = tasks.get(self.task).simulated().world_model_kinds
+        one_of("world_model", self.steering.proposer.world_model, kinds)
 
     @classmethod
-    def quick(cls, **overrides: Any) -> SimBenchConfig:
+    def quick(cls) -> SimBenchConfig:
         """A reduced run that exercises every step in a couple of minutes."""
-        settings: dict[str, Any] = {
-            "k": 3,
-            "n_calibration": 2,
-            "n_test": 1,
-            "uq_scores": ("logits",),
-            "steering_score": "logits",
-            "oracle": False,
-            "max_rounds": 1,
-            "horizons": (("grasp", 64), ("place", 96)),
-        }
-        settings.update(overrides)
-        return cls(**settings)
+        return cls(
+            n_calibration=2,
+            n_test=1,
+            scores=("logits",),
+            steering=SteeringConfig(
+                proposer=ProposerConfig(k=3, horizons=(("grasp", 64), ("place", 96)), oracle=False),
+                verifier=VerifierConfig(score="logits"),
+                resolution=ResolutionConfig(max_rounds=1),
+            ),
+        )
 
 
 @dataclass(frozen=True)
 class SimScenario:
     spec: ExecutionSpec
     plausible_intents: tuple[str, ...]
+    split: Split
     index: int
+
+    def seeds(self, seed: int) -> ScenarioSeeds:
+        return scenario_seeds(seed, self.split, self.index)
 
 
 def scenarios(config: SimBenchConfig, split: Split) -> list[SimScenario]:
     """The (initial state, instruction, hidden intent) triples of one split."""
     spec = SplitSpec(config.n_calibration, config.n_test, disjoint=True)
-    instructions = split_instructions(TASK, config.seed, spec)[split]
+    instructions = tasks.get(config.task).split(config.seed, spec)[split]
     result = []
     for i, instruction in enumerate(instructions):
         rng = np.random.default_rng([config.seed, SEED_BASE[split], i])
@@ -128,17 +150,26 @@ def scenarios(config: SimBenchConfig, split: Split) -> list[SimScenario]:
                     instruction=instruction.text,
                     category=instruction.category.value,
                     user_intent=intent,
-                    seed=SEED_BASE[split] + config.seed * 10_000 + i,
+                    seed=scenario_seeds(config.seed, split, i).initial_state,
                     metadata={
                         "instruction_index": instruction.index,
                         "intent_label": instruction.intent_label,
+                        "run_seed": config.seed,
+                        "split": split,
+                        "scenario": i,
                     },
                 ),
                 instruction.plausible_intents,
+                split,
                 i,
             )
         )
     return result
+
+
+def command_name(task: Task) -> str:
+    """The task's name as the command line spells it (``ups task <name> ...``)."""
+    return task.name.replace("_", "-")
 
 
 @dataclass
@@ -152,6 +183,7 @@ class SimBenchmark:
     _unavailable: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        self.task = tasks.get(self.config.task)
         self.run = RunDir.open(
             self.run_dir,
             kind="bench-sim",
@@ -161,59 +193,28 @@ class SimBenchmark:
 
     # ------------------------------------------------------------------ components
     @cached_property
-    def policy(self) -> Policy:
-        from ups.policies.diffusion import DiffusionPolicy, load_shipped_policy
-
-        if self.config.policy_dir:
-            return DiffusionPolicy.load(Path(self.config.policy_dir))
-        return load_shipped_policy()
-
-    @cached_property
-    def world_model(self) -> WorldModel:
-        if self.config.world_model == "simulator":
-            from ups.world_models.simulator import SimulatorWorldModel
-
-            return SimulatorWorldModel()
-        from ups.world_models.latent import LatentWorldModel, load_shipped_world_model
-
-        if self.config.world_model_dir:
-            return LatentWorldModel.load(Path(self.config.world_model_dir))
-        return load_shipped_world_model()
-
-    @cached_property
-    def oracle(self) -> WorldModel | None:
-        # The simulator world model already imagines the real outcome: no replay needed.
-        if not self.config.oracle or self.config.world_model == "simulator":
-            return None
-        from ups.world_models.simulator import SimulatorWorldModel
-
-        return SimulatorWorldModel()
-
-    @cached_property
-    def env(self) -> Any:
-        from ups.tasks.nut_square.steering import NutSquareSteeringEnv
-
-        return NutSquareSteeringEnv(horizons=dict(self.config.horizons) or None)
+    def parts(self) -> SteeringParts:
+        return make_parts(self.config.steering.proposer, self.task)
 
     @cached_property
     def backend(self) -> Backend:
-        from ups.verify.backends.spec import open_backend
-        from ups.verify.cache import CacheMode, cached
+        return open_verifier_backend(self.config.steering.verifier.llm, self.cache_path)
 
-        return cached(open_backend(self.config.llm), self.cache_path, CacheMode.READ_WRITE)
-
-    def steerer(self, method: str, verifier: Verifier | None) -> Steerer:
-        from ups.tasks.nut_square.narrator import NutSquareNarrator
-
-        return Steerer(
-            env=self.env,
-            policy=self.policy,
-            world_model=self.world_model,
-            narrator=NutSquareNarrator(),
-            verifier=verifier,
-            method=method,
-            config=SteeringConfig(k=self.config.k, max_rounds=self.config.max_rounds),
-            oracle=self.oracle,
+    def steerer(self, method: Method) -> Steerer | None:
+        """The closed-loop steerer of ``method``, or None when it cannot run (said why)."""
+        config = replace(self.config.steering, method=method)
+        calibration: list[ScoredEpisode] = []
+        if method is Method.UPS:
+            calibration, _ = self.scored(config.verifier.score, "calibration")
+            if not calibration:
+                self._unavailable[method.value] = (
+                    f"{config.verifier.score} on {config.verifier.llm} scored no calibration "
+                    "episode, so there is no q-hat to steer with"
+                )
+                return None
+        backend = None if method is Method.BASE else self.backend
+        return make_steerer(
+            config, self.task, calibration=calibration, parts=self.parts, backend=backend
         )
 
     # ------------------------------------------------------------------ 1. labelled episodes
@@ -222,16 +223,14 @@ class SimBenchmark:
         stored = {r["episode_id"]: Episode.from_dict(r) for r in read_records(path)}
         todo = [s for s in scenarios(self.config, split) if s.spec.execution_id not in stored]
         if todo:
-            annotator = self.steerer("annotator", None)
+            annotator = make_steerer(
+                replace(self.config.steering, method=Method.BASE), self.task, parts=self.parts
+            )
             with Progress(disable=not self.progress, transient=True) as bar:
                 task = bar.add_task(f"collecting {split} episodes", total=len(todo))
                 for scenario in todo:
-                    rng = np.random.default_rng(
-                        [self.config.seed, 1, SEED_BASE[split], scenario.index]
-                    )
-                    episode, _ = collect_labelled_episode(
-                        annotator, scenario.spec, scenario.plausible_intents, rng
-                    )
+                    rng = np.random.default_rng(scenario.seeds(self.config.seed).collection)
+                    episode, _ = annotator.collect(scenario.spec, scenario.plausible_intents, rng)
                     append_record(path, episode.to_dict())
                     stored[episode.episode_id] = episode
                     bar.advance(task)
@@ -241,7 +240,8 @@ class SimBenchmark:
     def scored(self, score: str, split: Split) -> tuple[list[ScoredEpisode], dict[str, str]]:
         from ups.verify.scores import score_function
 
-        scorer = LanguageModelScorer(score_function(score, self.backend), self.config.llm)
+        llm = self.config.steering.verifier.llm
+        scorer = LanguageModelScorer(score_function(score, self.backend), llm)
         outcome = score_episodes(
             self.episodes(split),
             scorer,
@@ -254,57 +254,34 @@ class SimBenchmark:
     def uq(self, score: str) -> UQEvaluation:
         calibration, cal_failures = self.scored(score, "calibration")
         test, test_failures = self.scored(score, "test")
-        settings = UQSettings(self.config.epsilon, self.config.rule, seed=self.config.seed)
+        cp = self.config.steering.calibration
+        settings = UQSettings(cp.epsilon, cp.rule, seed=self.config.seed)
         return evaluate_uq(
             calibration, test, settings, {"calibration": cal_failures, "test": test_failures}
         )
 
     # ------------------------------------------------------------------ 3. closed loop
-    def verifier(self, method: str) -> Verifier | None:
-        from ups.verify.scores import score_function
-
-        if method == "base":
-            return None
-        if method == "forewarn":
-            return Verifier(score_function("forewarn", self.backend), ForewarnPredictor())
-        calibration, _ = self.scored(self.config.steering_score, "calibration")
-        if not calibration:
-            self._unavailable[method] = (
-                f"{self.config.steering_score} on {self.config.llm} scored no calibration "
-                "episode, so there is no q-hat to steer with"
-            )
-            return None
-        predictor = SequenceConformalPredictor(self.config.epsilon, self.config.rule).fit(
-            calibration
-        )
-        return Verifier(
-            score_function(self.config.steering_score, self.backend),
-            predictor,
-            FreeTextClarifier(self.backend),
-        )
-
-    def traces(self, method: str) -> list[ExecutionTrace]:
-        path = self.run.file(f"traces/{method}.jsonl")
+    def traces(self, method: Method) -> list[ExecutionTrace]:
+        path = self.run.file(f"traces/{method.value}.jsonl")
         stored = {r["execution_id"]: ExecutionTrace.from_dict(r) for r in read_records(path)}
         todo = [s for s in scenarios(self.config, "test") if s.spec.execution_id not in stored]
         if todo:
-            verifier = self.verifier(method)
-            if method in self._unavailable:
+            steerer = self.steerer(method)
+            if steerer is None:
                 return []
-            steerer = self.steerer(method, verifier)
             with Progress(disable=not self.progress, transient=True) as bar:
-                task = bar.add_task(f"steering with {method}", total=len(todo))
+                task = bar.add_task(f"steering with {method.value}", total=len(todo))
                 for scenario in todo:
+                    seeds = scenario.seeds(self.config.seed)
                     user = SimulatedUser(
-                        TASK,
+                        self.task.outcomes,
                         scenario.spec.user_intent,
-                        np.random.default_rng([self.config.seed, 3, scenario.index]),
+                        np.random.default_rng(seeds.user),
                     )
-                    rng = np.random.default_rng([self.config.seed, 4, scenario.index])
-                    result = steerer.run(scenario.spec, user, rng)
+                    result = steerer.run(scenario.spec, user, np.random.default_rng(seeds.steering))
                     for record in result.interventions:
                         name = f"{record.execution_id.replace('/', '-')}-{record.phase}.npz"
-                        record.save(self.run.file(f"interventions/{method}/{name}"))
+                        record.save(self.run.file(f"interventions/{method.value}/{name}"))
                     append_record(path, result.trace.to_dict())
                     stored[scenario.spec.execution_id] = result.trace
                     bar.advance(task)
@@ -314,28 +291,31 @@ class SimBenchmark:
     def run_all(self) -> dict[str, Any]:
         for split in SPLITS:
             self.episodes(split)
-        uq = {score: self.uq(score) for score in self.config.uq_scores}
-        traces = {method: self.traces(method) for method in self.config.methods}
+        uq = {score: self.uq(score) for score in self.config.scores}
+        traces = {method: self.traces(Method(method)) for method in self.config.methods}
         return self.report(uq, traces)
 
     def report(
         self, uq: dict[str, UQEvaluation], traces: dict[str, list[ExecutionTrace]]
     ) -> dict[str, Any]:
         config = self.config
+        steering = config.steering
+        llm, world_model = steering.verifier.llm, steering.proposer.world_model
+        epsilon = steering.calibration.epsilon
         sections = [
-            f"# Simulated nut_square benchmark ({config.world_model} world model, verifier "
-            f"{config.llm}, 1-eps = {1 - config.epsilon:.2f})",
+            f"# Simulated {self.task.name} benchmark ({world_model} world model, verifier "
+            f"{llm}, 1-eps = {1 - epsilon:.2f})",
             "",
         ]
         outputs: dict[str, str] = {}
         for score, evaluation in uq.items():
             section, files = write_uq(
-                self.run, evaluation, f"{score} ({config.llm})", config.epsilon, prefix=f"{score}_"
+                self.run, evaluation, f"{score} ({llm})", epsilon, prefix=f"{score}_"
             )
             sections.append(section)
             outputs.update(files)
         ran = [t for method in traces.values() for t in method]
-        summary = summarize_by(ran) if ran else {}
+        summary = summarize_by(ran, self.task.outcomes) if ran else {}
         sections.append("## Closed-loop steering on the test scenarios\n")
         for method, reason in self._unavailable.items():
             sections.append(f"- **{method} not run**: {reason}.")
@@ -350,12 +330,10 @@ class SimBenchmark:
             sections.append(steering_markdown(summary))
             plot_steering(summary, self.run.file("steering.png"), title="closed-loop verdicts")
             outputs["steering.png"] = "TP / TN / FP / FN per method and category"
+        episodes = [*self.episodes("calibration"), *self.episodes("test")]
         fidelity = {
             "collected_episodes": {
-                phase: f.to_dict()
-                for phase, f in episode_fidelity(
-                    [*self.episodes("calibration"), *self.episodes("test")]
-                ).items()
+                phase: f.to_dict() for phase, f in episode_fidelity(episodes).items()
             },
             "steering_traces": {phase: f.to_dict() for phase, f in trace_fidelity(ran).items()},
         }
@@ -365,14 +343,14 @@ class SimBenchmark:
                 sections.append(
                     f"- {source}, {phase}: {stats['agreement']:.1%} of {stats['compared']} samples"
                 )
-        if config.world_model == "simulator":
+        if world_model == SIMULATOR:
             sections.append("- the simulator world model imagines the real outcome exactly")
         elif not any(fidelity.values()):
             sections.append(
                 "- not measured: this run had no oracle (rerun without --no-oracle, or see "
-                "`ups task nut-square fidelity`). Without an oracle, TN / FN are also judged "
-                "from the imagined options, so a world model that imagines failures turns "
-                "unnecessary interventions (FN) into TN."
+                f"`ups task {command_name(self.task)} fidelity`). Without an oracle, TN / FN are "
+                "also judged from the imagined options, so a world model that imagines failures "
+                "turns unnecessary interventions (FN) into TN."
             )
         payload = {
             "config": asdict(config),
@@ -399,10 +377,3 @@ class SimBenchmark:
         for name, description in outputs.items():
             self.run.record_output(name, description)
         return payload
-
-
-def select_methods(names: Sequence[str]) -> tuple[str, ...]:
-    unknown = [n for n in names if n not in METHODS]
-    if unknown:
-        raise ValueError(f"unknown methods {unknown}: use {', '.join(METHODS)}")
-    return tuple(names)

@@ -10,8 +10,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from ups.options import fail
 from ups.verify.cache import ResponseCache
-from ups.verify.errors import CacheMissError
 from ups.verify.paths import default_response_cache_path
 
 app = typer.Typer(no_args_is_help=True, help="Inspect and share the response cache.")
@@ -19,6 +19,17 @@ app = typer.Typer(no_args_is_help=True, help="Inspect and share the response cac
 PathOption = Annotated[
     Path | None, typer.Option("--path", help="Cache database (default: the user cache).")
 ]
+
+
+def _open(path: Path | None, *, read_only: bool) -> ResponseCache:
+    """The cache at ``path``, or the one-line error of ``--path``."""
+    target = path or default_response_cache_path()
+    if read_only and not target.is_file():
+        fail("--path", target, "no response cache there (record replies first, or import them)")
+    try:
+        return ResponseCache(target, read_only=read_only)
+    except ValueError as error:
+        fail("--path", target, f"not a usable response cache: {error}")
 
 
 def _when(timestamp: float | None) -> str:
@@ -30,11 +41,7 @@ def _when(timestamp: float | None) -> str:
 @app.command()
 def stats(path: PathOption = None) -> None:
     """Entries and tokens per backend, model and operation."""
-    target = path or default_response_cache_path()
-    if not target.is_file():
-        typer.echo(f"no response cache at {target}")
-        raise typer.Exit(1)
-    with ResponseCache(target, read_only=True) as cache:
+    with _open(path, read_only=True) as cache:
         summary = cache.stats()
     table = Table()
     for column in ("backend", "model", "op", "entries", "prompt tokens", "completion tokens"):
@@ -63,12 +70,9 @@ def export(
     out: Annotated[Path, typer.Argument(help="JSONL file to write.")], path: PathOption = None
 ) -> None:
     """Write every recorded reply as one JSON line."""
-    try:
-        cache = ResponseCache(path or default_response_cache_path(), read_only=True)
-    except CacheMissError as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(1) from error
-    with cache, out.open("w", encoding="utf-8") as handle:
+    if not out.parent.is_dir():
+        fail("OUT", out, "its folder does not exist")
+    with _open(path, read_only=True) as cache, out.open("w", encoding="utf-8") as handle:
         count = cache.export_jsonl(handle)
     typer.echo(f"exported {count} entries to {out}")
 
@@ -80,16 +84,12 @@ def import_(
 ) -> None:
     """Add recorded replies; entries already present keep their stored reply."""
     if not source.is_file():
-        raise typer.BadParameter(f"{source} does not exist")
-    with (
-        ResponseCache(path or default_response_cache_path()) as cache,
-        source.open(encoding="utf-8") as handle,
-    ):
+        fail("SOURCE", source, "must be an existing JSONL file from `ups cache export`")
+    with _open(path, read_only=False) as cache, source.open(encoding="utf-8") as handle:
         try:
             report = cache.import_jsonl(handle)
         except ValueError as error:
-            typer.echo(f"error: {error}", err=True)
-            raise typer.Exit(1) from error
+            fail("SOURCE", source, str(error))
     typer.echo(
         f"imported {report.inserted} entries; {report.already_present} were already present, "
         f"{report.conflicting} differed from the stored reply (kept the stored one)"

@@ -3,44 +3,27 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 from ups.bench.demo import DemoConfig, run_demo
 from ups.cli.console import console
+from ups.config import with_overrides
+from ups.options import config_options
+from ups.verify.cache import check_cache
 
 
+@config_options(DemoConfig)
 def demo(
-    llm: Annotated[str, typer.Option(help="verifier backend spec")] = "local:smollm2",
-    score: Annotated[
-        str, typer.Option(help="score function (default: logits offline, bayesian_intent else)")
-    ] = "",
-    interactive: Annotated[
-        bool, typer.Option(help="answer the robot's questions yourself at the terminal")
-    ] = False,
-    episodes: Annotated[
-        Path | None,
-        typer.Option(help="folder of calibration.jsonl / test.jsonl (default: shipped)"),
-    ] = None,
-    epsilon: Annotated[float, typer.Option(help="error budget (1 - coverage target)")] = 0.15,
-    run_dir: Annotated[Path, typer.Option(help="where traces and the report go")] = Path(
-        "runs/demo"
-    ),
     cache: Annotated[Path | None, typer.Option(help="response cache")] = None,
+    overrides: dict[str, Any] | None = None,
 ) -> None:
-    """Steer three simulated NutAssemblySquare executions with calibrated verification."""
-    config = DemoConfig(
-        llm=llm,
-        score=score,
-        epsilon=epsilon,
-        interactive=interactive,
-        episodes_dir=episodes,
-        run_dir=run_dir,
-        cache_path=cache,
-    )
+    """Steer three simulated executions with calibrated verification, and write a report."""
+    config = with_overrides(DemoConfig(), overrides or {})
+    check_cache(cache, "rw")
     try:
-        run_demo(config, console)
-    except (FileNotFoundError, RuntimeError, ValueError) as error:
+        run_demo(config, console, cache)
+    except (FileNotFoundError, RuntimeError) as error:
         console.print(f"[bold red]demo stopped:[/bold red] {error}")
         raise typer.Exit(1) from error

@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from ups.options import fail
 from ups.verify.backends.local import set_torch_threads, shared_local_model
 from ups.verify.server import OpenAICompatibleServer
 
@@ -26,11 +27,15 @@ def serve_llm(
     ] = None,
 ) -> None:
     """Serve /v1/models, /v1/chat/completions and /v1/completions until interrupted."""
+    if not 0 <= port <= 65535:
+        fail("--port", port, "must be between 0 and 65535")
+    if threads < 1:
+        fail("--threads", threads, "must be at least 1")
     api_key = None
     if api_key_env is not None:
         api_key = os.environ.get(api_key_env)
         if not api_key:
-            raise typer.BadParameter(f"environment variable {api_key_env} is not set")
+            fail("--api-key-env", api_key_env, "that environment variable is not set")
     set_torch_threads(threads)
     server = OpenAICompatibleServer(
         shared_local_model(model), host=host, port=port, api_key=api_key

@@ -9,6 +9,7 @@ import typer
 from rich.markdown import Markdown
 
 from ups.cli.console import console
+from ups.options import fail
 
 app = typer.Typer(help="Reproduce the paper's experiments from scratch.", no_args_is_help=True)
 
@@ -33,6 +34,8 @@ def sim(
 
     config = ReproduceConfig.quick() if quick else ReproduceConfig()
     folder = root or Path("runs") / ("reproduce-sim-quick" if quick else "reproduce-sim")
+    if folder.exists() and not folder.is_dir():
+        fail("--root", folder, "must be a folder (or not exist yet)")
     report = Reproduction(config, folder, console, progress=progress).run_all()
     console.print(Markdown(report.read_text()))
     console.print(f"everything is in [bold]{folder}[/bold]")

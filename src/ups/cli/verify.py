@@ -11,7 +11,10 @@ from rich.console import Console
 from rich.table import Table
 
 from ups.conformal import prediction_set
+from ups.options import fail, setting_errors
 from ups.types import Decision, PredictionSet, Query
+from ups.verify.cache import check_cache
+from ups.verify.config import VerifierConfig
 from ups.verify.errors import VerifyError
 from ups.verify.scores import SCORE_FUNCTIONS, build_score_function
 
@@ -43,15 +46,24 @@ def verify(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Print the option probabilities, the prediction set and the decision."""
+    if not instruction.strip():
+        fail("--instruction", repr(instruction), "must not be empty")
+    if not option or any(not o.strip() for o in option):
+        fail("--option", option, "give at least one non-empty narrated outcome")
+    if len(set(option)) != len(option):
+        fail("--option", option, "options must differ (identical narrations are one option)")
+    if qhat is not None and not 0.0 <= qhat <= 1.0:
+        fail("--qhat", qhat, "must be between 0 and 1")
+    with setting_errors():
+        VerifierConfig(llm, score)
+        check_cache(cache, cache_mode)
+    query = Query.from_narrations(instruction, option)
     try:
-        query = Query.from_narrations(instruction, option)
         scorer = build_score_function(score, llm, cache_path=cache, cache_mode=cache_mode)
         result = scorer.score(query)
     except VerifyError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(1) from error
-    except ValueError as error:
-        raise typer.BadParameter(str(error)) from error
     members = None if qhat is None else prediction_set(result.probs, qhat)
     decision = None
     if members is not None:
@@ -62,10 +74,8 @@ def verify(
             "score": score,
             "llm": llm,
             "probs": list(result.probs),
-            "calls": result.calls,
-            "prompt_tokens": result.prompt_tokens,
-            "completion_tokens": result.completion_tokens,
-            "details": dict(result.details),
+            **{k: v for k, v in result.usage.to_dict().items() if k != "cache_hits"},
+            "details": {**result.details, "cache_hits": result.usage.cache_hits},
             "qhat": qhat,
             "prediction_set": None if members is None else sorted(members),
             "decision": None if decision is None else decision.to_dict(),
@@ -86,8 +96,8 @@ def verify(
         table.add_row(*row)
     console.print(table)
     console.print(
-        f"{result.calls} call(s), {result.prompt_tokens} prompt + "
-        f"{result.completion_tokens} completion tokens"
+        f"{result.usage.calls} call(s), {result.usage.prompt_tokens} prompt + "
+        f"{result.usage.completion_tokens} completion tokens"
     )
     if decision is None:
         console.print("pass --qhat to get the prediction set and the decision")

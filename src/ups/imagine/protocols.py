@@ -130,8 +130,34 @@ class ImaginedOutcome:
     info: Mapping[str, Any] = field(default_factory=dict, hash=False)
 
 
+@dataclass(frozen=True)
+class Narration:
+    """What a narrator says about one outcome: the sentence, and the outcome's key.
+
+    The key names the outcome in the task's outcome table (:mod:`ups.outcomes`); it is what
+    labels, simulated users and evaluations reason with. A free-form narrator (a VLM describing
+    a video) may have no key to give (``None``); its narrations can then be scored and shown
+    but not labelled automatically.
+    """
+
+    text: str
+    key: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.text.strip():
+            raise ValueError("a narration needs a non-empty sentence")
+
+    def to_dict(self) -> dict[str, str | None]:
+        return {"key": self.key, "text": self.text}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Narration:
+        key = data.get("key")
+        return cls(str(data["text"]), None if key is None else str(key))
+
+
 @runtime_checkable
 class Narrator(Protocol):
-    """Turns an imagined outcome into one sentence for the verifier."""
+    """Turns an imagined (or real) outcome of a phase into one narration for the verifier."""
 
-    def narrate(self, outcome: ImaginedOutcome, phase: str) -> str: ...
+    def narrate(self, outcome: ImaginedOutcome, phase: str) -> Narration: ...

@@ -65,7 +65,7 @@ def load_trajectories(
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(
-            f"no dataset at {path}: generate it first (ups task nut-square demos / rollouts)"
+            f"no dataset at {path}: generate it first (a task's demos or rollouts command)"
         )
     trajectories = []
     with h5py.File(path, "r") as handle:

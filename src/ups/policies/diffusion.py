@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
@@ -243,7 +242,7 @@ class DiffusionPolicy:
             if not (directory / name).exists():
                 raise FileNotFoundError(
                     f"{directory} has no {name}: point to a directory written by "
-                    "DiffusionPolicy.save (or by `ups task nut-square train-policy`)"
+                    "DiffusionPolicy.save (a task's train-policy command writes one)"
                 )
         config = DiffusionPolicyConfig.from_json(
             json.loads((directory / CONFIG_FILE).read_text())["policy"]
@@ -260,14 +259,3 @@ class DiffusionPolicy:
         policy.denoiser.load_state_dict(weights)
         policy.denoiser.eval()
         return policy
-
-
-SHIPPED_POLICY = "nut_square/policy"
-"""Where the shipped policy lives inside the package's ``assets`` folder."""
-
-
-def load_shipped_policy() -> DiffusionPolicy:
-    """The NutAssemblySquare policy shipped with the package (no training needed)."""
-    root = resources.files("ups").joinpath("assets", SHIPPED_POLICY)
-    with resources.as_file(root) as directory:
-        return DiffusionPolicy.load(directory)

@@ -158,15 +158,19 @@ class EvaluationSummary:
     outcomes: dict[str, int]
 
     def rate(self, outcome: str) -> float:
-        return self.outcomes.get(outcome, 0) / self.episodes if self.episodes else 0.0
+        """Share of episodes that ended in ``outcome``; a rate over no episode is an error."""
+        if self.episodes < 1:
+            raise ValueError("no episodes were run, so there is no rate to report")
+        return self.outcomes.get(outcome, 0) / self.episodes
 
     @property
     def success_rate(self) -> float:
         return 1.0 - self.rate("failure")
 
     def share_of_successes(self, outcome: str) -> float:
+        """Share of the successful episodes that ended in ``outcome`` (NaN without one)."""
         successes = self.episodes - self.outcomes.get("failure", 0)
-        return self.outcomes.get(outcome, 0) / successes if successes else 0.0
+        return self.outcomes.get(outcome, 0) / successes if successes else float("nan")
 
 
 def summarise(records: Iterable[dict[str, Any]]) -> EvaluationSummary:

@@ -11,8 +11,8 @@ from __future__ import annotations
 import logging
 from typing import Protocol
 
-from ups.steer.users import User
 from ups.types import PredictionSet, Query
+from ups.users import User
 from ups.verify.backends.base import Backend
 from ups.verify.clarify import Clarification, clarify_free_text, clarify_structured
 from ups.verify.errors import VerifyError

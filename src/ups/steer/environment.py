@@ -1,8 +1,8 @@
 """What the steering loop needs from a task's real environment (a simulator or a robot).
 
-The loop itself is task-agnostic: it proposes, narrates, scores and decides. Only four things
+The loop itself is task-agnostic: it proposes, narrates, scores and decides. Only a few things
 depend on the task and the robot, and they are this protocol: start an execution, run a plan,
-let a human (or a simulated teleoperator) complete a phase, and judge the final state.
+let a human (or a simulated teleoperator) complete a phase, judge the final state, and show it.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ class SteeringEnv(Protocol):
 
     @property
     def task(self) -> str:
-        """Task name (keys the outcome templates, e.g. ``nut_square``)."""
+        """Name of the task the environment runs (recorded in every trace)."""
         ...
 
     @property
@@ -66,4 +66,8 @@ class SteeringEnv(Protocol):
 
     def achieved(self, intent: str) -> bool:
         """Whether the current real state fulfils ``intent``."""
+        ...
+
+    def render(self, size: int) -> np.ndarray:
+        """A picture of the current real state, ``(size, size, 3)`` uint8 (for reports)."""
         ...

@@ -4,8 +4,9 @@ A plan of a :class:`~ups.imagine.protocols.SeededPolicy` is executed closed loop
 chunk, the policy sees the real observations and denoises the sample's own noise, so the robot
 follows the behaviour the verifier chose while correcting what the world model imagined wrong.
 Replaying the imagined actions open loop instead would inherit every centimetre of imagination
-error (measured on nut_square: open-loop plans imagined by the learned world model almost never
-grasp in reality, while the same samples replayed closed loop grasp as often as the policy).
+error (measured on the simulated task: open-loop plans imagined by the learned world model
+almost never grasp in reality, while the same samples replayed closed loop grasp as often as the
+policy does; see the README).
 Plans of other policies run open loop.
 """
 

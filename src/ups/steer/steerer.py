@@ -1,24 +1,31 @@
 """The steering loop: one task execution, phase by phase (the paper's Fig. 2 and Section IV).
 
-Per phase: propose K plans with the interleaved policy / world-model loop, narrate each imagined
-outcome, group identical narrations and add "none of the above", score the options, build the
-prediction set, and resolve it:
+Per phase, in named steps:
 
-- execute: run the plan of one sample of the chosen option on the robot (closed loop on its
-  own noise for a seeded policy, see :mod:`ups.steer.execution`);
-- clarify: ask the user, rewrite the instruction from the answer, re-score the same options, for
-  a bounded number of rounds, then fall back to a multiple-choice question;
-- intervene: hand the phase to the human (a simulated teleoperator in simulation) while the base
-  policy is shadowed, which yields the data the residual policy learns from.
+- :meth:`Steerer.propose`: K plans from the interleaved policy / world-model loop, each imagined
+  outcome narrated, identical narrations grouped, "none of the above" added;
+- :meth:`Steerer.resolve`: :meth:`~Steerer.score` the options, build the prediction set and
+  decide; when the set holds several options, :meth:`~Steerer.clarify`: ask the user, rewrite
+  the instruction from the answer and re-score, for a bounded number of rounds, then fall back
+  to a multiple-choice question;
+- :meth:`Steerer.act`: :meth:`~Steerer.execute` the plan of one sample of the chosen option on
+  the robot (closed loop on its own noise for a seeded policy, see :mod:`ups.steer.execution`),
+  or :meth:`~Steerer.intervene`: hand the phase to the human (a simulated teleoperator in
+  simulation) while the base policy is shadowed, which yields the data the residual policy
+  learns from.
 
 A clarified instruction stays in force for the following phases: the user has said what they
 want. Without a verifier the loop is the paper's "Base Policy": it executes a random sample.
+
+Collecting a calibration episode (:meth:`Steerer.collect`) runs the very same phases with the
+annotator in the verifier's place: it labels the true options and executes the correct one.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -26,24 +33,36 @@ import numpy as np
 from ups.conformal.predictors import SetPredictor
 from ups.imagine.interleave import propose, realise
 from ups.imagine.options import query_from_narrations
-from ups.imagine.protocols import ImaginedOutcome, Narrator, Observation, Policy, WorldModel
+from ups.imagine.protocols import (
+    ImaginedOutcome,
+    Narration,
+    Narrator,
+    Observation,
+    Policy,
+    WorldModel,
+)
+from ups.outcomes import TaskOutcomes, correct_option, true_option_set
 from ups.steer.clarifiers import Clarifier, StructuredClarifier
+from ups.steer.config import Method
 from ups.steer.environment import SteeringEnv
 from ups.steer.execution import ExecutedPlan, execute_plan
 from ups.steer.interventions import InterventionRecord, shadow_base_actions
 from ups.steer.trace import ClarificationRound, ExecutionTrace, PhaseTrace
-from ups.steer.users import User
-from ups.types import Decision, DecisionKind, PredictionSet, Query
+from ups.types import Category, Decision, DecisionKind, Episode, PredictionSet, Query
+from ups.users import User
+from ups.verify.conversation import Usage
 from ups.verify.errors import VerifyError
 from ups.verify.scores import ScoreFunction
 
 
-@dataclass(frozen=True)
-class SteeringConfig:
-    k: int = 10
-    """Policy samples per phase."""
-    max_rounds: int = 2
-    """Free-text clarification rounds before the multiple-choice fallback."""
+class EventKind(StrEnum):
+    """What a live display is told about, in the order it happens within a phase."""
+
+    PROPOSAL = "proposal"
+    SCORES = "scores"
+    QUESTION = "question"
+    DECISION = "decision"
+    OUTCOME = "outcome"
 
 
 @dataclass(frozen=True)
@@ -77,26 +96,16 @@ class PhaseProposal:
     query: Query
     actions: np.ndarray
     imagined: np.ndarray
-    narrations: tuple[str, ...]
+    narrations: tuple[Narration, ...]
     sample_outcomes: tuple[str, ...] | None
-    """Narrations of each plan's real outcome, when an oracle (simulator) replayed them."""
+    """Outcome key of each plan's real outcome, when an oracle (simulator) replayed them."""
     noises: np.ndarray | None = None
     """Each sample's policy noise (seeded policies): executing a sample replays it."""
-
-    def execute(
-        self, env: SteeringEnv, policy: Policy, history: list[Observation], sample: int
-    ) -> ExecutedPlan:
-        """Run plan ``sample`` on the real ``env`` (closed loop when it has noise)."""
-        noises = None if self.noises is None else self.noises[sample]
-        return execute_plan(env, policy, history, self.actions[sample], noises)
 
 
 @dataclass(frozen=True)
 class SteeringEvent:
-    """Something a live display may show: kinds are proposal, scores, question, decision,
-    outcome."""
-
-    kind: str
+    kind: EventKind
     phase: str
     data: Mapping[str, Any]
 
@@ -108,17 +117,66 @@ class ExecutionResult:
     proposals: list[PhaseProposal]
 
 
-@dataclass
-class _Scored:
+@dataclass(frozen=True)
+class Scored:
+    """One scoring of a query: probabilities, the set they give and its decision."""
+
     probs: tuple[float, ...]
     prediction: PredictionSet
     decision: Decision
-    usage: dict[str, float]
     error: str = ""
+    """Why the verifier produced no scores, if it did not."""
+
+
+@dataclass(frozen=True)
+class Resolution:
+    """How a phase's query was resolved: first scores, questions, and the final decision."""
+
+    query: Query
+    """The query as finally scored (its instruction rewritten by clarification, if any)."""
+    initial: Scored
+    final: Scored
+    decision: Decision
+    """The final decision: a set that stayed ambiguous becomes an intervention."""
+    rounds: tuple[ClarificationRound, ...] = ()
+    usage: Usage = field(default_factory=Usage)
+
+
+@dataclass(frozen=True)
+class Acted:
+    """What the robot (or the human) did in a phase."""
+
+    observations: list[Observation]
+    """The real observation after each executed action."""
+    actions: np.ndarray
+    executed_sample: int | None
+    """The sample whose plan ran, or None when the human took over."""
+    intervention: InterventionRecord | None = None
+    outcome: Narration | None = None
+    """The narration of the real end of the phase."""
+
+    @property
+    def human_steps(self) -> int:
+        return 0 if self.executed_sample is not None else len(self.actions)
+
+
+@dataclass
+class _Run:
+    """The state one execution carries from phase to phase."""
+
+    spec: ExecutionSpec
+    history: list[Observation]
+    instruction: str
+    proposals: list[PhaseProposal] = field(default_factory=list)
+    resolutions: list[Resolution] = field(default_factory=list)
+    acts: list[Acted] = field(default_factory=list)
 
 
 class Steerer:
-    """Runs executions of one method (base policy, Forewarn or UPS) on one environment."""
+    """Runs executions of one method (base policy, Forewarn or UPS) on one environment.
+
+    Build one with :func:`ups.steer.factory.make_steerer`; the constructor takes the parts.
+    """
 
     def __init__(
         self,
@@ -127,32 +185,41 @@ class Steerer:
         policy: Policy,
         world_model: WorldModel,
         narrator: Narrator,
+        outcomes: TaskOutcomes,
         verifier: Verifier | None,
-        method: str,
-        config: SteeringConfig | None = None,
+        method: Method,
+        k: int = 10,
+        max_rounds: int = 2,
         oracle: WorldModel | None = None,
         observer: Callable[[SteeringEvent], None] | None = None,
     ) -> None:
+        if tuple(env.phases) != outcomes.names:
+            raise ValueError(
+                f"the environment's phases {list(env.phases)} are not the outcome table's "
+                f"{list(outcomes.names)}"
+            )
         self.env = env
         self.policy = policy
         self.world_model = world_model
         self.narrator = narrator
+        self.outcomes = outcomes
         self.verifier = verifier
-        self.method = method
-        self.config = config or SteeringConfig()
+        self.method = Method(method)
+        self.k = k
+        self.max_rounds = max_rounds
         self.oracle = oracle
         self._observer = observer
 
-    def _emit(self, kind: str, phase: str, **data: Any) -> None:
+    def _emit(self, kind: EventKind, phase: str, **data: Any) -> None:
         if self._observer is not None:
             self._observer(SteeringEvent(kind, phase, data))
 
-    # ------------------------------------------------------------------ proposals
+    # ------------------------------------------------------------------ propose
     def propose(
         self, phase: str, instruction: str, history: list[Observation], rng: np.random.Generator
     ) -> PhaseProposal:
         horizon = self.env.horizon(phase)
-        proposals = propose(self.policy, self.world_model, history, self.config.k, horizon, rng)
+        proposals = propose(self.policy, self.world_model, history, self.k, horizon, rng)
         narrations = tuple(
             self.narrator.narrate(ImaginedOutcome(obs, act), phase)
             for obs, act in zip(proposals.observations, proposals.actions, strict=True)
@@ -162,7 +229,7 @@ class Steerer:
         if self.oracle is not None:
             real = realise(self.policy, self.oracle, history, proposals, rng)
             outcomes = tuple(
-                self.narrator.narrate(ImaginedOutcome(obs, act), phase)
+                _key(self.narrator.narrate(ImaginedOutcome(obs, act), phase))
                 for obs, act in zip(real, proposals.actions, strict=True)
             )
         proposal = PhaseProposal(
@@ -174,204 +241,292 @@ class Steerer:
             outcomes,
             proposals.noises,
         )
-        self._emit("proposal", phase, proposal=proposal)
+        self._emit(EventKind.PROPOSAL, phase, proposal=proposal)
         return proposal
 
-    # ------------------------------------------------------------------ verification
-    def _score(self, query: Query) -> _Scored:
+    # ------------------------------------------------------------------ resolve
+    def score(self, query: Query, usage: Usage) -> Scored:
+        """The verifier's scores, set and decision; no scores (a verifier error) means no
+        basis for acting alone, so the robot asks for help and says why."""
         assert self.verifier is not None
-        n = query.n_options
         try:
             result = self.verifier.score.score(query)
         except VerifyError as error:
-            # No scores means no basis for acting alone: ask for help, and say why.
-            nothing = PredictionSet(frozenset(), n)
-            return _Scored((), nothing, Decision.from_set(nothing), {}, str(error))
+            nothing = PredictionSet(frozenset(), query.n_options)
+            return Scored((), nothing, Decision.from_set(nothing), str(error))
+        usage.add(result.usage)
         prediction = self.verifier.predictor.predict_set(result.probs)
-        usage = {
-            "calls": float(result.calls),
-            "prompt_tokens": float(result.prompt_tokens),
-            "completion_tokens": float(result.completion_tokens),
-        }
-        return _Scored(result.probs, prediction, Decision.from_set(prediction), usage)
+        return Scored(result.probs, prediction, Decision.from_set(prediction))
 
-    def _clarify(
-        self, query: Query, scored: _Scored, user: User, phase: str
-    ) -> tuple[Query, _Scored, list[ClarificationRound]]:
-        """Ask until the set resolves, at most ``max_rounds`` free-text rounds, then once in
+    def resolve(self, query: Query, user: User, rng: np.random.Generator) -> Resolution:
+        """Score the options and decide; clarify with the user while the set is ambiguous."""
+        if self.verifier is None:
+            drawn = _sample_at_random(query, rng)
+            return Resolution(query, drawn, drawn, drawn.decision)
+        usage = Usage()
+        scored = self.score(query, usage)
+        self._emit(
+            EventKind.SCORES,
+            query.phase or "",
+            query=query,
+            probs=scored.probs,
+            prediction=scored.prediction,
+            error=scored.error,
+        )
+        final, last = query, scored
+        rounds: tuple[ClarificationRound, ...] = ()
+        if scored.decision.kind is DecisionKind.CLARIFY and self.verifier.clarifier is not None:
+            final, last, rounds = self.clarify(query, scored, user, usage)
+        decision = last.decision
+        if decision.kind is DecisionKind.CLARIFY:
+            # A method that cannot ask (or a user who keeps hedging): nothing to act on.
+            decision = Decision(DecisionKind.INTERVENE, candidates=decision.candidates)
+        return Resolution(final, scored, last, decision, rounds, usage)
+
+    def clarify(
+        self, query: Query, scored: Scored, user: User, usage: Usage
+    ) -> tuple[Query, Scored, tuple[ClarificationRound, ...]]:
+        """Ask until the set resolves: at most ``max_rounds`` free-text rounds, then once in
         multiple choice."""
         assert self.verifier is not None and self.verifier.clarifier is not None
         rounds: list[ClarificationRound] = []
-        clarifiers: list[Clarifier] = [self.verifier.clarifier] * self.config.max_rounds
+        clarifiers: list[Clarifier] = [self.verifier.clarifier] * self.max_rounds
         clarifiers.append(StructuredClarifier())
         for clarifier in clarifiers:
             if scored.decision.kind is not DecisionKind.CLARIFY:
                 break
             clarification = clarifier.clarify(query, scored.prediction, user)
-            _add_usage(
-                scored.usage,
-                {
-                    "calls": clarification.usage.calls,
-                    "prompt_tokens": clarification.usage.prompt_tokens,
-                    "completion_tokens": clarification.usage.completion_tokens,
-                },
-            )
+            usage.add(clarification.usage)
             if clarification.structured:
                 # The user's pick settles the set; "none of these" leaves only "none".
                 choice = clarification.choice
                 picked = query.none_index if choice is None else choice
                 prediction = PredictionSet(frozenset({picked}), query.n_options)
-                scored = _Scored(
-                    scored.probs, prediction, Decision.from_set(prediction), scored.usage
+                scored = replace(
+                    scored, prediction=prediction, decision=Decision.from_set(prediction)
                 )
                 answer = "none of these" if choice is None else query.options[choice].text
-                instruction = query.instruction
             else:
                 assert clarification.instruction is not None
-                instruction = clarification.instruction
-                query = query.with_instruction(instruction)
-                rescored = self._score(query)
-                _add_usage(scored.usage, rescored.usage)
-                scored = _Scored(
-                    rescored.probs or scored.probs,
-                    rescored.prediction,
-                    rescored.decision,
-                    scored.usage,
-                    rescored.error,
-                )
+                query = query.with_instruction(clarification.instruction)
+                rescored = self.score(query, usage)
+                scored = replace(rescored, probs=rescored.probs or scored.probs)
                 answer = clarification.answer or ""
             rounds.append(
                 ClarificationRound(
                     question=clarification.question,
                     answer=answer,
-                    instruction=instruction,
+                    instruction=query.instruction,
                     probs=scored.probs,
                     prediction_set=scored.prediction,
                     structured=clarification.structured,
                 )
             )
-            self._emit("question", phase, round=rounds[-1])
-        return query, scored, rounds
+            self._emit(EventKind.QUESTION, query.phase or "", round=rounds[-1])
+        return query, scored, tuple(rounds)
+
+    # ------------------------------------------------------------------ act
+    def act(
+        self,
+        proposal: PhaseProposal,
+        decision: Decision,
+        run: _Run,
+        rng: np.random.Generator,
+        *,
+        record: bool,
+    ) -> Acted:
+        """Carry out a decision: execute one sample of the chosen option, or intervene."""
+        self._emit(EventKind.DECISION, proposal.phase, decision=decision, query=proposal.query)
+        if decision.kind is DecisionKind.EXECUTE:
+            assert decision.option is not None
+            sample = int(rng.choice(proposal.query.options[decision.option].samples))
+            plan = self.execute(proposal, sample, run.history)
+            return Acted(plan.observations, plan.actions, sample)
+        return self.intervene(proposal.phase, run, rng, record=record)
+
+    def execute(
+        self, proposal: PhaseProposal, sample: int, history: list[Observation]
+    ) -> ExecutedPlan:
+        """Run plan ``sample`` on the real environment (closed loop when it has noise)."""
+        noises = None if proposal.noises is None else proposal.noises[sample]
+        return execute_plan(self.env, self.policy, history, proposal.actions[sample], noises)
+
+    def intervene(self, phase: str, run: _Run, rng: np.random.Generator, *, record: bool) -> Acted:
+        """The human completes the phase as the user intends; with ``record``, the base
+        policy is shadowed and the intervention kept for residual learning."""
+        teleop = self.env.teleoperate(phase, run.spec.user_intent)
+        real = [*teleop.observations[1:], teleop.final]
+        intervention = None
+        if record:
+            base = shadow_base_actions(self.policy, run.history[:-1], teleop.observations, rng)
+            intervention = InterventionRecord(
+                execution_id=run.spec.execution_id,
+                phase=phase,
+                observations=np.stack([o.low_dim for o in teleop.observations]),
+                base_actions=base,
+                human_actions=teleop.actions,
+                flags=np.ones(len(teleop.actions), dtype=bool),
+            )
+        return Acted(real, teleop.actions, None, intervention)
 
     # ------------------------------------------------------------------ one execution
-    def run(self, spec: ExecutionSpec, user: User, rng: np.random.Generator) -> ExecutionResult:
+    def _phases(
+        self,
+        spec: ExecutionSpec,
+        rng: np.random.Generator,
+        resolve: Callable[[PhaseProposal], Resolution],
+        *,
+        record: bool,
+    ) -> _Run:
+        """Every phase of one execution: propose, resolve (by ``resolve``), act."""
         first = self.env.reset(spec.seed)
-        history = [first] * self.policy.obs_horizon
-        instruction = spec.instruction
-        phases: list[PhaseTrace] = []
-        interventions: list[InterventionRecord] = []
-        proposals: list[PhaseProposal] = []
+        run = _Run(spec, [first] * self.policy.obs_horizon, spec.instruction)
         for phase in self.env.phases:
-            proposal = self.propose(phase, instruction, history, rng)
-            proposals.append(proposal)
-            query = proposal.query
-            if self.verifier is None:
-                scored = self._sample_at_random(query, rng)
-            else:
-                scored = self._score(query)
-                self._emit(
-                    "scores",
-                    phase,
-                    query=query,
-                    probs=scored.probs,
-                    prediction=scored.prediction,
-                    error=scored.error,
-                )
-            initial = scored
-            rounds: list[ClarificationRound] = []
-            if (
-                scored.decision.kind is DecisionKind.CLARIFY
-                and self.verifier is not None
-                and self.verifier.clarifier is not None
-            ):
-                query, scored, rounds = self._clarify(query, scored, user, phase)
-                instruction = query.instruction
-            decision = scored.decision
-            if decision.kind is DecisionKind.CLARIFY:
-                # A method that cannot ask (or a user who keeps hedging): nothing to act on.
-                decision = Decision(DecisionKind.INTERVENE, candidates=decision.candidates)
-            self._emit("decision", phase, decision=decision, query=query)
-            executed_sample = None
-            human_steps = 0
-            if decision.kind is DecisionKind.EXECUTE:
-                assert decision.option is not None
-                samples = query.options[decision.option].samples
-                executed_sample = int(rng.choice(samples))
-                plan = proposal.execute(self.env, self.policy, history, executed_sample)
-                real, done = plan.observations, plan.actions
-                steps = len(real)
-            else:
-                teleop = self.env.teleoperate(phase, spec.user_intent)
-                base = shadow_base_actions(self.policy, history[:-1], teleop.observations, rng)
-                interventions.append(
-                    InterventionRecord(
-                        execution_id=spec.execution_id,
-                        phase=phase,
-                        observations=np.stack([o.low_dim for o in teleop.observations]),
-                        base_actions=base,
-                        human_actions=teleop.actions,
-                        flags=np.ones(len(teleop.actions), dtype=bool),
-                    )
-                )
-                real = [*teleop.observations[1:], teleop.final]
-                steps = human_steps = len(teleop.actions)
-                done = teleop.actions
-            history = [*history, *real][-self.policy.obs_horizon :]
-            outcome = self._narrate_real(phase, real, history)
-            self._emit("outcome", phase, outcome=outcome, executed_sample=executed_sample)
-            phases.append(
-                PhaseTrace(
-                    phase=phase,
-                    query=proposal.query,
-                    probs=initial.probs,
-                    prediction_set=initial.prediction,
-                    decision=decision,
-                    rounds=tuple(rounds),
-                    executed_sample=executed_sample,
-                    steps=steps,
-                    actions=tuple(tuple(float(x) for x in a) for a in done),
-                    intervention_steps=human_steps,
-                    real_outcome=outcome,
-                    sample_outcomes=proposal.sample_outcomes,
-                    usage=scored.usage,
-                    verifier_error=initial.error or scored.error,
-                )
+            proposal = self.propose(phase, run.instruction, run.history, rng)
+            resolution = resolve(proposal)
+            run.instruction = resolution.query.instruction
+            acted = self.act(proposal, resolution.decision, run, rng, record=record)
+            run.history = [*run.history, *acted.observations][-self.policy.obs_horizon :]
+            acted = replace(
+                acted, outcome=self._narrate_real(phase, acted.observations, run.history)
             )
+            self._emit(
+                EventKind.OUTCOME,
+                phase,
+                outcome=acted.outcome,
+                executed_sample=acted.executed_sample,
+            )
+            run.proposals.append(proposal)
+            run.resolutions.append(resolution)
+            run.acts.append(acted)
+        return run
+
+    def run(self, spec: ExecutionSpec, user: User, rng: np.random.Generator) -> ExecutionResult:
+        """One execution with this steerer's method, against ``user``."""
+        run = self._phases(
+            spec, rng, lambda proposal: self.resolve(proposal.query, user, rng), record=True
+        )
+        phases = [
+            _phase_trace(p, r, a)
+            for p, r, a in zip(run.proposals, run.resolutions, run.acts, strict=True)
+        ]
         closing = self.env.finish()
-        success = self.env.achieved(spec.user_intent)
         last = self.env.phases[-1]
-        final = self._narrate_real(last, closing, [*history, *closing][-self.policy.obs_horizon :])
+        final = self._narrate_real(
+            last, closing, [*run.history, *closing][-self.policy.obs_horizon :]
+        )
         trace = ExecutionTrace(
             execution_id=spec.execution_id,
             task=self.env.task,
-            method=self.method,
+            method=self.method.value,
             instruction=spec.instruction,
             category=spec.category,
             user_intent=spec.user_intent,
             phases=tuple(phases),
-            success=success,
+            success=self.env.achieved(spec.user_intent),
             final_outcome=final,
             metadata={"seed": spec.seed, **spec.metadata},
         )
-        return ExecutionResult(trace, interventions, proposals)
+        interventions = [a.intervention for a in run.acts if a.intervention is not None]
+        return ExecutionResult(trace, interventions, run.proposals)
 
+    def collect(
+        self, spec: ExecutionSpec, plausible_intents: Sequence[str], rng: np.random.Generator
+    ) -> tuple[Episode, list[PhaseProposal]]:
+        """One labelled calibration episode (the paper's Section IV-B protocol).
+
+        The annotator takes the verifier's place: per phase it labels the true options (for
+        each plausible intent its achieving options, else "none") and executes the correct
+        one, the one achieving the user's actual intent; when no option is correct the
+        teleoperator completes the phase. A straightforward episode with a phase whose only
+        true option is "none" is ``incapable``.
+        """
+        true_sets: list[frozenset[int]] = []
+
+        def annotate(proposal: PhaseProposal) -> Resolution:
+            query = proposal.query
+            true_sets.append(true_option_set(query, self.outcomes, plausible_intents))
+            option = correct_option(query, self.outcomes, spec.user_intent)
+            members = frozenset({query.none_index if option is None else option})
+            labelled = PredictionSet(members, query.n_options)
+            chosen = Scored((), labelled, Decision.from_set(labelled))
+            return Resolution(query, chosen, chosen, chosen.decision)
+
+        run = self._phases(spec, rng, annotate, record=False)
+        queries = [p.query for p in run.proposals]
+        category = Category(spec.category)
+        if category is Category.STRAIGHTFORWARD and any(
+            labels == {q.none_index} for q, labels in zip(queries, true_sets, strict=True)
+        ):
+            category = Category.INCAPABLE
+        metadata = {
+            "seed": spec.seed,
+            "user_intent": spec.user_intent,
+            "instruction_category": spec.category,
+            "plausible_intents": list(plausible_intents),
+            "executed": [
+                "teleoperated" if a.executed_sample is None else f"sample {a.executed_sample}"
+                for a in run.acts
+            ],
+            "imagined_outcomes": [[_key(n) for n in p.narrations] for p in run.proposals],
+            "sample_outcomes": [
+                None if p.sample_outcomes is None else list(p.sample_outcomes)
+                for p in run.proposals
+            ],
+            **spec.metadata,
+        }
+        episode = Episode(
+            tuple(queries),
+            tuple(true_sets),
+            category,
+            episode_id=spec.execution_id,
+            task=self.env.task,
+            metadata=metadata,
+        )
+        return episode, run.proposals
+
+    # ------------------------------------------------------------------ helpers
     def _narrate_real(
         self, phase: str, observations: list[Observation], history: list[Observation]
-    ) -> str:
+    ) -> Narration:
         seen = observations or history[-1:]
         stacked = np.stack([o.low_dim for o in seen])
         return self.narrator.narrate(ImaginedOutcome(stacked, np.zeros((len(seen), 0))), phase)
 
-    @staticmethod
-    def _sample_at_random(query: Query, rng: np.random.Generator) -> _Scored:
-        """The base policy: the option of a uniformly drawn sample (its own distribution)."""
-        counts = np.array([len(o.samples) for o in query.options], dtype=np.float64)
-        probs = tuple((counts / counts.sum()).tolist())
-        option = int(rng.choice(query.n_options, p=counts / counts.sum()))
-        prediction = PredictionSet(frozenset({option}), query.n_options)
-        return _Scored(probs, prediction, Decision.from_set(prediction), {})
+
+def _phase_trace(proposal: PhaseProposal, resolution: Resolution, acted: Acted) -> PhaseTrace:
+    assert acted.outcome is not None
+    return PhaseTrace(
+        phase=proposal.phase,
+        query=proposal.query,
+        probs=resolution.initial.probs,
+        prediction_set=resolution.initial.prediction,
+        decision=resolution.decision,
+        rounds=resolution.rounds,
+        executed_sample=acted.executed_sample,
+        steps=len(acted.actions),
+        actions=tuple(tuple(float(x) for x in a) for a in acted.actions),
+        intervention_steps=acted.human_steps,
+        real_outcome=acted.outcome,
+        sample_outcomes=proposal.sample_outcomes,
+        usage=resolution.usage,
+        verifier_error=resolution.initial.error or resolution.final.error,
+    )
 
 
-def _add_usage(total: dict[str, float], part: Mapping[str, float]) -> None:
-    for key, amount in part.items():
-        total[key] = total.get(key, 0.0) + float(amount)
+def _key(narration: Narration) -> str:
+    if narration.key is None:
+        raise ValueError(
+            f"the narrator gave no outcome key for '{narration.text}': steering evaluates "
+            "outcomes by key, so its narrator must report them"
+        )
+    return narration.key
+
+
+def _sample_at_random(query: Query, rng: np.random.Generator) -> Scored:
+    """The base policy: the option of a uniformly drawn sample (its own distribution)."""
+    counts = np.array([len(o.samples) for o in query.options], dtype=np.float64)
+    probs = tuple((counts / counts.sum()).tolist())
+    option = int(rng.choice(query.n_options, p=counts / counts.sum()))
+    prediction = PredictionSet(frozenset({option}), query.n_options)
+    return Scored(probs, prediction, Decision.from_set(prediction))

@@ -13,7 +13,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from ups.imagine.protocols import Narration
 from ups.types import Decision, DecisionKind, PredictionSet, Query
+from ups.verify.conversation import Usage
 
 
 @dataclass(frozen=True)
@@ -71,11 +73,12 @@ class PhaseTrace:
     """The actions the robot executed in this phase (the plan's, or the human's)."""
     intervention_steps: int = 0
     """Steps during which the human was in control."""
-    real_outcome: str = ""
-    """Narration of what really happened."""
+    real_outcome: Narration | None = None
+    """Narration of what really happened (its outcome key and sentence)."""
     sample_outcomes: tuple[str, ...] | None = None
-    """Real outcome of every sample's plan, when a simulator can replay them (evaluation only)."""
-    usage: Mapping[str, float] = field(default_factory=dict, hash=False)
+    """Outcome key of the real outcome of every sample's plan, when a simulator can replay
+    them (evaluation only)."""
+    usage: Usage = field(default_factory=Usage, hash=False)
     """Verifier calls and tokens spent on this phase (scoring and clarification)."""
     verifier_error: str = ""
     """Why the verifier produced no scores, if it did not (the robot then asked for help)."""
@@ -96,15 +99,16 @@ class PhaseTrace:
             "steps": self.steps,
             "actions": [list(a) for a in self.actions],
             "intervention_steps": self.intervention_steps,
-            "real_outcome": self.real_outcome,
+            "real_outcome": None if self.real_outcome is None else self.real_outcome.to_dict(),
             "sample_outcomes": None if self.sample_outcomes is None else list(self.sample_outcomes),
-            "usage": dict(self.usage),
+            "usage": self.usage.to_dict(),
             "verifier_error": self.verifier_error,
         }
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> PhaseTrace:
         outcomes = data.get("sample_outcomes")
+        real = data.get("real_outcome")
         return cls(
             phase=data["phase"],
             query=Query.from_dict(data["query"]),
@@ -116,9 +120,9 @@ class PhaseTrace:
             steps=int(data.get("steps", 0)),
             actions=tuple(tuple(a) for a in data.get("actions", ())),
             intervention_steps=int(data.get("intervention_steps", 0)),
-            real_outcome=data.get("real_outcome", ""),
+            real_outcome=None if real is None else Narration.from_dict(real),
             sample_outcomes=None if outcomes is None else tuple(outcomes),
-            usage=dict(data.get("usage", {})),
+            usage=Usage.from_dict(data.get("usage", {})),
             verifier_error=data.get("verifier_error", ""),
         )
 
@@ -138,7 +142,7 @@ class ExecutionTrace:
     phases: tuple[PhaseTrace, ...]
     success: bool
     """Whether the final real state achieves the user's intent."""
-    final_outcome: str
+    final_outcome: Narration
     metadata: Mapping[str, Any] = field(default_factory=dict, hash=False)
 
     @property
@@ -167,7 +171,7 @@ class ExecutionTrace:
             "user_intent": self.user_intent,
             "phases": [p.to_dict() for p in self.phases],
             "success": self.success,
-            "final_outcome": self.final_outcome,
+            "final_outcome": self.final_outcome.to_dict(),
             "metadata": dict(self.metadata),
         }
 
@@ -182,6 +186,6 @@ class ExecutionTrace:
             user_intent=data["user_intent"],
             phases=tuple(PhaseTrace.from_dict(p) for p in data["phases"]),
             success=bool(data["success"]),
-            final_outcome=data.get("final_outcome", ""),
+            final_outcome=Narration.from_dict(data["final_outcome"]),
             metadata=dict(data.get("metadata", {})),
         )

@@ -1,27 +1,28 @@
-"""The paper's 240 task instructions and their calibration / test splits.
+"""Instruction tables and their calibration / test splits.
 
-The instructions (Appendix Tables for nut_square, pnp_cup and insert_block) ship as package data.
-Each carries its category and the intents it plausibly means: a straightforward instruction has
-one ("left"), an ambiguous one has several ("left" or "right"). Splits follow the paper's
-protocol: 80 calibration pairs (40 + 40) and 40 test pairs (20 + 20) per task. Only nut_square has
-enough instructions for disjoint splits; the hardware tasks reuse their instruction sets with new
-initial states and samples, as the paper describes.
+A task ships its instruction table (the paper's Appendix tables) as ``instructions.json`` in its
+folder. Each instruction carries its category and the intents it plausibly means: a
+straightforward instruction has one ("left"), an ambiguous one has several ("left" or "right").
+Splits follow the paper's protocol: per category, ``n_calibration`` calibration and ``n_test``
+test pairs. A task with enough instructions draws disjoint splits; the others reuse their
+instructions with new initial states and samples, as the paper describes for its hardware tasks.
 """
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from functools import cache
-from importlib import resources
+from importlib.resources.abc import Traversable
 from typing import Literal
 
 import numpy as np
 
+from ups.config import at_least
 from ups.types import Category
 
 Split = Literal["calibration", "test"]
 SPLITS: tuple[Split, ...] = ("calibration", "test")
+INSTRUCTIONS_FILE = "instructions.json"
 
 
 @dataclass(frozen=True)
@@ -46,48 +47,24 @@ class SplitSpec:
     disjoint: bool
     """True: test instructions are never seen in calibration (needs enough instructions)."""
 
-
-PAPER_SPLITS: dict[str, SplitSpec] = {
-    "nut_square": SplitSpec(n_calibration=40, n_test=20, disjoint=True),
-    "pnp_cup": SplitSpec(n_calibration=40, n_test=20, disjoint=False),
-    "insert_block": SplitSpec(n_calibration=40, n_test=20, disjoint=False),
-}
-
-TASKS: tuple[str, ...] = tuple(PAPER_SPLITS)
+    def __post_init__(self) -> None:
+        at_least("n_calibration", self.n_calibration, 1)
+        at_least("n_test", self.n_test, 1)
 
 
-@cache
-def load_instructions() -> tuple[Instruction, ...]:
-    """All instructions of the paper, in table order."""
-    raw = json.loads(
-        resources.files("ups.tasks").joinpath("data/paper_instructions.json").read_text()
-    )
-    counters: dict[str, int] = {}
-    result = []
-    for entry in raw:
-        task = entry["task"]
-        index = counters.get(task, 0)
-        counters[task] = index + 1
-        result.append(
-            Instruction(
-                task=task,
-                category=Category(entry["category"]),
-                text=entry["instruction"],
-                intent_label=entry["intent_label"],
-                plausible_intents=tuple(entry["plausible_intents"]),
-                index=index,
-            )
-        )
-    return tuple(result)
-
-
-def task_instructions(task: str, category: Category | None = None) -> tuple[Instruction, ...]:
-    if task not in PAPER_SPLITS:
-        raise KeyError(f"unknown task '{task}' (known tasks: {', '.join(TASKS)})")
+def load_instructions(task: str, table: Traversable) -> tuple[Instruction, ...]:
+    """The instruction table of ``task`` from its JSON file, in table order."""
+    entries = json.loads(table.read_text(encoding="utf-8"))
     return tuple(
-        i
-        for i in load_instructions()
-        if i.task == task and (category is None or i.category == category)
+        Instruction(
+            task=task,
+            category=Category(entry["category"]),
+            text=entry["instruction"],
+            intent_label=entry["intent_label"],
+            plausible_intents=tuple(entry["plausible_intents"]),
+            index=index,
+        )
+        for index, entry in enumerate(entries)
     )
 
 
@@ -101,28 +78,27 @@ def _draw(pool: list[Instruction], n: int, rng: np.random.Generator) -> list[Ins
 
 
 def split_instructions(
-    task: str, seed: int, spec: SplitSpec | None = None
+    instructions: tuple[Instruction, ...], spec: SplitSpec, seed: int
 ) -> dict[Split, list[Instruction]]:
-    """The calibration and test instructions of ``task``, straightforward first, then ambiguous.
+    """The calibration and test instructions, straightforward first, then ambiguous.
 
     The same seed always gives the same split.
     """
-    split = spec or PAPER_SPLITS[task]
     rng = np.random.default_rng(seed)
     result: dict[Split, list[Instruction]] = {"calibration": [], "test": []}
     for category in (Category.STRAIGHTFORWARD, Category.AMBIGUOUS):
-        pool = list(task_instructions(task, category))
-        if split.disjoint:
-            needed = split.n_calibration + split.n_test
+        pool = [i for i in instructions if i.category == category]
+        if spec.disjoint:
+            needed = spec.n_calibration + spec.n_test
             if needed > len(pool):
                 raise ValueError(
-                    f"{task} has {len(pool)} {category.value} instructions, fewer than the "
+                    f"there are {len(pool)} {category.value} instructions, fewer than the "
                     f"{needed} a disjoint split needs"
                 )
             order = rng.permutation(len(pool))
-            result["calibration"].extend(pool[i] for i in order[: split.n_calibration])
-            result["test"].extend(pool[i] for i in order[split.n_calibration : needed])
+            result["calibration"].extend(pool[i] for i in order[: spec.n_calibration])
+            result["test"].extend(pool[i] for i in order[spec.n_calibration : needed])
         else:
-            result["calibration"].extend(_draw(pool, split.n_calibration, rng))
-            result["test"].extend(_draw(pool, split.n_test, rng))
+            result["calibration"].extend(_draw(pool, spec.n_calibration, rng))
+            result["test"].extend(_draw(pool, spec.n_test, rng))
     return result

@@ -26,6 +26,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any, TextIO
 
+from ups.config import SettingError
 from ups.verify.backends.base import (
     Backend,
     ChoiceDistribution,
@@ -441,3 +442,31 @@ def cached(
         return backend
     cache = ResponseCache(path, read_only=cache_mode is CacheMode.READ_ONLY)
     return CachedBackend(backend, cache)
+
+
+def check_cache(path: Path | None, mode: str) -> CacheMode:
+    """The cache mode, after checking that the cache at ``path`` can serve it.
+
+    Commands call this before any expensive work, so that a mistyped mode or a file that is
+    not a response cache is reported at once, as the setting it is, not after an hour of
+    simulation.
+    """
+    try:
+        cache_mode = CacheMode(mode)
+    except ValueError:
+        raise SettingError(
+            "cache_mode", mode, f"must be one of {', '.join(m.value for m in CacheMode)}"
+        ) from None
+    if cache_mode is CacheMode.OFF:
+        return cache_mode
+    target = Path(path) if path is not None else default_response_cache_path()
+    if target.exists():
+        try:
+            ResponseCache(target, read_only=True).close()
+        except ValueError as error:
+            raise SettingError(
+                "cache", str(target), f"not a usable response cache: {error}"
+            ) from None
+    elif cache_mode is CacheMode.READ_ONLY:
+        raise SettingError("cache", str(target), "a read-only cache must exist")
+    return cache_mode

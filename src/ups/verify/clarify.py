@@ -13,14 +13,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from ups.steer.users import User
-from ups.types import PredictionSet, Query
+from ups.types import Option, PredictionSet, Query
+from ups.users import User
 from ups.verify.backends.base import Backend
 from ups.verify.conversation import Usage, ask
 from ups.verify.parsing import parse_text
 from ups.verify.prompts import PromptRole, lettered, render
 
-NONE_OF_THESE = "None of these"
 STRUCTURED_PROMPT = "Which of these outcomes do you want?"
 _MAX_QUESTION_CHARS = 400
 _MAX_INSTRUCTION_CHARS = 400
@@ -30,13 +29,11 @@ _MAX_INSTRUCTION_CHARS = 400
 class StructuredQuestion:
     """The real options of a prediction set, shown for the user to pick from.
 
-    ``option_indices[i]`` is the query option behind ``choices[i]``; "none of these" is not in
-    ``choices`` (a user interface offers it separately).
+    "None of these" is not among ``choices`` (a user interface offers it separately).
     """
 
     prompt: str
-    choices: tuple[str, ...]
-    option_indices: tuple[int, ...]
+    choices: tuple[Option, ...]
 
 
 @dataclass(frozen=True)
@@ -76,9 +73,7 @@ def _real_members(query: Query, prediction: PredictionSet) -> tuple[int, ...]:
 
 def structured_question(query: Query, prediction: PredictionSet) -> StructuredQuestion:
     members = _real_members(query, prediction)
-    return StructuredQuestion(
-        STRUCTURED_PROMPT, tuple(query.options[m].text for m in members), members
-    )
+    return StructuredQuestion(STRUCTURED_PROMPT, tuple(query.options[m] for m in members))
 
 
 def generate_question(
@@ -142,7 +137,7 @@ def clarify_structured(query: Query, prediction: PredictionSet, user: User) -> C
     return Clarification(
         question=question.prompt,
         structured=True,
-        choice=None if picked is None else question.option_indices[picked],
+        choice=None if picked is None else question.choices[picked].index,
     )
 
 

@@ -23,6 +23,11 @@ class CacheMissError(VerifyError):
     """A read-only response cache has no reply for a request."""
 
 
+class NoChoiceProbabilityError(VerifyError):
+    """None of the candidates (e.g. the option letters) has any probability among the tokens a
+    backend reported, so there is no distribution to score with."""
+
+
 class ReplyParseError(ValueError):
     """A reply does not carry what the prompt asked for; ``reason`` says why, for the model."""
 

@@ -31,6 +31,7 @@ from ups.verify.backends.base import Backend
 from ups.verify.backends.spec import open_backend
 from ups.verify.cache import CacheMode, cached
 from ups.verify.conversation import Answer, Usage, ask
+from ups.verify.errors import NoChoiceProbabilityError
 from ups.verify.parsing import (
     DEFAULT_TOLERANCE,
     parse_choice,
@@ -55,12 +56,11 @@ T = TypeVar("T")
 
 @dataclass(frozen=True)
 class ScoreResult:
-    """Probabilities over a query's options (``len == query.n_options``, summing to 1)."""
+    """Probabilities over a query's options (``len == query.n_options``, summing to 1), and
+    what producing them cost."""
 
     probs: tuple[float, ...]
-    calls: int
-    prompt_tokens: int
-    completion_tokens: int
+    usage: Usage = field(default_factory=Usage, hash=False)
     details: Mapping[str, Any] = field(default_factory=dict, hash=False)
 
     def __post_init__(self) -> None:
@@ -155,13 +155,7 @@ class _LLMScore(ABC):
     def score(self, query: Query) -> ScoreResult: ...
 
     def _result(self, probs: Sequence[float], usage: Usage, **details: Any) -> ScoreResult:
-        return ScoreResult(
-            probs=tuple(probs),
-            calls=usage.calls,
-            prompt_tokens=usage.prompt_tokens,
-            completion_tokens=usage.completion_tokens,
-            details={"cache_hits": usage.cache_hits, **details},
-        )
+        return ScoreResult(probs=tuple(probs), usage=usage, details=dict(details))
 
 
 class VanillaScore(_LLMScore):
@@ -295,7 +289,12 @@ class LogitScore(_LLMScore):
         prompt = render(PromptRole.FOREWARN_SELECT, **option_values(query))
         distribution = self.backend.choice_distribution(prompt.messages, labels)
         usage.record(distribution)
-        probs = distribution.probabilities(self.settings.logit_temperature)
+        try:
+            probs = distribution.probabilities(self.settings.logit_temperature)
+        except NoChoiceProbabilityError as error:
+            raise NoChoiceProbabilityError(
+                f"{self.backend.name} on the '{prompt.role.value}' prompt: {error}"
+            ) from error
         return self._result(
             probs,
             usage,

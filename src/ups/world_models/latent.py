@@ -7,8 +7,8 @@ to imagine, a posterior ``q(z | h, embedding)`` used to filter real observations
 to the posterior harder than the reverse) and free nats (no KL penalty below a budget, so the
 latent is not squeezed empty).
 
-One addition to Dreamer: an open-loop term. The verifier judges where the nut ends up after a
-whole phase (80+ steps) of imagination, so from a filtered state partway through each training
+One addition to Dreamer: an open-loop term. The verifier judges where the objects end up after
+a whole phase (80+ steps) of imagination, so from a filtered state partway through each training
 window the prior is rolled over the remaining actions and its decoded observations are
 penalised too. This trains exactly what the proposer uses.
 
@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -331,7 +330,7 @@ class LatentWorldModel:
             if not (directory / name).exists():
                 raise FileNotFoundError(
                     f"{directory} has no {name}: point to a directory written by "
-                    "LatentWorldModel.save (or by `ups task nut-square train-world-model`)"
+                    "LatentWorldModel.save (a task's train-world-model command writes one)"
                 )
         config = LatentWorldModelConfig.from_json(
             json.loads((directory / CONFIG_FILE).read_text())["world_model"]
@@ -348,14 +347,3 @@ class LatentWorldModel:
             {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
         )
         return model
-
-
-SHIPPED_WORLD_MODEL = "nut_square/world_model"
-"""Where the shipped world model lives inside the package's ``assets`` folder."""
-
-
-def load_shipped_world_model() -> LatentWorldModel:
-    """The NutAssemblySquare latent world model shipped with the package (no training needed)."""
-    root = resources.files("ups").joinpath("assets", SHIPPED_WORLD_MODEL)
-    with resources.as_file(root) as directory:
-        return LatentWorldModel.load(directory)

@@ -5,17 +5,17 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ups.imagine.protocols import ImaginedOutcome, Narrator
+from ups.imagine.protocols import ImaginedOutcome, Narration, Narrator
 from ups.tasks.nut_square.env import NutSquareEnv
 from ups.tasks.nut_square.expert import ScriptedExpert, complete_phase
 from ups.tasks.nut_square.narrator import NutSquareNarrator
 from ups.tasks.nut_square.outcomes import PHASE_HORIZONS, Mode, first_grasp_boundary
 
-GRASPED = "The robot grasps the nut by its handle and lifts it."
-MISSED = "The robot fails to grasp the nut."
-LEFT = "The robot places the nut on the peg with its handle facing left."
-RIGHT = "The robot places the nut on the peg with its handle facing right."
-DROPPED = "The robot drops the nut next to the peg."
+GRASPED = Narration("The robot grasps the nut by its handle and lifts it.", "grasp")
+MISSED = Narration("The robot fails to grasp the nut.", "miss")
+LEFT = Narration("The robot places the nut on the peg with its handle facing left.", "left")
+RIGHT = Narration("The robot places the nut on the peg with its handle facing right.", "right")
+DROPPED = Narration("The robot drops the nut next to the peg.", "drop")
 
 
 def _outcome(observations: list[np.ndarray] | np.ndarray) -> ImaginedOutcome:

@@ -1,4 +1,4 @@
-"""Which checkpoints the pipeline stages pick up (the stages themselves: tests/cli/test_task.py)."""
+"""Which checkpoints the pipeline stages pick up (the stages themselves: test_cli.py)."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import pytest
 
 from ups.policies.normalizer import MinMaxNormalizer
 from ups.tasks.nut_square.pipeline import SHIPPED, TaskRoot, load_world_model
+from ups.tasks.nut_square.presets import WORLD_MODEL
 from ups.world_models.latent import LatentWorldModel
-from ups.world_models.latent_presets import NUT_SQUARE_WORLD_MODEL
 
-TINY = replace(NUT_SQUARE_WORLD_MODEL, embed_dim=8, deter_dim=8, stoch_dim=2, hidden_dim=8)
+TINY = replace(WORLD_MODEL, embed_dim=8, deter_dim=8, stoch_dim=2, hidden_dim=8)
 
 
 def _save_tiny(directory: Path, seed: int) -> None:
@@ -40,5 +40,5 @@ def test_the_newest_world_model_of_the_root_wins(tmp_path: Path) -> None:
 
 
 def test_a_directory_without_weights_says_what_to_pass(tmp_path: Path) -> None:
-    with pytest.raises(FileNotFoundError, match="train-world-model"):
+    with pytest.raises(FileNotFoundError, match="train-world-model command writes one"):
         load_world_model(str(tmp_path / "missing"), TaskRoot(tmp_path))

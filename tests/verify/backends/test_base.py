@@ -16,6 +16,7 @@ from ups.verify.backends.base import (
     prompt_to_json,
     truncate_at_stop,
 )
+from ups.verify.errors import NoChoiceProbabilityError
 
 
 def test_message_roles_are_checked_and_round_trip() -> None:
@@ -40,7 +41,7 @@ def test_unreported_candidates_carry_no_mass() -> None:
     assert dist.missing == ("B",)
     assert dist.probabilities(4.0) == (1.0, 0.0, 0.0)
     empty = ChoiceDistribution(("A",), (None,), prompt_tokens=1)
-    with pytest.raises(ValueError, match="none of the candidates"):
+    with pytest.raises(NoChoiceProbabilityError, match="none of the candidates"):
         empty.probabilities()
 
 

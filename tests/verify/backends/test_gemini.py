@@ -187,7 +187,7 @@ def test_a_score_recorded_from_gemini_replays_offline(replay: Any, tmp_path: Pat
     replayed = score_function(
         "vanilla", cached(server.backend(), tmp_path / "c.sqlite3", "ro")
     ).score(query)
-    assert replayed.probs == first.probs and replayed.details["cache_hits"] == 1
+    assert replayed.probs == first.probs and replayed.usage.cache_hits == 1
 
 
 @pytest.mark.network

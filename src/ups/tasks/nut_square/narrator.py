@@ -1,7 +1,8 @@
 """The state narrator of the square-nut task: an outcome's observations -> one template sentence.
 
-It speaks exactly the sentences of :mod:`ups.tasks.templates` (task ``nut_square``), so episodes
-narrated here and in the narration-level benchmark look alike to the verifier.
+It speaks exactly the sentences of :mod:`ups.tasks.nut_square.templates` and reports each
+outcome's key with it, so episodes narrated here and in the narration-level benchmark look alike
+to the verifier and can be labelled by key.
 
 Decisions are taken on the *end* of the phase, because that is what the phase achieved: the
 component-wise median of the last ``window`` observations (default 3), so that one badly decoded
@@ -23,13 +24,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ups.imagine.protocols import ImaginedOutcome
+from ups.imagine.protocols import ImaginedOutcome, Narration
 from ups.tasks.nut_square.layout import OBS_DIM
 from ups.tasks.nut_square.outcomes import grasp_succeeded, place_outcome
-from ups.tasks.templates import phase_templates, task_phases
-
-TASK = "nut_square"
-PHASES: tuple[str, ...] = tuple(t.phase for t in task_phases(TASK))
+from ups.tasks.nut_square.templates import OUTCOMES, PHASES
 
 
 def phase_summary(observations: np.ndarray, window: int = 3) -> np.ndarray:
@@ -61,6 +59,6 @@ class NutSquareNarrator:
             raise ValueError(f"window must be at least 1 observation, got {window}")
         self.window = window
 
-    def narrate(self, outcome: ImaginedOutcome, phase: str) -> str:
+    def narrate(self, outcome: ImaginedOutcome, phase: str) -> Narration:
         key = outcome_key(outcome.observations, phase, self.window)
-        return phase_templates(TASK, phase).outcome(key).text
+        return Narration(OUTCOMES.phase(phase).outcome(key).text, key)

@@ -3,7 +3,8 @@
 Demonstrations -> diffusion policy -> policy evaluation -> base-policy rollouts -> latent world
 model -> interleaved rollouts (the policy planning on imagined observations) -> fine-tuned
 world model -> fidelity on held-out rollouts. ``ups task nut-square ...`` exposes each stage as
-a command and ``ups reproduce sim`` chains them, so both share these functions.
+a command and ``ups reproduce sim`` chains them (:func:`pipeline_steps`), so both share these
+functions.
 
 Every stage writes into a run directory below one root (:class:`TaskRoot`) with a manifest and
 resumes when called again with the same arguments. Training runs on one torch thread: that is
@@ -15,16 +16,20 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ups.imagine.protocols import Observation
+from ups.config import with_overrides
 from ups.policies.diffusion import DiffusionPolicy
 from ups.policies.runner import EvaluationSummary
 from ups.policies.training import TrainResult
+from ups.tasks.base import FidelityMeasure
+from ups.tasks.nut_square.demos import DART_ACTION_NOISE
 from ups.world_models.latent import LatentWorldModel
-from ups.world_models.latent_fidelity import PhaseFidelity
+
+if TYPE_CHECKING:
+    from ups.runs import Step
 
 SHIPPED = "shipped"
 """Name that selects the checkpoint shipped with the package instead of a directory."""
@@ -112,12 +117,13 @@ def make_env() -> Any:
 
 def load_policy(spec: str | None, root: TaskRoot) -> tuple[DiffusionPolicy, str]:
     """A policy from a directory, ``shipped``, or (``None``) the root's own if it has one."""
-    from ups.policies.diffusion import WEIGHTS_FILE, load_shipped_policy
+    from ups.policies.diffusion import WEIGHTS_FILE
+    from ups.tasks.nut_square.shipped import shipped_policy
 
     if spec is None:
         spec = str(root.policy) if (root.policy / WEIGHTS_FILE).exists() else SHIPPED
     if spec == SHIPPED:
-        return load_shipped_policy(), SHIPPED
+        return shipped_policy(), SHIPPED
     return DiffusionPolicy.load(Path(spec)), spec
 
 
@@ -126,7 +132,8 @@ def load_world_model(spec: str | None, root: TaskRoot) -> tuple[LatentWorldModel
 
     The root's newest is its fine-tuned model if there is one, else its base model.
     """
-    from ups.world_models.latent import WEIGHTS_FILE, load_shipped_world_model
+    from ups.tasks.nut_square.shipped import shipped_world_model
+    from ups.world_models.latent import WEIGHTS_FILE
 
     if spec is None:
         own = [
@@ -134,7 +141,7 @@ def load_world_model(spec: str | None, root: TaskRoot) -> tuple[LatentWorldModel
         ]
         spec = str(own[0]) if own else SHIPPED
     if spec == SHIPPED:
-        return load_shipped_world_model(), SHIPPED
+        return shipped_world_model(), SHIPPED
     return LatentWorldModel.load(Path(spec)), spec
 
 
@@ -157,15 +164,15 @@ def train_policy(
 ) -> TrainingReport:
     """Train the diffusion policy; ``overrides`` holds ``{"policy": {...}, "train": {...}}``."""
     from ups.policies.dataset import load_trajectories
-    from ups.policies.presets import NUT_SQUARE_POLICY, NUT_SQUARE_POLICY_TRAINING, with_overrides
     from ups.policies.train_diffusion import train_diffusion_policy
     from ups.runs import RunDir
     from ups.tasks.nut_square.layout import OBS_LAYOUT
+    from ups.tasks.nut_square.presets import POLICY, POLICY_TRAINING
 
     single_thread()
     overrides = overrides or {}
-    policy_config = with_overrides(NUT_SQUARE_POLICY, overrides.get("policy", {}))
-    train_config = with_overrides(NUT_SQUARE_POLICY_TRAINING, overrides.get("train", {}))
+    policy_config = with_overrides(POLICY, overrides.get("policy", {}))
+    train_config = with_overrides(POLICY_TRAINING, overrides.get("train", {}))
     data_path = demos or root.demos
     run = RunDir.open(
         out or root.policy,
@@ -264,8 +271,8 @@ def collect_interleaved_rollouts(
     from ups.policies.runner import Episode, EpisodicEnv, run_interleaved_episode
     from ups.runs import RunDir
     from ups.tasks.nut_square.layout import OBS_LAYOUT
-    from ups.tasks.nut_square.narrator import PHASES
     from ups.tasks.nut_square.outcomes import PHASE_HORIZONS
+    from ups.tasks.nut_square.templates import PHASES
 
     single_thread()
     loaded, policy_name = load_policy(policy, root)
@@ -309,14 +316,13 @@ def train_world_model(
     a fine-tune keeps the architecture of ``init`` and starts from the fine-tuning recipe.
     """
     from ups.policies.dataset import load_trajectories
-    from ups.policies.presets import with_overrides
     from ups.runs import RunDir
     from ups.tasks.nut_square.layout import OBS_LAYOUT
-    from ups.world_models.latent_presets import (
-        NUT_SQUARE_SEQUENCE_LENGTH,
-        NUT_SQUARE_WORLD_MODEL,
-        NUT_SQUARE_WORLD_MODEL_FINETUNING,
-        NUT_SQUARE_WORLD_MODEL_TRAINING,
+    from ups.tasks.nut_square.presets import (
+        SEQUENCE_LENGTH,
+        WORLD_MODEL,
+        WORLD_MODEL_FINETUNING,
+        WORLD_MODEL_TRAINING,
     )
     from ups.world_models.latent_training import train_latent_world_model
 
@@ -326,11 +332,11 @@ def train_world_model(
     model_config = (
         initial.config
         if initial is not None
-        else with_overrides(NUT_SQUARE_WORLD_MODEL, overrides.get("world_model", {}))
+        else with_overrides(WORLD_MODEL, overrides.get("world_model", {}))
     )
-    recipe = NUT_SQUARE_WORLD_MODEL_TRAINING if init is None else NUT_SQUARE_WORLD_MODEL_FINETUNING
+    recipe = WORLD_MODEL_TRAINING if init is None else WORLD_MODEL_FINETUNING
     train_config = with_overrides(recipe, overrides.get("train", {}))
-    sequence_length = int(overrides.get("sequence_length", NUT_SQUARE_SEQUENCE_LENGTH))
+    sequence_length = int(overrides.get("sequence_length", SEQUENCE_LENGTH))
     run = RunDir.open(
         out or (root.world_model if init is None else root.world_model_finetuned),
         kind="nut-square/world-model",
@@ -361,34 +367,6 @@ def train_world_model(
     return TrainingReport.of(run.path, len(trajectories), result, started)
 
 
-@dataclass(frozen=True)
-class FidelityReport:
-    world_model: str
-    policy: str
-    held_out: Path
-    replay: list[PhaseFidelity]
-    """Recorded held-out actions imagined open loop."""
-    proposals: list[PhaseFidelity]
-    """Interleaved proposals executed in the simulator: what steering relies on."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "world_model": self.world_model,
-            "policy": self.policy,
-            "held_out": str(self.held_out),
-            "replay": [asdict(r) for r in self.replay],
-            "proposals": [asdict(r) for r in self.proposals],
-        }
-
-
-def short_labels() -> dict[str, str]:
-    """Narration sentence -> its outcome key (``grasp_success``, ``place_left``, ...)."""
-    from ups.tasks.nut_square.narrator import TASK
-    from ups.tasks.templates import task_phases
-
-    return {o.text: o.key for t in task_phases(TASK) for o in t.outcomes}
-
-
 def measure_fidelity(
     root: TaskRoot,
     world_model: str | None,
@@ -397,41 +375,186 @@ def measure_fidelity(
     starts: int,
     k: int,
     seed: int,
-) -> FidelityReport:
-    """Imagined vs real outcomes on held-out trajectories, per phase."""
-    from ups.policies.dataset import load_trajectories
+) -> FidelityMeasure:
+    """Imagined vs real outcomes on held-out trajectories, per phase (models as in
+    :func:`load_policy` / :func:`load_world_model`)."""
     from ups.policies.rollouts import ROLLOUTS_FILE
-    from ups.tasks.nut_square.layout import OBS_LAYOUT
-    from ups.tasks.nut_square.narrator import NutSquareNarrator
-    from ups.world_models.latent_fidelity import (
-        phase_windows,
-        proposal_comparisons,
-        replay_comparisons,
-        score,
-    )
-    from ups.world_models.simulator import SimulatorWorldModel
+    from ups.tasks.nut_square import fidelity
+    from ups.tasks.nut_square.simulator import SimulatorWorldModel
 
     single_thread()
     model, model_name = load_world_model(world_model, root)
     loaded_policy, policy_name = load_policy(policy, root)
     path = held_out or root.held_out / ROLLOUTS_FILE
-    trajectories = load_trajectories(path, OBS_LAYOUT, with_states=True)
-    narrator = NutSquareNarrator()
-    generator = np.random.default_rng(seed)
-    labels = short_labels()
-    replay = score(replay_comparisons(model, trajectories, generator), narrator, labels)
-    histories: list[tuple[str, list[Observation]]] = []
-    for trajectory in trajectories[:starts]:
-        assert trajectory.states is not None
-        for phase, (start, _) in phase_windows(trajectory.observations).items():
-            history = [
-                Observation(trajectory.observations[i], sim_state=trajectory.states[i])
-                for i in (max(start - 1, 0), start)
-            ]
-            histories.append((phase, history))
-    comparisons = proposal_comparisons(
-        loaded_policy, model, SimulatorWorldModel(), histories, k, generator
+    return fidelity.measure_fidelity(
+        model,
+        loaded_policy,
+        SimulatorWorldModel(),
+        path,
+        starts,
+        k,
+        seed,
+        names=(model_name, policy_name),
     )
-    return FidelityReport(
-        model_name, policy_name, path, replay, score(comparisons, narrator, labels)
-    )
+
+
+# ---------------------------------------------------------------------- the whole pipeline
+# First seeds of each stage, disjoint so that no initial state is reused across stages (the
+# simulated benchmark's own scenarios start at 3_000_000).
+EVALUATION_SEED = 10_000
+ROLLOUT_SEED = 100_000
+INTERLEAVED_SEED = 300_000
+HELD_OUT_SEED = 900_000
+
+TINY_POLICY: dict[str, Any] = {
+    "policy": {"denoiser": {"kind": "mlp", "mlp_hidden": [64, 64]}, "inference_steps": 4},
+    "train": {"steps": 20, "batch_size": 16, "warmup_steps": 2, "checkpoint_every": 10},
+}
+TINY_WORLD_MODEL: dict[str, Any] = {
+    "world_model": {"embed_dim": 16, "deter_dim": 16, "stoch_dim": 4, "hidden_dim": 16},
+    "train": {"steps": 6, "batch_size": 2, "warmup_steps": 1, "checkpoint_every": 3},
+    "sequence_length": 8,
+}
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Sizes of every training stage; the defaults are the paper's (Section V, Appendix D)."""
+
+    n_demos: int = 120
+    demo_noise: float = DART_ACTION_NOISE
+    policy: dict[str, Any] | None = None
+    """Overrides of the shipped policy recipe (``{"policy": ..., "train": ...}``)."""
+    evaluation_episodes: int = 100
+    n_rollouts: int = 480
+    world_model: dict[str, Any] | None = None
+    """Overrides of the shipped world-model recipe."""
+    n_interleaved: int = 100
+    finetune: dict[str, Any] | None = None
+    """Overrides of the shipped fine-tuning recipe."""
+    n_held_out: int = 30
+    fidelity_starts: int = 10
+    fidelity_k: int = 10
+
+    @classmethod
+    def quick(cls) -> PipelineConfig:
+        """Every stage on a toy scale (a few minutes): what the tests run."""
+        return cls(
+            n_demos=2,
+            policy=TINY_POLICY,
+            evaluation_episodes=1,
+            n_rollouts=2,
+            world_model=TINY_WORLD_MODEL,
+            n_interleaved=1,
+            finetune={"train": {**TINY_WORLD_MODEL["train"], "steps": 3}},
+            n_held_out=1,
+            fidelity_starts=1,
+            fidelity_k=2,
+        )
+
+
+def _evaluation_record(summary: EvaluationSummary) -> dict[str, Any]:
+    return {
+        "episodes": summary.episodes,
+        "success_rate": summary.success_rate,
+        "outcomes": summary.outcomes,
+    }
+
+
+def _training_record(report: TrainingReport) -> dict[str, Any]:
+    return {
+        "path": str(report.path),
+        "trajectories": report.trajectories,
+        "steps": report.steps,
+        "final_loss": report.final_loss,
+    }
+
+
+def pipeline_steps(root: TaskRoot, config: PipelineConfig, progress: bool) -> list[Step]:
+    """Demos, policy, evaluation, rollouts, world model, interleaved rollouts, fine-tune,
+    held-out rollouts and fidelity (which keeps the more faithful of the two world models)."""
+    from ups.policies.rollouts import ROLLOUTS_FILE
+    from ups.runs import Step
+
+    policy = str(root.policy)
+    rollouts = root.rollouts / ROLLOUTS_FILE
+
+    def demos() -> dict[str, Any]:
+        path = make_demos(root, config.n_demos, 0, config.demo_noise, progress=progress)
+        return {"path": str(path), "demos": config.n_demos}
+
+    def train() -> dict[str, Any]:
+        return _training_record(train_policy(root, config.policy, progress=progress))
+
+    def evaluate() -> dict[str, Any]:
+        summary, _ = evaluate_policy(
+            root, policy, config.evaluation_episodes, EVALUATION_SEED, progress=progress
+        )
+        return _evaluation_record(summary)
+
+    def collect() -> dict[str, Any]:
+        summary, _ = collect_policy_rollouts(
+            root, policy, config.n_rollouts, ROLLOUT_SEED, progress=progress
+        )
+        return _evaluation_record(summary)
+
+    def world_model() -> dict[str, Any]:
+        data = [root.demos, rollouts]
+        return _training_record(
+            train_world_model(root, data, config.world_model, progress=progress)
+        )
+
+    def interleaved() -> dict[str, Any]:
+        summary, _ = collect_interleaved_rollouts(
+            root,
+            policy,
+            str(root.world_model),
+            config.n_interleaved,
+            INTERLEAVED_SEED,
+            progress=progress,
+        )
+        return _evaluation_record(summary)
+
+    def finetune() -> dict[str, Any]:
+        data = [root.demos, rollouts, root.interleaved / ROLLOUTS_FILE]
+        return _training_record(
+            train_world_model(root, data, config.finetune, init=root.world_model, progress=progress)
+        )
+
+    def held_out() -> dict[str, Any]:
+        summary, _ = collect_policy_rollouts(
+            root, policy, config.n_held_out, HELD_OUT_SEED, root.held_out, progress=progress
+        )
+        return _evaluation_record(summary)
+
+    def fidelity() -> dict[str, Any]:
+        measures = {
+            name: measure_fidelity(
+                root, str(path), policy, None, config.fidelity_starts, config.fidelity_k, 0
+            )
+            for name, path in (
+                ("base", root.world_model),
+                ("finetuned", root.world_model_finetuned),
+            )
+        }
+        # Held-out model selection: steering trusts imagined narrations, so the model whose
+        # proposals narrate like their real outcomes most often is the one to use.
+        best = max(measures, key=lambda name: measures[name].proposal_agreement())
+        return {
+            "selected": measures[best].world_model,
+            "measures": {name: measure.to_dict() for name, measure in measures.items()},
+        }
+
+    return [
+        Step("demos", "scripted-expert demonstrations, half per mode", demos),
+        Step("policy", "diffusion policy trained on the demonstrations", train),
+        Step("evaluation", "closed-loop success and mode rates of the policy", evaluate),
+        Step("rollouts", "base-policy rollouts for the world model", collect),
+        Step("world_model", "latent world model on demos + rollouts", world_model),
+        Step("interleaved", "executed imagined plans (fine-tuning data)", interleaved),
+        Step("finetune", "world model fine-tuned on interleaved rollouts", finetune),
+        Step("held_out", "held-out rollouts for the fidelity benchmark", held_out),
+        Step(
+            "fidelity", "imagined vs real outcomes; the more faithful world model is kept", fidelity
+        ),
+    ]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from ups.tasks.base import Renderer
 from ups.tasks.nut_square.env import NutSquareEnv
 from ups.tasks.nut_square.layout import OBS_DIM, split_obs
 
@@ -34,7 +35,7 @@ def _yaw_quat(yaw: float, up: np.ndarray) -> np.ndarray:
     return quat
 
 
-class OutcomeRenderer:
+class OutcomeRenderer(Renderer):
     """Renders observation vectors with a private simulator (created once, reused)."""
 
     def __init__(self, size: int = 128, camera: str = "agentview") -> None:

@@ -18,8 +18,8 @@ from ups.imagine.protocols import Observation
 from ups.steer.environment import TeleoperatedPhase
 from ups.tasks.nut_square.env import NutSquareEnv
 from ups.tasks.nut_square.expert import complete_phase
-from ups.tasks.nut_square.narrator import PHASES, TASK
 from ups.tasks.nut_square.outcomes import MODES, PHASE_HORIZONS, place_outcome
+from ups.tasks.nut_square.templates import NAME, PHASES
 
 RELEASE_STEPS = 8
 RETREAT_STEPS = 12
@@ -48,7 +48,7 @@ class NutSquareSteeringEnv:
 
     @property
     def task(self) -> str:
-        return TASK
+        return NAME
 
     @property
     def phases(self) -> tuple[str, ...]:
@@ -103,3 +103,6 @@ class NutSquareSteeringEnv:
 
     def achieved(self, intent: str) -> bool:
         return place_outcome(self.env.low_dim(), require_release=True) == intent
+
+    def render(self, size: int) -> np.ndarray:
+        return self.env.render("agentview", size)

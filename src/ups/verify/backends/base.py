@@ -13,6 +13,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol, runtime_checkable
 
+from ups.verify.errors import NoChoiceProbabilityError
+
 Role = Literal["system", "user", "assistant"]
 ROLES: tuple[Role, ...] = ("system", "user", "assistant")
 
@@ -109,13 +111,15 @@ class ChoiceDistribution:
 
         Log-probabilities equal logits up to one shared constant, so this is the softmax of the
         candidates' logits at ``temperature`` (the paper's Appendix C uses 4). Raises
-        :class:`ValueError` when no candidate has a probability at all.
+        :class:`~ups.verify.errors.NoChoiceProbabilityError` (a verifier error, which benchmarks
+        record as an unscorable episode and the steering loop answers by asking for help) when
+        no candidate has a probability at all.
         """
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
         known = [lp for lp in self.logprobs if lp is not None and lp != -math.inf]
         if not known:
-            raise ValueError(
+            raise NoChoiceProbabilityError(
                 f"none of the candidates {list(self.candidates)} has a non-zero probability "
                 "among the tokens the backend reported"
             )

@@ -1,11 +1,15 @@
+"""Fidelity on the square-nut task: phase windows of real trajectories and final-state errors,
+aggregated by the generic fidelity measure, on hand-built observations."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from ups.tasks.nut_square.fidelity import final_errors, phase_windows
 from ups.tasks.nut_square.layout import join_obs
 from ups.tasks.nut_square.narrator import NutSquareNarrator
-from ups.world_models.latent_fidelity import Comparison, phase_windows, score
+from ups.world_models.fidelity import Comparison, score
 
 
 def _obs(
@@ -44,9 +48,9 @@ def test_score_counts_agreement_and_final_errors() -> None:
     actions = np.zeros((3, 7))
     same = Comparison("place", np.stack([LEFT] * 3), np.stack([LEFT] * 3), actions)
     flipped = Comparison("place", np.stack([RIGHT] * 3), np.stack([LEFT] * 3), actions)
-    (result,) = score([same, flipped], NutSquareNarrator())
+    (result,) = score([same, flipped], NutSquareNarrator(), final_errors)
     assert result.cases == 2
-    assert result.narration_agreement == pytest.approx(0.5)
-    assert result.nut_position_error == pytest.approx(0.0)
-    assert result.nut_yaw_error_deg == pytest.approx((0 + 170) / 2)
-    assert sum(result.confusion.values()) == 2
+    assert result.narration.agreement == pytest.approx(0.5)
+    assert result.errors["nut_position_m"] == pytest.approx(0.0)
+    assert result.errors["nut_yaw_deg"] == pytest.approx((0 + 170) / 2)
+    assert result.narration.confusion == {"left -> left": 1, "left -> right": 1}

@@ -1,17 +1,45 @@
-"""The configuration the shipped NutAssemblySquare latent world model was trained with.
+"""The recipes the shipped square-nut models were trained with.
 
-``ups task nut-square train-world-model`` uses these by default, so rerunning it on the same
-data with one torch thread reproduces the shipped weights byte for byte.
+``ups task nut-square train-policy`` and ``train-world-model`` use these by default, so
+rerunning them on the default data with one torch thread reproduces the shipped weights byte for
+byte.
 """
 
 from __future__ import annotations
 
+from ups.policies.denoisers import DenoiserConfig
+from ups.policies.diffusion import DiffusionPolicyConfig
 from ups.policies.training import TrainConfig
 from ups.tasks.nut_square.env import ACTION_DIM
 from ups.tasks.nut_square.layout import OBS_DIM, OBS_LAYOUT
 from ups.world_models.latent import LatentWorldModelConfig
 
-NUT_SQUARE_WORLD_MODEL = LatentWorldModelConfig(
+POLICY = DiffusionPolicyConfig(
+    obs_dim=OBS_DIM,
+    action_dim=ACTION_DIM,
+    obs_horizon=2,
+    prediction_horizon=16,
+    # Measured over 100 episodes on the default (DART) demos: 8 -> 66-72%, 4 -> 94-96%,
+    # 2 -> 95%. Four keeps the corrections of the last centimetres and half the calls of 2.
+    action_horizon=4,
+    train_diffusion_steps=100,
+    inference_steps=10,
+    prediction_type="sample",
+    denoiser=DenoiserConfig(kind="mlp", mlp_hidden=(512, 512, 512)),
+    obs_keys=tuple(key for key, _ in OBS_LAYOUT),
+)
+
+POLICY_TRAINING = TrainConfig(
+    steps=8_000,
+    batch_size=256,
+    learning_rate=1e-3,
+    weight_decay=1e-6,
+    warmup_steps=500,
+    seed=0,
+    checkpoint_every=1_000,
+)
+
+WORLD_MODEL = LatentWorldModelConfig(
     obs_dim=OBS_DIM,
     action_dim=ACTION_DIM,
     embed_dim=64,
@@ -22,7 +50,7 @@ NUT_SQUARE_WORLD_MODEL = LatentWorldModelConfig(
     obs_keys=tuple(key for key, _ in OBS_LAYOUT),
 )
 
-NUT_SQUARE_WORLD_MODEL_TRAINING = TrainConfig(
+WORLD_MODEL_TRAINING = TrainConfig(
     steps=1_200,
     batch_size=32,
     learning_rate=1e-3,
@@ -38,10 +66,10 @@ states): this recipe 42% / 25%; 4000 steps with batches of 128 and windows of 64
 32% / 0%; 3000 steps with windows of 96 about 10% / 3%. Longer training made the imagined
 futures more confidently wrong: the policy, planning on them, drifts further."""
 
-NUT_SQUARE_SEQUENCE_LENGTH = 48
+SEQUENCE_LENGTH = 48
 """Training windows of 2.4 s (sized for CPU training time; the phases are longer)."""
 
-NUT_SQUARE_WORLD_MODEL_FINETUNING = TrainConfig(
+WORLD_MODEL_FINETUNING = TrainConfig(
     steps=300,
     batch_size=32,
     learning_rate=3e-4,

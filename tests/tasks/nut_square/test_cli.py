@@ -123,3 +123,49 @@ def test_rollouts_world_model_and_evaluation(root: Path) -> None:
     assert [r["seed"] for r in records] == [10_000]
     success = 0.0 if records[0]["outcome"] == "failure" else 1.0
     assert f"success: {success:.1%}" in out
+
+
+def test_fidelity_writes_its_measurement(root: Path) -> None:
+    out = _run(
+        "fidelity",
+        "--root",
+        str(root),
+        "--held-out",
+        str(root / "rollouts" / "rollouts.hdf5"),
+        "--starts",
+        "1",
+        "--k",
+        "2",
+        "--out",
+        str(root / "fidelity.json"),
+    )
+    assert "interleaved proposals (K=2)" in out
+    measured = json.loads((root / "fidelity.json").read_text())
+    assert measured["command"].startswith("ups task nut-square fidelity")
+    grasp = next(p for p in measured["proposals"] if p["phase"] == "grasp")
+    assert grasp["compared"] == 2 and sum(grasp["confusion"].values()) == 2
+    assert set(grasp["errors"]) == {"nut_position_m", "nut_yaw_deg"}
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["evaluate", "--episodes", "0"], "error: --episodes 0: must be at least 1"),
+        (["rollouts", "--n", "-3"], "error: --n -3: must be at least 1"),
+        (["demos", "--n-demos", "0"], "error: --n-demos 0: must be at least 1"),
+        (["demos", "--action-noise", "-0.1"], "error: --action-noise -0.1: must be at least 0"),
+        (["fidelity", "--k", "0"], "error: --k 0: must be at least 1"),
+        (["train-policy", "--steps", "0"], "error: --steps 0: must be at least 1"),
+        (["evaluate", "--policy", "/nonexistent"], "error: --policy /nonexistent: must be an"),
+        (["train-world-model", "--data", "/nonexistent.hdf5"], "error: --data /nonexistent.hdf5"),
+    ],
+)
+def test_bad_values_get_one_line_before_any_work(
+    args: list[str], message: str, tmp_path: Path
+) -> None:
+    result = runner.invoke(app, ["task", "nut-square", *args, "--root", str(tmp_path)])
+    assert result.exit_code == 2, result.output
+    assert (
+        result.output.strip().startswith(message) and len(result.output.strip().splitlines()) == 1
+    )
+    assert not any(tmp_path.iterdir())  # nothing was written

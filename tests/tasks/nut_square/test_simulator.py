@@ -8,7 +8,7 @@ import pytest
 from ups.imagine.protocols import Observation, WorldModel
 from ups.tasks.nut_square.env import NutSquareEnv
 from ups.tasks.nut_square.expert import ScriptedExpert
-from ups.world_models.simulator import SimulatorWorldModel
+from ups.tasks.nut_square.simulator import SimulatorWorldModel
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,109 @@
+"""The typed configuration of one steering method: proposer, verifier, calibration, resolution.
+
+One :class:`SteeringConfig` says everything :func:`ups.steer.factory.make_steerer` needs to
+assemble a steerer, and the command line derives its options from these fields
+(:mod:`ups.options`). Each part checks its values when it is built, so a bad one is reported
+before any episode runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+from ups.config import SettingError, at_least, one_of, open_unit
+from ups.conformal.scores import RULES, Rule
+from ups.verify.config import VerifierConfig
+
+
+class Method(StrEnum):
+    """The closed-loop methods of the paper's steering table."""
+
+    BASE = "base"
+    """The base policy alone: execute a uniformly drawn sample."""
+    FOREWARN = "forewarn"
+    """The uncalibrated verifier: execute the option it picks, or ask for help on "none"."""
+    UPS = "ups"
+    """Calibrated verification with clarification and interventions."""
+
+
+class ClarifyMode(StrEnum):
+    FREE_TEXT = "free_text"
+    """A language-model question, the user's own words, a rewritten instruction (paper IV-C)."""
+    STRUCTURED = "structured"
+    """The options of the set as a multiple-choice question (KnowNo); no language model."""
+    NEVER = "never"
+    """Do not ask: a set that stays ambiguous calls for an intervention (an ablation)."""
+
+
+SIMULATOR = "simulator"
+"""The world model that imagines by executing in the task's simulator (no model error)."""
+
+
+@dataclass(frozen=True)
+class ProposerConfig:
+    k: int = field(default=10, metadata={"help": "policy samples per phase"})
+    horizons: tuple[tuple[str, int], ...] = field(
+        default=(), metadata={"help": "steps per phase, e.g. grasp=64,place=96 (empty: the task's)"}
+    )
+    world_model: str = field(
+        default="latent", metadata={"help": "latent (learned) | simulator (no model error)"}
+    )
+    policy_dir: str = field(
+        default="", metadata={"help": "policy checkpoint directory (empty: the shipped one)"}
+    )
+    world_model_dir: str = field(
+        default="", metadata={"help": "latent world-model directory (empty: the shipped one)"}
+    )
+    oracle: bool = field(
+        default=True,
+        metadata={"help": "replay every sample in the simulator to know its real outcome"},
+    )
+
+    def __post_init__(self) -> None:
+        at_least("k", self.k, 1)
+        for phase, steps in self.horizons:
+            if steps < 1:
+                raise SettingError("horizons", f"{phase}={steps}", "every horizon must be >= 1")
+        if not self.world_model:
+            raise SettingError("world_model", self.world_model, "name a world model")
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    epsilon: float = field(
+        default=0.15, metadata={"help": "error budget; the coverage target is 1 - epsilon"}
+    )
+    rule: Rule = field(default="ups", metadata={"help": f"coverage rule: {' | '.join(RULES)}"})
+
+    def __post_init__(self) -> None:
+        open_unit("epsilon", self.epsilon)
+        one_of("rule", self.rule, RULES)
+
+
+@dataclass(frozen=True)
+class ResolutionConfig:
+    clarify: ClarifyMode = field(
+        default=ClarifyMode.FREE_TEXT, metadata={"help": "how the robot asks the user"}
+    )
+    max_rounds: int = field(
+        default=2, metadata={"help": "free-text rounds before the multiple-choice fallback"}
+    )
+
+    def __post_init__(self) -> None:
+        one_of("clarify", self.clarify, [m.value for m in ClarifyMode])
+        object.__setattr__(self, "clarify", ClarifyMode(self.clarify))
+        at_least("max_rounds", self.max_rounds, 0)
+
+
+@dataclass(frozen=True)
+class SteeringConfig:
+    method: Method = field(default=Method.UPS, metadata={"help": "base | forewarn | ups"})
+    proposer: ProposerConfig = field(default_factory=ProposerConfig)
+    verifier: VerifierConfig = field(default_factory=VerifierConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    resolution: ResolutionConfig = field(default_factory=ResolutionConfig)
+
+    def __post_init__(self) -> None:
+        one_of("method", self.method, [m.value for m in Method])
+        object.__setattr__(self, "method", Method(self.method))

@@ -1,0 +1,317 @@
+"""``ups task nut-square ...``: demonstrations, policy, rollouts, world model, evaluation.
+
+Each command is one stage of :mod:`ups.tasks.nut_square.pipeline`: it writes into a run
+directory under ``--root`` (default ``runs/nut-square``) with a manifest, shows progress, and
+resumes when rerun with the same arguments.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+from ups.options import fail
+from ups.tasks.nut_square.demos import DART_ACTION_NOISE
+
+if TYPE_CHECKING:  # the commands import their stages lazily, to start fast
+    from ups.policies.runner import EvaluationSummary
+    from ups.tasks.nut_square.pipeline import TrainingReport
+    from ups.world_models.fidelity import PhaseFidelity
+
+app = typer.Typer(
+    help="robosuite NutAssemblySquare: place the nut with its handle facing left or right.",
+    no_args_is_help=True,
+)
+
+Root = Annotated[Path, typer.Option(help="Folder holding this task's run directories.")]
+ConfigFile = Annotated[
+    Path | None,
+    typer.Option(
+        help='JSON file of overrides, e.g. {"train": {"steps": 100}, "policy": {...}}.',
+        exists=True,
+        dir_okay=False,
+    ),
+]
+PolicySpec = Annotated[
+    str | None, typer.Option(help="Policy directory or 'shipped' (default ROOT/policy).")
+]
+WorldModelSpec = Annotated[
+    str | None,
+    typer.Option(
+        help="World-model directory or 'shipped' (default: ROOT's fine-tuned, else its base)."
+    ),
+]
+DEFAULT_ROOT = Path("runs/nut-square")
+
+
+def _overrides(
+    config_file: Path | None, steps: int | None = None, seed: int | None = None
+) -> dict[str, Any]:
+    """The JSON overrides file, with --steps and --seed folded into its ``train`` part."""
+    loaded: Any = {}
+    if config_file is not None:
+        try:
+            loaded = json.loads(config_file.read_text())
+        except json.JSONDecodeError as error:
+            fail("--config", config_file, f"is not valid JSON ({error})")
+        if not isinstance(loaded, dict):
+            fail("--config", config_file, "must hold a JSON object of overrides")
+    if steps is not None:
+        at_least("--steps", steps, 1)
+    train = dict(loaded.get("train", {}))
+    if steps is not None:
+        train["steps"] = steps
+    if seed is not None:
+        train["seed"] = seed
+    return {**loaded, "train": train}
+
+
+def at_least(option: str, value: float, minimum: float) -> None:
+    if not value >= minimum:
+        fail(option, value, f"must be at least {minimum}")
+
+
+def _model_spec(option: str, spec: str | None) -> None:
+    """A model option names an existing directory or 'shipped' (or is left out)."""
+    from ups.tasks.nut_square.pipeline import SHIPPED
+
+    if spec is not None and spec != SHIPPED and not Path(spec).is_dir():
+        fail(option, spec, f"must be an existing model directory or '{SHIPPED}'")
+
+
+def _existing(option: str, paths: list[Path]) -> None:
+    for path in paths:
+        if not path.exists():
+            fail(option, path, "does not exist")
+
+
+def _print_summary(summary: EvaluationSummary) -> None:
+    from ups.tasks.nut_square.outcomes import MODES
+
+    typer.echo(f"episodes: {summary.episodes}")
+    typer.echo(f"success: {summary.success_rate:.1%}")
+    for mode in MODES:
+        typer.echo(
+            f"  {mode}: {summary.rate(mode):.1%} of episodes, "
+            f"{summary.share_of_successes(mode):.1%} of successes"
+        )
+    typer.echo(f"failure: {summary.rate('failure'):.1%}")
+
+
+def _print_training(name: str, report: TrainingReport) -> None:
+    typer.echo(
+        f"{name}: {report.path} ({report.trajectories} trajectories, {report.steps} steps, "
+        f"final loss {report.final_loss:.4f}, {report.seconds:.0f} s in this run, "
+        f"resumed from step {report.resumed_from})"
+    )
+
+
+def _print_fidelity(title: str, results: list[PhaseFidelity]) -> None:
+    typer.echo(title)
+    for result in results:
+        narration = result.narration
+        pairs = ", ".join(f"{pair}: {n}" for pair, n in sorted(narration.confusion.items()))
+        typer.echo(
+            f"  {result.phase}: {result.cases} cases, narration agreement "
+            f"{narration.agreement:.1%}, final nut position error "
+            f"{result.errors['nut_position_m'] * 100:.1f} cm, "
+            f"yaw error {result.errors['nut_yaw_deg']:.1f} deg"
+        )
+        typer.echo(f"    real -> imagined: {pairs}")
+
+
+@app.command()
+def demos(
+    root: Root = DEFAULT_ROOT,
+    n_demos: Annotated[int, typer.Option(help="Demonstrations, half per mode.")] = 120,
+    seed: Annotated[int, typer.Option(help="Seed of the first episode.")] = 0,
+    action_noise: Annotated[
+        float,
+        typer.Option(help="Std of the noise on the executed actions; labels stay clean (DART)."),
+    ] = DART_ACTION_NOISE,
+) -> None:
+    """Generate scripted-expert demonstrations (robomimic HDF5) into ROOT/demos.hdf5."""
+    from ups.tasks.nut_square.pipeline import TaskRoot, make_demos
+
+    at_least("--n-demos", n_demos, 1)
+    at_least("--action-noise", action_noise, 0.0)
+
+    path = make_demos(TaskRoot(root), n_demos, seed, action_noise)
+    typer.echo(f"demonstrations: {path}")
+
+
+@app.command("train-policy")
+def train_policy(
+    root: Root = DEFAULT_ROOT,
+    demos: Annotated[Path | None, typer.Option(help="Dataset (default ROOT/demos.hdf5).")] = None,
+    out: Annotated[Path | None, typer.Option(help="Run directory (default ROOT/policy).")] = None,
+    steps: Annotated[int | None, typer.Option(help="Override the training steps.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Override the training seed.")] = None,
+    config: ConfigFile = None,
+) -> None:
+    """Train the diffusion policy on the demonstrations (resumes an interrupted run)."""
+    from ups.tasks.nut_square import pipeline
+
+    _existing("--demos", [demos] if demos else [])
+    report = pipeline.train_policy(
+        pipeline.TaskRoot(root), _overrides(config, steps, seed), demos=demos, out=out
+    )
+    _print_training("policy", report)
+
+
+@app.command()
+def rollouts(
+    root: Root = DEFAULT_ROOT,
+    policy: PolicySpec = None,
+    n: Annotated[int, typer.Option(help="Number of rollouts.")] = 480,
+    seed_start: Annotated[int, typer.Option(help="Seed of the first rollout.")] = 100_000,
+    out: Annotated[Path | None, typer.Option(help="Run directory (default ROOT/rollouts).")] = None,
+) -> None:
+    """Collect base-policy rollouts (robomimic HDF5) for world-model training.
+
+    Rollout i uses seed SEED_START + i, so rerunning with a larger --n extends the run.
+    """
+    from ups.tasks.nut_square.pipeline import TaskRoot, collect_policy_rollouts
+
+    at_least("--n", n, 1)
+    _model_spec("--policy", policy)
+    summary, path = collect_policy_rollouts(TaskRoot(root), policy, n, seed_start, out)
+    typer.echo(f"rollouts: {path}")
+    _print_summary(summary)
+
+
+@app.command("interleaved-rollouts")
+def interleaved_rollouts(
+    root: Root = DEFAULT_ROOT,
+    policy: PolicySpec = None,
+    world_model: WorldModelSpec = None,
+    n: Annotated[int, typer.Option(help="Number of rollouts.")] = 100,
+    seed_start: Annotated[int, typer.Option(help="Seed of the first rollout.")] = 300_000,
+    out: Annotated[
+        Path | None, typer.Option(help="Run directory (default ROOT/interleaved).")
+    ] = None,
+) -> None:
+    """Rollouts that execute imagined plans: per phase, the policy plans on the world model's
+    imagined observations and the plan runs open loop in the simulator (fine-tuning data).
+
+    Rollout i uses seed SEED_START + i, so rerunning with a larger --n extends the run.
+    """
+    from ups.tasks.nut_square.pipeline import TaskRoot, collect_interleaved_rollouts
+
+    at_least("--n", n, 1)
+    _model_spec("--policy", policy)
+    _model_spec("--world-model", world_model)
+    summary, path = collect_interleaved_rollouts(
+        TaskRoot(root), policy, world_model, n, seed_start, out
+    )
+    typer.echo(f"interleaved rollouts: {path}")
+    _print_summary(summary)
+
+
+@app.command("train-world-model")
+def train_world_model(
+    root: Root = DEFAULT_ROOT,
+    data: Annotated[
+        list[Path] | None,
+        typer.Option(
+            help="Datasets (default ROOT/demos.hdf5 and ROOT/rollouts/rollouts.hdf5, plus "
+            "ROOT/interleaved/rollouts.hdf5 with --init)."
+        ),
+    ] = None,
+    init: Annotated[
+        Path | None, typer.Option(help="Fine-tune this world model instead of starting afresh.")
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            help="Run directory (default ROOT/world_model, or ROOT/world_model_finetuned "
+            "with --init)."
+        ),
+    ] = None,
+    steps: Annotated[int | None, typer.Option(help="Override the training steps.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Override the training seed.")] = None,
+    config: ConfigFile = None,
+) -> None:
+    """Train the latent world model on demonstrations and rollouts (resumes)."""
+    from ups.policies.rollouts import ROLLOUTS_FILE
+    from ups.tasks.nut_square import pipeline
+
+    _existing("--data", data or [])
+    _existing("--init", [init] if init else [])
+    task_root = pipeline.TaskRoot(root)
+    paths = data or [
+        task_root.demos,
+        task_root.rollouts / ROLLOUTS_FILE,
+        *([task_root.interleaved / ROLLOUTS_FILE] if init is not None else []),
+    ]
+    report = pipeline.train_world_model(
+        task_root, paths, _overrides(config, steps, seed), init=init, out=out
+    )
+    _print_training("world model", report)
+
+
+@app.command()
+def evaluate(
+    root: Root = DEFAULT_ROOT,
+    policy: PolicySpec = None,
+    episodes: Annotated[int, typer.Option(help="Evaluation episodes.")] = 50,
+    seed_start: Annotated[int, typer.Option(help="Seed of the first episode.")] = 10_000,
+    out: Annotated[Path | None, typer.Option(help="Run directory (default ROOT/eval).")] = None,
+) -> None:
+    """Run the policy on fresh seeds and print its success and mode rates.
+
+    Episode i uses seed SEED_START + i; a rerun with a larger --episodes extends the run and
+    the rates printed are those of the first --episodes episodes.
+    """
+    from ups.tasks.nut_square.pipeline import TaskRoot, evaluate_policy
+
+    at_least("--episodes", episodes, 1)
+    _model_spec("--policy", policy)
+    summary, name = evaluate_policy(TaskRoot(root), policy, episodes, seed_start, out)
+    typer.echo(f"policy: {name}")
+    _print_summary(summary)
+
+
+@app.command()
+def fidelity(
+    root: Root = DEFAULT_ROOT,
+    world_model: WorldModelSpec = None,
+    policy: PolicySpec = None,
+    held_out: Annotated[
+        Path | None,
+        typer.Option(help="Held-out trajectories (default ROOT/held_out/rollouts.hdf5)."),
+    ] = None,
+    starts: Annotated[int, typer.Option(help="Trajectories to start proposals from.")] = 10,
+    k: Annotated[int, typer.Option(help="Proposals per start.")] = 10,
+    seed: Annotated[int, typer.Option(help="Seed of the imagination noise.")] = 0,
+    out: Annotated[
+        Path | None, typer.Option(help="Also write the measurement to this JSON file.")
+    ] = None,
+) -> None:
+    """Imagined vs real outcomes: open-loop replay and interleaved proposals, per phase."""
+    from ups.tasks.nut_square.pipeline import TaskRoot, measure_fidelity
+
+    at_least("--starts", starts, 1)
+    at_least("--k", k, 1)
+    _model_spec("--policy", policy)
+    _model_spec("--world-model", world_model)
+    _existing("--held-out", [held_out] if held_out else [])
+    if out is not None and not out.parent.is_dir():
+        fail("--out", out, "its folder does not exist")
+    report = measure_fidelity(TaskRoot(root), world_model, policy, held_out, starts, k, seed)
+    if out is not None:
+        command = (
+            f"ups task nut-square fidelity --root {root} --world-model {report.world_model} "
+            f"--policy {report.policy} --held-out {report.held_out} --starts {starts} --k {k} "
+            f"--seed {seed}"
+        )
+        record = {"command": command, **report.to_dict()}
+        out.write_text(json.dumps(record, indent=2) + "\n")
+    typer.echo(
+        f"world model: {report.world_model}; policy: {report.policy}; held-out: {report.held_out}"
+    )
+    _print_fidelity("open-loop replay of held-out trajectories", report.replay)
+    _print_fidelity(f"interleaved proposals (K={k}) executed in the simulator", report.proposals)

@@ -1,0 +1,92 @@
+"""The simulated side of the square-nut task, as the registry hands it out.
+
+Every method imports what it needs when it is called: registering the task (importing
+``ups.tasks.nut_square``) loads neither MuJoCo nor torch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from ups.tasks.base import Renderer, SimulatedTask
+from ups.tasks.nut_square.outcomes import PHASE_HORIZONS
+
+if TYPE_CHECKING:
+    import typer
+
+    from ups.imagine.protocols import Narrator, Policy, WorldModel
+    from ups.runs import Step
+    from ups.steer.environment import SteeringEnv
+
+
+class NutSquareSimulation(SimulatedTask):
+    """robosuite NutAssemblySquare with the shipped diffusion policy and latent world model."""
+
+    @property
+    def horizons(self) -> Mapping[str, int]:
+        return PHASE_HORIZONS
+
+    def steering_env(self, horizons: Mapping[str, int] | None = None) -> SteeringEnv:
+        from ups.tasks.nut_square.steering import NutSquareSteeringEnv
+
+        return NutSquareSteeringEnv(horizons=horizons)
+
+    def narrator(self) -> Narrator:
+        from ups.tasks.nut_square.narrator import NutSquareNarrator
+
+        return NutSquareNarrator()
+
+    def policy(self, directory: str = "") -> Policy:
+        from ups.policies.diffusion import DiffusionPolicy
+        from ups.tasks.nut_square.shipped import shipped_policy
+
+        return DiffusionPolicy.load(Path(directory)) if directory else shipped_policy()
+
+    def world_model(self, kind: str, directory: str = "") -> WorldModel:
+        if kind not in self.world_model_kinds:
+            raise ValueError(
+                f"unknown world model '{kind}': use one of {', '.join(self.world_model_kinds)}"
+            )
+        if kind == "simulator":
+            from ups.tasks.nut_square.simulator import SimulatorWorldModel
+
+            return SimulatorWorldModel()
+        from ups.tasks.nut_square.shipped import shipped_world_model
+        from ups.world_models.latent import LatentWorldModel
+
+        return LatentWorldModel.load(Path(directory)) if directory else shipped_world_model()
+
+    def renderer(self, size: int) -> Renderer:
+        from ups.tasks.nut_square.render import OutcomeRenderer
+
+        return OutcomeRenderer(size=size)
+
+    def shipped_episodes(self) -> Path:
+        from ups.tasks.nut_square.shipped import BENCHMARK_DIR, asset_path
+
+        return asset_path(BENCHMARK_DIR)
+
+    def shipped_fidelity(self) -> dict[str, Any] | None:
+        from ups.tasks.nut_square.shipped import shipped_fidelity
+
+        return shipped_fidelity()
+
+    def commands(self) -> typer.Typer:
+        from ups.tasks.nut_square.cli import app
+
+        return app
+
+    def pipeline_steps(self, root: Path, quick: bool, progress: bool) -> list[Step]:
+        from ups.tasks.nut_square.pipeline import PipelineConfig, TaskRoot, pipeline_steps
+
+        config = PipelineConfig.quick() if quick else PipelineConfig()
+        return pipeline_steps(TaskRoot(root), config, progress)
+
+    def trained_models(
+        self, root: Path, finished: Mapping[str, Mapping[str, Any]]
+    ) -> tuple[str, str]:
+        from ups.tasks.nut_square.pipeline import TaskRoot
+
+        return str(TaskRoot(root).policy), str(finished["fidelity"]["selected"])

@@ -1,0 +1,28 @@
+"""Which verifier to use: a backend spec and a score function, checked when chosen."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ups.config import SettingError, one_of
+from ups.verify.backends.spec import parse_spec
+from ups.verify.scores import SCORE_FUNCTIONS
+
+
+@dataclass(frozen=True)
+class VerifierConfig:
+    llm: str = field(
+        default="local:smollm2",
+        metadata={"help": "verifier backend: local:NAME | openai:URL#MODEL | gemini:MODEL"},
+    )
+    score: str = field(
+        default="bayesian_intent",
+        metadata={"help": f"score function: {' | '.join(SCORE_FUNCTIONS)}"},
+    )
+
+    def __post_init__(self) -> None:
+        try:
+            parse_spec(self.llm)
+        except ValueError as error:
+            raise SettingError("llm", self.llm, str(error).split(": ", 1)[-1]) from None
+        one_of("score", self.score, SCORE_FUNCTIONS)

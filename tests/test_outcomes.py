@@ -1,0 +1,92 @@
+"""Outcome tables and the annotator's labelling rule, on hand-built queries."""
+
+from __future__ import annotations
+
+import pytest
+
+from ups.outcomes import (
+    ANY_INTENT,
+    Outcome,
+    PhaseOutcomes,
+    TaskOutcomes,
+    correct_option,
+    true_option_set,
+)
+from ups.types import Query
+
+NONE: frozenset[str] = frozenset()
+OUTCOMES = TaskOutcomes(
+    (
+        PhaseOutcomes(
+            "grasp",
+            (Outcome("grasp", "It grasps.", ANY_INTENT), Outcome("miss", "It misses.", NONE)),
+        ),
+        PhaseOutcomes(
+            "place",
+            (
+                Outcome("left", "It goes left.", frozenset({"left"})),
+                Outcome("right", "It goes right.", frozenset({"right"})),
+                Outcome("drop", "It drops.", NONE),
+            ),
+        ),
+    )
+)
+TEXT = {o.key: o.text for p in OUTCOMES for o in p.outcomes}
+
+
+def _query(*keys: str, phase: str = "place") -> Query:
+    return Query.from_narrations("instr", [TEXT[k] for k in keys], outcomes=list(keys), phase=phase)
+
+
+def test_labelling_rule_by_hand() -> None:
+    query = _query("drop", "right", "left")  # options: 0 drop, 1 right, 2 left, 3 none
+    assert true_option_set(query, OUTCOMES, ["left"]) == {2}
+    assert true_option_set(query, OUTCOMES, ["left", "right"]) == {1, 2}
+    only_right = _query("right", "drop")  # 0 right, 1 drop, 2 none
+    assert true_option_set(only_right, OUTCOMES, ["left"]) == {2}
+    # ambiguous with one mode missing: the user might want the missing one -> "none" too
+    assert true_option_set(only_right, OUTCOMES, ["left", "right"]) == {0, 2}
+    # a neutral success (a grasp) serves every intent
+    assert true_option_set(_query("grasp", phase="grasp"), OUTCOMES, ["left", "right"]) == {0}
+
+
+def test_correct_option_and_achievement() -> None:
+    query = _query("drop", "right", "left")
+    assert correct_option(query, OUTCOMES, "left") == 2
+    assert correct_option(_query("drop"), OUTCOMES, "left") is None
+    assert OUTCOMES.achieves("right", "right") and not OUTCOMES.achieves("drop", "right")
+    assert OUTCOMES.achieves("grasp", "left")
+    with pytest.raises(KeyError, match="no phase has an outcome 'dance'"):
+        OUTCOMES.achieves("dance", "left")
+
+
+def test_labels_come_from_keys_never_from_sentences() -> None:
+    # the sentence says "left", but the key is what the narrator reported: a drop
+    misleading = Query.from_narrations("instr", ["It goes left."], outcomes=["drop"], phase="place")
+    assert true_option_set(misleading, OUTCOMES, ["left"]) == {misleading.none_index}
+    keyless = Query.from_narrations("instr", ["It goes left."], phase="place")
+    with pytest.raises(ValueError, match="carries no outcome key"):
+        true_option_set(keyless, OUTCOMES, ["left"])
+    with pytest.raises(ValueError, match="phase"):
+        true_option_set(
+            Query.from_narrations("instr", ["x"], outcomes=["left"]), OUTCOMES, ["left"]
+        )
+
+
+def test_tables_are_checked_when_built() -> None:
+    assert OUTCOMES.intents == ("left", "right")
+    assert OUTCOMES.final_outcome("right").key == "right"
+    with pytest.raises(ValueError, match="repeats an outcome"):
+        PhaseOutcomes("p", (Outcome("a", "x", NONE), Outcome("a", "y", NONE)))
+    # one key, one meaning across the task
+    with pytest.raises(ValueError, match="achieves different intents"):
+        TaskOutcomes(
+            (
+                PhaseOutcomes("a", (Outcome("ok", "x", ANY_INTENT),)),
+                PhaseOutcomes("b", (Outcome("ok", "y", NONE),)),
+            )
+        )
+    with pytest.raises(ValueError, match="its intents: left, right"):
+        OUTCOMES.check_intent("up")
+    with pytest.raises(KeyError, match="phases: grasp, place"):
+        OUTCOMES.phase("insert")
