@@ -17,7 +17,7 @@ import functools
 import inspect
 import types
 import typing
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import MISSING, Field, fields, is_dataclass
 from enum import Enum
@@ -158,7 +158,7 @@ def config_options(
             flag = option_name(path[-1])
             info = typer.Option(
                 f"{flag}/--no-{flag[2:]}" if cli_type is bool else flag,
-                help=f"{help_text} [default: {shown}]".strip(),
+                help=f"{help_text} (default: {shown})".strip(),
                 show_default=False,
             )
             generated.append(
@@ -196,13 +196,3 @@ def config_options(
         return typing.cast(F, wrapper)
 
     return decorate
-
-
-def nested_get(overrides: Mapping[str, Any], *path: str) -> Any:
-    """The override at ``path``, or None."""
-    current: Any = overrides
-    for part in path:
-        if not isinstance(current, Mapping) or part not in current:
-            return None
-        current = current[part]
-    return current

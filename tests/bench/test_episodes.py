@@ -25,7 +25,9 @@ def _forced_policy(place: dict[str, float]) -> PolicyModel:
 
 
 def test_straightforward_without_its_mode_is_incapable() -> None:
-    left_instruction = NUT_SQUARE.instructions_of(Category.STRAIGHTFORWARD)[0]
+    left_instruction = next(
+        i for i in NUT_SQUARE.instructions if i.category is Category.STRAIGHTFORWARD
+    )
     policy = _forced_policy({"left": 1e-9, "right": 1.0, "drop": 1e-9})
     episode = generate_episode(
         left_instruction, NUT_SQUARE.outcomes, policy, np.random.default_rng(0), k=10
@@ -37,7 +39,7 @@ def test_straightforward_without_its_mode_is_incapable() -> None:
 
 
 def test_ambiguous_with_both_modes() -> None:
-    ambiguous = NUT_SQUARE.instructions_of(Category.AMBIGUOUS)[0]
+    ambiguous = next(i for i in NUT_SQUARE.instructions if i.category is Category.AMBIGUOUS)
     policy = _forced_policy({"left": 0.5, "right": 0.5, "drop": 1e-9})
     episode = generate_episode(
         ambiguous, NUT_SQUARE.outcomes, policy, np.random.default_rng(1), k=10

@@ -18,6 +18,7 @@ from ups.bench.scorers import (
 )
 from ups.bench.verifier_noise import VerifierNoiseModel
 from ups.types import Query
+from ups.verify.backends.base import ChoiceDistribution
 from ups.verify.conversation import Usage
 from ups.verify.errors import VerifierReplyError
 from ups.verify.scores import ScoreResult, build_score_function
@@ -77,3 +78,28 @@ def test_unknown_verifier_names_the_choices() -> None:
     with pytest.raises(ValueError, match="llm:<backend>"):
         build_episode_scorer("gpt")
     assert isinstance(build_episode_scorer("noise-model:seed=2"), VerifierNoiseModel)
+
+
+class FakeLetterlessBackend:
+    """Reports next-token log-probabilities for none of the option letters."""
+
+    name = "fake:letterless"
+    model = "letterless"
+
+    def complete(self, prompt: object, **_: object) -> object:
+        raise AssertionError("the logits score does not generate text")
+
+    def choice_distribution(self, prompt: object, candidates: object) -> ChoiceDistribution:
+        letters = tuple(candidates)  # type: ignore[arg-type]
+        return ChoiceDistribution(letters, (None,) * len(letters), prompt_tokens=7)
+
+
+def test_a_distribution_without_any_option_is_an_unscorable_episode(tmp_path: Path) -> None:
+    """It once surfaced as a bare ValueError and ended the whole benchmark."""
+    from ups.verify.scores import score_function
+
+    scorer = LanguageModelScorer(score_function("logits", FakeLetterlessBackend()), "fake")  # type: ignore[arg-type]
+    with pytest.raises(UnscorableEpisodeError, match="none of the candidates"):
+        scorer.score(EPISODES[0])
+    outcome = score_episodes(EPISODES[:2], scorer, tmp_path / "scored.jsonl", progress=False)
+    assert outcome.scored == [] and set(outcome.failures) == {e.episode_id for e in EPISODES[:2]}

@@ -3,6 +3,7 @@ report."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -54,8 +55,18 @@ def test_settings_are_checked_before_anything_runs() -> None:
     assert SimBenchConfig().task == tasks.default_simulated()
 
 
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A run directory of the tiny configuration with its labelled episodes collected."""
+    run_dir = tmp_path_factory.mktemp("sim") / "run"
+    benchmark = SimBenchmark(TINY, run_dir, progress=False)
+    for split in ("calibration", "test"):
+        benchmark.episodes(split)
+    return run_dir
+
+
 def test_tiny_run_of_every_method_resumes_after_an_interruption(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    collected: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     runs: list[str] = []
     original = Steerer.run
@@ -66,11 +77,11 @@ def test_tiny_run_of_every_method_resumes_after_an_interruption(
 
     monkeypatch.setattr(Steerer, "run", counting_run)
     cache = tmp_path / "responses.sqlite3"
-    first = SimBenchmark(TINY, tmp_path / "run", progress=False, cache_path=cache).run_all()
+    first = SimBenchmark(TINY, collected, progress=False, cache_path=cache).run_all()
     traces = {
         method: [
             ExecutionTrace.from_dict(r)
-            for r in read_records(tmp_path / "run" / "traces" / f"{method}.jsonl")
+            for r in read_records(collected / "traces" / f"{method}.jsonl")
         ]
         for method in TINY.methods
     }
@@ -91,17 +102,32 @@ def test_tiny_run_of_every_method_resumes_after_an_interruption(
     assert first["steering"] == expected
     assert set(first["steering"]) == {"base", "forewarn", "ups"}
     # interrupt: lose the last UPS trace, then resume: only that execution runs again
-    ups_file = tmp_path / "run" / "traces" / "ups.jsonl"
+    ups_file = collected / "traces" / "ups.jsonl"
     lines = ups_file.read_text().splitlines()
     ups_file.write_text(lines[0] + "\n")
-    second = SimBenchmark(TINY, tmp_path / "run", progress=False, cache_path=cache).run_all()
+    second = SimBenchmark(TINY, collected, progress=False, cache_path=cache).run_all()
     assert len(runs) == 7 and runs[-1] == f"ups:{traces['ups'][1].execution_id}"
     assert second["steering"] == first["steering"]
     assert second["uq"] == first["uq"]
-    saved = json.loads((tmp_path / "run" / "results.json").read_text())
+    saved = json.loads((collected / "results.json").read_text())
     assert set(saved["uq"]) == {"logits"}
-    assert (tmp_path / "run" / "steering.png").exists()
-    assert (tmp_path / "run" / "results.md").exists()
-    episodes = list(read_records(tmp_path / "run" / "episodes" / "calibration.jsonl"))
+    assert (collected / "steering.png").exists()
+    assert (collected / "results.md").exists()
+    episodes = list(read_records(collected / "episodes" / "calibration.jsonl"))
     assert len(episodes) == 2 and all(len(e["queries"]) == 2 for e in episodes)
     assert all(o["outcome"] for e in episodes for q in e["queries"] for o in q["options"][:-1])
+
+
+def test_exported_episodes_name_their_command_and_models(collected: Path, tmp_path: Path) -> None:
+    benchmark = SimBenchmark(TINY, collected, progress=False)
+    manifest_path = benchmark.export_episodes(tmp_path / "export", "ups bench sim --quick")
+    manifest = json.loads(manifest_path.read_text())
+    assert manifest["command"] == "ups bench sim --quick"
+    assert manifest["episodes"] == {"calibration": 2, "test": 2}
+    shipped = tasks.get(TINY.task).simulated().shipped_models()
+    for name in ("policy", "world_model"):
+        weights = shipped[name] / "model.safetensors"
+        expected = hashlib.sha256(weights.read_bytes()).hexdigest()
+        assert manifest["weights_sha256"][name] == {"model.safetensors": expected}
+    exported = list(read_records(tmp_path / "export" / "test.jsonl"))
+    assert exported == list(read_records(collected / "episodes" / "test.jsonl"))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -16,12 +17,7 @@ from ups.cli.main import app
 runner = CliRunner()
 
 
-def _one_line_error(args: list[str], message: str) -> None:
-    result = runner.invoke(app, args)
-    assert result.exit_code == 2, result.output
-    text = result.output.strip()
-    assert text.startswith(message), text
-    assert len(text.splitlines()) == 1 and "Traceback" not in text
+OneLineError = Callable[[list[str], str], None]
 
 
 def test_narration_for_all_tasks_writes_tables_json_and_figures(tmp_path: Path) -> None:
@@ -58,9 +54,9 @@ def test_narration_for_all_tasks_writes_tables_json_and_figures(tmp_path: Path) 
     ],
 )
 def test_narration_rejects_bad_values_on_one_line(
-    args: list[str], message: str, tmp_path: Path
+    args: list[str], message: str, tmp_path: Path, one_line_error: OneLineError
 ) -> None:
-    _one_line_error(["bench", "narration", *args, "--run-dir", str(tmp_path / "run")], message)
+    one_line_error(["bench", "narration", *args, "--run-dir", str(tmp_path / "run")], message)
     assert not (tmp_path / "run").exists()
 
 
@@ -76,9 +72,9 @@ def test_narration_rejects_bad_values_on_one_line(
     ],
 )
 def test_audit_rejects_bad_values_on_one_line(
-    args: list[str], message: str, tmp_path: Path
+    args: list[str], message: str, tmp_path: Path, one_line_error: OneLineError
 ) -> None:
-    _one_line_error(["bench", "audit", *args, "--out", str(tmp_path / "out")], message)
+    one_line_error(["bench", "audit", *args, "--out", str(tmp_path / "out")], message)
     assert not (tmp_path / "out").exists()
 
 
@@ -104,15 +100,17 @@ def _corrupt_cache(tmp_path: Path) -> Path:
     ],
 )
 def test_sim_rejects_bad_values_before_collecting_anything(
-    args: list[str], message: str, tmp_path: Path
+    args: list[str], message: str, tmp_path: Path, one_line_error: OneLineError
 ) -> None:
-    _one_line_error(["bench", "sim", *args, "--run-dir", str(tmp_path / "run")], message)
+    one_line_error(["bench", "sim", *args, "--run-dir", str(tmp_path / "run")], message)
     assert not (tmp_path / "run").exists()
 
 
-def test_sim_rejects_a_corrupt_cache_before_collecting_anything(tmp_path: Path) -> None:
+def test_sim_rejects_a_corrupt_cache_before_collecting_anything(
+    tmp_path: Path, one_line_error: OneLineError
+) -> None:
     cache = _corrupt_cache(tmp_path)
-    _one_line_error(
+    one_line_error(
         ["bench", "sim", "--quick", "--cache", str(cache), "--run-dir", str(tmp_path / "run")],
         f"error: --cache {cache}: not a usable response cache",
     )
@@ -171,7 +169,10 @@ def test_audit_on_synthetic_and_on_scored_episodes(tmp_path: Path) -> None:
     assert len(cells) == 4 and all(c["within_bounds"] for c in cells)
     assert (tmp_path / "synthetic" / "audit.png").stat().st_size > 0
 
-    runner.invoke(app, ["bench", "narration", "--run-dir", str(tmp_path / "run"), "--no-progress"])
+    narrated = runner.invoke(
+        app, ["bench", "narration", "--run-dir", str(tmp_path / "run"), "--no-progress"]
+    )
+    assert narrated.exit_code == 0, narrated.output
     scored = [str(tmp_path / "run" / "scored" / f"{s}.jsonl") for s in ("calibration", "test")]
     result = runner.invoke(
         app,

@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
-
-from ups.cli.main import app
-
-runner = CliRunner()
 
 
 @pytest.mark.parametrize(
@@ -22,8 +18,8 @@ runner = CliRunner()
         (["--episodes-dir", "/missing"], "error: --episodes-dir /missing: must be an existing"),
     ],
 )
-def test_demo_rejects_bad_values(args: list[str], message: str, tmp_path: Path) -> None:
-    result = runner.invoke(app, ["demo", *args, "--run-dir", str(tmp_path / "run")])
-    assert result.exit_code == 2, result.output
-    assert result.output.strip().startswith(message) and len(result.output.splitlines()) == 1
+def test_demo_rejects_bad_values(
+    args: list[str], message: str, tmp_path: Path, one_line_error: Callable[[list[str], str], None]
+) -> None:
+    one_line_error(["demo", *args, "--run-dir", str(tmp_path / "run")], message)
     assert not (tmp_path / "run").exists()

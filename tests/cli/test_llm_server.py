@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import pytest
-from typer.testing import CliRunner
-
-from ups.cli.main import app
-
-runner = CliRunner()
 
 
 @pytest.mark.parametrize(
@@ -18,7 +15,7 @@ runner = CliRunner()
         (["--api-key-env", "UPS_UNSET_KEY_FOR_TEST"], "error: --api-key-env UPS_UNSET_KEY"),
     ],
 )
-def test_serve_llm_rejects_bad_values(args: list[str], message: str) -> None:
-    result = runner.invoke(app, ["serve-llm", *args])
-    assert result.exit_code == 2, result.output
-    assert result.output.strip().startswith(message) and len(result.output.splitlines()) == 1
+def test_serve_llm_rejects_bad_values(
+    args: list[str], message: str, one_line_error: Callable[[list[str], str], None]
+) -> None:
+    one_line_error(["serve-llm", *args], message)

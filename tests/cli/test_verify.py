@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 from typer.testing import CliRunner
@@ -58,43 +59,40 @@ def test_verify_prints_probabilities_set_and_decision(tmp_path: Path) -> None:
     assert f"{probs[0]:.3f}" in table.output
 
 
-def _one_line_error(args: list[str], message: str) -> None:
-    result = runner.invoke(app, args)
-    assert result.exit_code == 2, result.output
-    text = result.output.strip()
-    assert text.startswith(message) and len(text.splitlines()) == 1, text
-
-
-def test_verify_rejects_bad_arguments_on_one_line(tmp_path: Path) -> None:
+def test_verify_rejects_bad_arguments_on_one_line(
+    tmp_path: Path, one_line_error: Callable[[list[str], str], None]
+) -> None:
     cache = tmp_path / "c.sqlite3"
-    _one_line_error([*verify(cache), "--score", "magic"], "error: --score magic: must be one of")
-    _one_line_error(
+    one_line_error([*verify(cache), "--score", "magic"], "error: --score magic: must be one of")
+    one_line_error(
         [*verify(cache), "--llm", "nonsense:thing"], "error: --llm nonsense:thing: expected one of"
     )
-    _one_line_error([*verify(cache), "--qhat", "1.5"], "error: --qhat 1.5: must be between 0")
-    _one_line_error(
+    one_line_error([*verify(cache), "--qhat", "1.5"], "error: --qhat 1.5: must be between 0")
+    one_line_error(
         [*verify(cache), "--option", LEFT], "error: --option ['The robot places the cup in the"
     )
     absent = tmp_path / "absent.sqlite3"
-    _one_line_error(
+    one_line_error(
         [*verify(absent), "--cache-mode", "ro"], f"error: --cache {absent}: a read-only cache"
     )
     corrupt = tmp_path / "corrupt.sqlite3"
     corrupt.write_bytes(b"not a database" * 100)
-    _one_line_error(verify(corrupt), f"error: --cache {corrupt}: not a usable response cache")
+    one_line_error(verify(corrupt), f"error: --cache {corrupt}: not a usable response cache")
     assert not cache.exists()  # nothing was asked of the model
 
 
-def test_cache_commands_reject_bad_paths_on_one_line(tmp_path: Path) -> None:
+def test_cache_commands_reject_bad_paths_on_one_line(
+    tmp_path: Path, one_line_error: Callable[[list[str], str], None]
+) -> None:
     absent = tmp_path / "none.sqlite3"
-    _one_line_error(["cache", "stats", "--path", str(absent)], f"error: --path {absent}: no")
+    one_line_error(["cache", "stats", "--path", str(absent)], f"error: --path {absent}: no")
     corrupt = tmp_path / "corrupt.sqlite3"
     corrupt.write_bytes(b"not a database" * 100)
-    _one_line_error(
+    one_line_error(
         ["cache", "export", str(tmp_path / "out.jsonl"), "--path", str(corrupt)],
         f"error: --path {corrupt}: not a usable response cache",
     )
-    _one_line_error(
+    one_line_error(
         ["cache", "import", str(tmp_path / "missing.jsonl"), "--path", str(tmp_path / "c")],
         "error: SOURCE",
     )

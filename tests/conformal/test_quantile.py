@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 from deel.puncc.api.utils import quantile as puncc_quantile
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from ups.conformal import conformal_quantile, quantile_rank
@@ -71,8 +71,7 @@ def test_matches_puncc_reference(scores: list[float], epsilon: float) -> None:
     # puncc's float (1 - eps) may differ from the exact decimal rank only when (n+1)(1-eps)
     # is within round-off of an integer; skip those knife-edge draws.
     exact = (len(scores) + 1) * (1 - epsilon)
-    if abs(exact - round(exact)) < 1e-9:
-        return
+    assume(abs(exact - round(exact)) >= 1e-9)
     reference = float(puncc_quantile(np.append(np.asarray(scores), np.inf), 1 - epsilon))
     assert conformal_quantile(scores, epsilon) == reference
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ups.imagine.protocols import Observation
-from ups.policies.runner import run_episode, run_interleaved_episode
+from ups.policies.runner import run_episode, run_interleaved_episode, summarise
 
 GOAL = 20.0
 
@@ -135,3 +135,14 @@ def test_interleaved_episode_stops_at_the_end_of_the_episode() -> None:
         run_interleaved_episode(
             FakeLineEnv(), FakeChunkPolicy(), DoublingWorldModel(), 0, np.random.default_rng(0), []
         )
+
+
+def test_rates_of_no_episode_are_an_error_not_a_success() -> None:
+    # zero episodes once reported "success: 100.0%"
+    empty = summarise([])
+    with pytest.raises(ValueError, match="no episodes were run"):
+        empty.success_rate  # noqa: B018
+    summary = summarise([{"outcome": "left"}, {"outcome": "failure"}, {"outcome": "left"}])
+    assert summary.success_rate == pytest.approx(2 / 3)
+    assert summary.share_of_successes("left") == 1.0 and summary.rate("right") == 0.0
+    assert np.isnan(summarise([{"outcome": "failure"}]).share_of_successes("left"))

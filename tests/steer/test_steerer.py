@@ -32,6 +32,7 @@ from ups.types import Category, DecisionKind, Episode, Query, ScoredEpisode
 from ups.users import SimulatedUser
 from ups.verify.backends.base import ChoiceDistribution, Completion, Prompt
 from ups.verify.conversation import Usage
+from ups.verify.errors import NoChoiceProbabilityError
 from ups.verify.scores import ScoreResult
 
 TASK = tasks.get("nut_square")
@@ -343,3 +344,34 @@ def test_straightforward_episode_with_its_mode_stays_straightforward() -> None:
     episode, _ = _collect(script, "straightforward", ("left",), "left")
     assert episode.category is Category.STRAIGHTFORWARD
     assert episode.metadata["executed"] == ["sample 1", "sample 0"]
+
+
+@dataclass
+class FakeLetterlessScore:
+    """A verifier whose backend reported no option letter at all."""
+
+    name: str = "letterless"
+
+    def score(self, query: Query) -> ScoreResult:
+        raise NoChoiceProbabilityError("none of the candidates ['A', 'B'] has a probability")
+
+
+def test_a_verifier_without_scores_asks_for_help_and_says_why() -> None:
+    script = {"grasp": ["grasp"] * K, "place": ["left"] * K}
+    parts = SteeringParts(
+        RecordingEnv(), FakePolicy(), FakeWorldModel(), ScriptedNarrator(script), OUTCOMES, None
+    )
+    config = SteeringConfig(method=Method.UPS, proposer=ProposerConfig(k=K))
+    steerer = make_steerer(
+        config,
+        TASK,
+        calibration=_calibration_with_qhat(0.6),
+        parts=parts,
+        backend=FakeQuestionBackend(),  # type: ignore[arg-type]
+        score=FakeLetterlessScore(),
+    )
+    result = steerer.run(SPEC, _user(), np.random.default_rng(0))
+    for phase in result.trace.phases:
+        assert phase.decision.kind is DecisionKind.INTERVENE and phase.decision.empty
+        assert "none of the candidates" in phase.verifier_error
+    assert parts.env.teleoperated == [("grasp", "left"), ("place", "left")]  # type: ignore[attr-defined]

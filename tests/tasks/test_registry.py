@@ -55,7 +55,7 @@ def test_the_240_instructions_of_the_paper() -> None:
     assert first.plausible_intents == ("left",)
     assert all(
         set(i.plausible_intents) == {"left", "right"}
-        for i in tasks.get("pnp_cup").instructions_of(Category.AMBIGUOUS)
+        for i in (i for i in tasks.get("pnp_cup").instructions if i.category is Category.AMBIGUOUS)
     )
 
 

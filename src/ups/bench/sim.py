@@ -16,6 +16,7 @@ Every step appends its records as it goes and resumes where it stopped.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
@@ -167,6 +168,17 @@ def scenarios(config: SimBenchConfig, split: Split) -> list[SimScenario]:
     return result
 
 
+EPISODES_MANIFEST = "manifest.json"
+
+
+def weights_sha256(directory: Path) -> dict[str, str]:
+    """sha256 of every weights file (``*.safetensors``) of a model folder."""
+    return {
+        path.name: hashlib.sha256(path.read_bytes()).hexdigest()
+        for path in sorted(directory.glob("*.safetensors"))
+    }
+
+
 def command_name(task: Task) -> str:
     """The task's name as the command line spells it (``ups task <name> ...``)."""
     return task.name.replace("_", "-")
@@ -286,6 +298,33 @@ class SimBenchmark:
                     stored[scenario.spec.execution_id] = result.trace
                     bar.advance(task)
         return [stored[s.spec.execution_id] for s in scenarios(self.config, "test")]
+
+    def export_episodes(self, target: Path, command: str) -> Path:
+        """Write the labelled episodes to ``target`` with a manifest saying what made them: the
+        ``command`` that regenerates them, the configuration and the sha256 of the learned
+        models' weights (what ``ups demo --episodes-dir`` and the shipped episodes are)."""
+        target.mkdir(parents=True, exist_ok=True)
+        counts = {}
+        for split in SPLITS:
+            episodes = self.episodes(split)
+            lines = "".join(json.dumps(e.to_dict(), sort_keys=True) + "\n" for e in episodes)
+            (target / f"{split}.jsonl").write_text(lines)
+            counts[split] = len(episodes)
+        proposer = self.config.steering.proposer
+        shipped = self.task.simulated().shipped_models()
+        models = {"policy": Path(proposer.policy_dir or shipped["policy"])}
+        if proposer.world_model != SIMULATOR:
+            models["world_model"] = Path(proposer.world_model_dir or shipped["world_model"])
+        manifest = {
+            "command": command,
+            "config": asdict(self.config),
+            "git_revision": self.run.manifest.get("git_revision"),
+            "episodes": counts,
+            "weights_sha256": {name: weights_sha256(path) for name, path in models.items()},
+        }
+        path = target / EPISODES_MANIFEST
+        path.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+        return path
 
     # ------------------------------------------------------------------ 4. everything + report
     def run_all(self) -> dict[str, Any]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import sys
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -152,6 +153,10 @@ def sim(
     quick: Annotated[bool, typer.Option(help="a reduced run of every step (minutes)")] = False,
     cache: Cache = None,
     run_dir: Annotated[Path | None, typer.Option(help="output directory")] = None,
+    export_episodes: Annotated[
+        Path | None,
+        typer.Option(help="also write the labelled episodes, with their manifest, to this folder"),
+    ] = None,
     progress: Progress = True,
     overrides: dict[str, Any] | None = None,
 ) -> None:
@@ -162,6 +167,8 @@ def sim(
     base = SimBenchConfig.quick() if quick else SimBenchConfig()
     config = with_overrides(base, overrides or {})
     check_cache(cache, "rw")
+    if export_episodes is not None and export_episodes.exists() and not export_episodes.is_dir():
+        fail("--export-episodes", export_episodes, "must be a folder (or not exist yet)")
     steering = config.steering
     directory = run_dir or Path("runs") / "bench-sim" / (
         f"{config.task}-{steering.proposer.world_model}-{_slug(steering.verifier.llm)}"
@@ -171,3 +178,7 @@ def sim(
     benchmark.run_all()
     console.print(Markdown((directory / "results.md").read_text()))
     console.print(f"results, figures, traces and intervention data in [bold]{directory}[/bold]")
+    if export_episodes is not None:
+        command = " ".join(["ups", *sys.argv[1:]])
+        manifest = benchmark.export_episodes(export_episodes, command)
+        console.print(f"labelled episodes and their manifest: [bold]{manifest.parent}[/bold]")

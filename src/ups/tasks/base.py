@@ -20,7 +20,6 @@ from typing import TYPE_CHECKING, Any
 from ups.config import open_unit
 from ups.outcomes import TaskOutcomes
 from ups.tasks.instructions import Instruction, Split, SplitSpec, split_instructions
-from ups.types import Category
 
 if TYPE_CHECKING:
     import numpy as np
@@ -118,6 +117,10 @@ class SimulatedTask(ABC):
     def renderer(self, size: int) -> Renderer: ...
 
     @abstractmethod
+    def shipped_models(self) -> Mapping[str, Path]:
+        """The folders of the shipped learned models: ``policy`` and ``world_model``."""
+
+    @abstractmethod
     def shipped_episodes(self) -> Path:
         """Folder of the shipped labelled benchmark episodes (``calibration.jsonl``,
         ``test.jsonl`` and their ``manifest.json``)."""
@@ -175,9 +178,6 @@ class Task:
     @property
     def phases(self) -> tuple[str, ...]:
         return self.outcomes.names
-
-    def instructions_of(self, category: Category | None = None) -> tuple[Instruction, ...]:
-        return tuple(i for i in self.instructions if category is None or i.category == category)
 
     def split(self, seed: int, spec: SplitSpec | None = None) -> dict[Split, list[Instruction]]:
         """Calibration and test instructions (the task's paper split unless ``spec``)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -161,11 +162,7 @@ def test_fidelity_writes_its_measurement(root: Path) -> None:
     ],
 )
 def test_bad_values_get_one_line_before_any_work(
-    args: list[str], message: str, tmp_path: Path
+    args: list[str], message: str, tmp_path: Path, one_line_error: Callable[[list[str], str], None]
 ) -> None:
-    result = runner.invoke(app, ["task", "nut-square", *args, "--root", str(tmp_path)])
-    assert result.exit_code == 2, result.output
-    assert (
-        result.output.strip().startswith(message) and len(result.output.strip().splitlines()) == 1
-    )
+    one_line_error(["task", "nut-square", *args, "--root", str(tmp_path)], message)
     assert not any(tmp_path.iterdir())  # nothing was written

@@ -63,6 +63,11 @@ class NutSquareSimulation(SimulatedTask):
 
         return OutcomeRenderer(size=size)
 
+    def shipped_models(self) -> Mapping[str, Path]:
+        from ups.tasks.nut_square.shipped import POLICY_DIR, WORLD_MODEL_DIR, asset_path
+
+        return {"policy": asset_path(POLICY_DIR), "world_model": asset_path(WORLD_MODEL_DIR)}
+
     def shipped_episodes(self) -> Path:
         from ups.tasks.nut_square.shipped import BENCHMARK_DIR, asset_path
 
