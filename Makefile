@@ -8,7 +8,7 @@ export OMP_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 export OMP_WAIT_POLICY ?= PASSIVE
 
-.PHONY: demo test lint setup setup-test clean
+.PHONY: demo test test-slow lint setup setup-test clean
 
 $(VENV)/.ups-base: pyproject.toml Makefile scripts/install-system-deps.sh
 	scripts/install-system-deps.sh
@@ -36,6 +36,10 @@ lint: setup-test
 
 test: lint
 	$(BIN)/pytest
+
+# The long end-to-end checks (marked `slow`), outside the default suite.
+test-slow: setup-test
+	$(BIN)/pytest -m slow
 
 clean:
 	rm -rf $(VENV)

@@ -18,6 +18,10 @@ from ups.runs import RunDirMismatchError
 from ups.tasks.base import FidelityMeasure
 from ups.tasks.nut_square import pipeline
 
+# The whole pipeline end to end, toy-sized: minutes of training and simulation. Outside the
+# default suite; `make test-slow` (run by .ci/run after `make test`) runs it.
+pytestmark = pytest.mark.slow
+
 STEPS = (
     "demos",
     "policy",

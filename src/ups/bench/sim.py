@@ -97,7 +97,8 @@ class SimBenchConfig:
         default=METHODS, metadata={"help": "closed-loop methods, comma-separated"}
     )
     steering: SteeringConfig = field(default_factory=SteeringConfig)
-    """Proposer, verifier (its score is UPS's in closed loop), calibration, resolution."""
+    """Proposer, verifier (its score is UPS's in closed loop), calibration, resolution; the
+    method is set per closed-loop run from ``methods``."""
 
     def __post_init__(self) -> None:
         if not self.task:
