@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from ups.cli import bench, cache, demo, llm_server, reproduce, task, verify
+from ups.cli import bench, cache, demo, llm_server, reproduce, task, train_verifier, verify
 
 app = typer.Typer(
     name="ups",
@@ -19,6 +19,7 @@ app.add_typer(bench.app, name="bench")
 app.add_typer(task.app, name="task")
 app.add_typer(reproduce.app, name="reproduce")
 app.command("demo")(demo.demo)
+app.command("train-verifier")(train_verifier.train)
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ import importlib
 from functools import cache
 
 from ups.tasks.base import Task
+from ups.verify.adaptation.examples import Domain
 
 REGISTRY: dict[str, str] = {
     "nut_square": "ups.tasks.nut_square",
@@ -47,3 +48,17 @@ def simulated_names() -> tuple[str, ...]:
 def default_simulated() -> str:
     """The task the simulated benchmark and the demo run when none is named."""
     return simulated_names()[0]
+
+
+def verification_domains() -> list[Domain]:
+    """Every registered task that says how its users speak, as the verifier's training sees it."""
+    return [
+        Domain(task.outcomes, task.phrasebook)
+        for task in map(get, REGISTRY)
+        if task.phrasebook is not None
+    ]
+
+
+def evaluation_instructions() -> list[str]:
+    """Every instruction of every task's table: the evaluation, never trained on."""
+    return [i.text for name in REGISTRY for i in get(name).instructions]

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 from ups.config import open_unit
 from ups.outcomes import TaskOutcomes
 from ups.tasks.instructions import Instruction, Split, SplitSpec, split_instructions
+from ups.verify.adaptation.grammar import Phrasebook
 
 if TYPE_CHECKING:
     import numpy as np
@@ -161,6 +162,8 @@ class Task:
     incapability: Mapping[str, IncapabilityTarget] = field(hash=False)
     """Per phase: how often the paper's policy could not achieve an intent."""
     simulation: SimulatedTask | None = field(default=None, hash=False, compare=False)
+    phrasebook: Phrasebook | None = field(default=None, hash=False, compare=False)
+    """How the task's users phrase instructions: what the adapted verifier is trained on."""
 
     def __post_init__(self) -> None:
         if set(self.incapability) != set(self.outcomes.names):

@@ -8,6 +8,7 @@ from importlib import resources
 
 from ups.outcomes import ANY_INTENT, Outcome, PhaseOutcomes, TaskOutcomes
 from ups.tasks.base import IncapabilityTarget, Task
+from ups.tasks.insert_block.phrasing import InsertBlockPhrasebook
 from ups.tasks.instructions import INSTRUCTIONS_FILE, SplitSpec, load_instructions
 
 NAME = "insert_block"
@@ -63,4 +64,5 @@ TASK = Task(
         "carry": IncapabilityTarget(rate=0.005, success_weight=0.9),
         "insert": IncapabilityTarget(rate=10 / 40, success_weight=0.4),
     },
+    phrasebook=InsertBlockPhrasebook(),
 )

@@ -14,6 +14,7 @@ from ups.tasks.base import IncapabilityTarget, Task
 from ups.tasks.instructions import INSTRUCTIONS_FILE, SplitSpec, load_instructions
 from ups.tasks.nut_square.layout import OBS_DIM, OBS_LAYOUT, obs_field, obs_slice, split_obs
 from ups.tasks.nut_square.outcomes import MODES, Mode, grasp_phase_done, place_outcome
+from ups.tasks.nut_square.phrasing import NutSquarePhrasebook
 from ups.tasks.nut_square.simulation import NutSquareSimulation
 from ups.tasks.nut_square.templates import NAME, OUTCOMES
 
@@ -31,6 +32,7 @@ TASK = Task(
         "place": IncapabilityTarget(rate=9 / 40, success_weight=0.45),
     },
     simulation=NutSquareSimulation(),
+    phrasebook=NutSquarePhrasebook(),
 )
 
 __all__ = [

@@ -9,6 +9,7 @@ from importlib import resources
 from ups.outcomes import ANY_INTENT, Outcome, PhaseOutcomes, TaskOutcomes
 from ups.tasks.base import IncapabilityTarget, Task
 from ups.tasks.instructions import INSTRUCTIONS_FILE, SplitSpec, load_instructions
+from ups.tasks.pnp_cup.phrasing import PnpCupPhrasebook
 
 NAME = "pnp_cup"
 
@@ -46,4 +47,5 @@ TASK = Task(
         "grasp": IncapabilityTarget(rate=2 / 40, success_weight=0.85),
         "place": IncapabilityTarget(rate=10 / 40, success_weight=0.45),
     },
+    phrasebook=PnpCupPhrasebook(),
 )
