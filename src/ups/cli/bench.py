@@ -12,6 +12,7 @@ from rich.markdown import Markdown
 
 from ups import tasks
 from ups.bench.audit import AuditGrid, audit_table, load_scored_pool, run_audit_grid, write_audit
+from ups.bench.clarification import ClarificationConfig, run_clarification
 from ups.bench.narration import NarrationConfig, NarrationResult, run_narration_benchmark
 from ups.bench.scorers import LLM_PREFIX, build_episode_scorer
 from ups.bench.sim import SimBenchConfig, SimBenchmark
@@ -19,8 +20,12 @@ from ups.bench.tables import metrics_rich_table
 from ups.bench.uq import UQEvaluation, uq_notes
 from ups.cli.console import console
 from ups.config import with_overrides
-from ups.options import config_options, fail
+from ups.options import config_options, fail, setting_errors
+from ups.records import read_records
+from ups.steer.factory import open_verifier_backend
+from ups.types import ScoredEpisode
 from ups.verify.cache import check_cache
+from ups.verify.config import VerifierConfig
 from ups.verify.scores import SCORE_FUNCTIONS
 
 app = typer.Typer(
@@ -182,3 +187,38 @@ def sim(
         command = " ".join(["ups", *sys.argv[1:]])
         manifest = benchmark.export_episodes(export_episodes, command)
         console.print(f"labelled episodes and their manifest: [bold]{manifest.parent}[/bold]")
+
+
+@app.command("clarification")
+@config_options(ClarificationConfig)
+def clarification(
+    calibration: Annotated[
+        Path,
+        typer.Option(
+            help="the task's calibration episodes scored by the same verifier and score "
+            "(e.g. a narration run's scored/calibration.jsonl)"
+        ),
+    ],
+    llm: Annotated[str, typer.Option(help="verifier backend spec")] = "local:ups-verifier",
+    cache: Cache = None,
+    run_dir: Annotated[Path | None, typer.Option(help="output directory")] = None,
+    overrides: dict[str, Any] | None = None,
+) -> None:
+    """Free-text clarification of the ambiguous test instructions: does the question name the
+    alternatives, and does the rewritten instruction give a singleton of the user's intent?"""
+    config = with_overrides(ClarificationConfig(), overrides or {})
+    with setting_errors():
+        VerifierConfig(llm, config.score)
+        check_cache(cache, "rw")
+    if not calibration.is_file():
+        fail("--calibration", calibration, "must be a JSONL file of scored calibration episodes")
+    scored = [ScoredEpisode.from_dict(r) for r in read_records(calibration)]
+    if not scored:
+        fail("--calibration", calibration, "holds no scored episodes")
+    directory = run_dir or Path("runs") / "bench-clarification" / (
+        f"{config.task}-{_slug(llm)}-{config.score}-seed{config.seed}"
+    )
+    summary = run_clarification(config, open_verifier_backend(llm, cache), scored, directory)
+    for key, value in summary.items():
+        console.print(f"{key}: {value:.3f}" if isinstance(value, float) else f"{key}: {value}")
+    console.print(f"every case with its question, answer and rewrite in [bold]{directory}[/bold]")
