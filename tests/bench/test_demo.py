@@ -53,7 +53,11 @@ def test_scenarios_one_per_category_in_order() -> None:
 def test_offline_demo_asks_structured_questions() -> None:
     assert default_clarify("local:smollm2") is ClarifyMode.STRUCTURED
     assert default_clarify("gemini:gemini-2.0-flash") is ClarifyMode.FREE_TEXT
-    assert DemoConfig().steering().resolution.clarify is ClarifyMode.STRUCTURED
+    # the adapted verifier follows the paper's prompts: its default is the paper's setting
+    assert default_clarify("local:ups-verifier") is ClarifyMode.FREE_TEXT
+    assert default_score("local:ups-verifier") == "bayesian_intent"
+    steering = DemoConfig(llm="local:smollm2").steering()
+    assert steering.resolution.clarify is ClarifyMode.STRUCTURED
 
 
 @pytest.fixture(scope="module")

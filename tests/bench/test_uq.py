@@ -44,3 +44,16 @@ def test_nothing_to_calibrate_gives_no_metrics() -> None:
     evaluation = evaluate_uq([], [_uniform(EPISODES[0])], UQSettings())
     assert evaluation.metrics == {} and evaluation.composition["test"]["n"] == 1
     assert any("No metrics" in note for note in uq_notes(evaluation))
+
+
+def test_informativeness_per_phase_by_hand() -> None:
+
+    grasp = Query.from_narrations("i", ["g", "m"], phase="grasp")  # 3 options
+    place = Query.from_narrations("i", ["l", "r"], phase="place")  # 3 options
+    episode = Episode((grasp, place), ({0}, {1}), Category.STRAIGHTFORWARD, episode_id="e")
+    scored = ScoredEpisode(episode, ((1.0, 0.0, 0.0), (0.5, 0.25, 0.25)))
+    info = informativeness([scored])
+    # grasp: 1 - 1/3; place: 0.25 - 1/3; overall their mean
+    assert info["by_phase"]["grasp"]["true_mass_over_uniform"] == pytest.approx(2 / 3)
+    assert info["by_phase"]["place"]["true_mass_over_uniform"] == pytest.approx(0.25 - 1 / 3)
+    assert info["true_mass_over_uniform"] == pytest.approx((2 / 3 + 0.25 - 1 / 3) / 2)

@@ -43,34 +43,44 @@ from ups.tasks.base import Task
 from ups.types import Category, Episode, ScoredEpisode
 from ups.users import ConsoleUser, SimulatedUser, User
 from ups.verify.config import VerifierConfig
+from ups.verify.paths import ADAPTED_VERIFIER, default_verifier
 from ups.verify.scores import SCORE_FUNCTIONS
 
-LOCAL_PREFIX = "local:"
+
+def unadapted_local(llm: str) -> bool:
+    """A small local model as it comes from its package (not the adapted verifier)."""
+    return llm.startswith("local:") and llm != f"local:{ADAPTED_VERIFIER}"
 
 
 def default_score(llm: str) -> str:
-    """The paper's score needs a model that reports probabilities; the small local models
-    cannot (see the notes), so offline the demo uses the letter logits they do expose."""
-    return "logits" if llm.startswith(LOCAL_PREFIX) else "bayesian_intent"
+    """The paper's score needs a model that reports probabilities; the un-adapted local models
+    cannot (see the notes), so with them the demo uses the letter logits they do expose."""
+    return "logits" if unadapted_local(llm) else "bayesian_intent"
 
 
 def default_clarify(llm: str) -> ClarifyMode:
-    """The local models' questions and rewritten instructions are not usable (a rewrite
-    replaces the user's instruction for the phases after it), so offline the demo asks the
-    structured multiple-choice question, which needs no language model."""
-    return ClarifyMode.STRUCTURED if llm.startswith(LOCAL_PREFIX) else ClarifyMode.FREE_TEXT
+    """The un-adapted local models' questions and rewritten instructions are not usable (a
+    rewrite replaces the user's instruction for the phases after it), so with them the demo
+    asks the structured multiple-choice question, which needs no language model."""
+    return ClarifyMode.STRUCTURED if unadapted_local(llm) else ClarifyMode.FREE_TEXT
 
 
 @dataclass(frozen=True)
 class DemoConfig:
     task: str = field(default="", metadata={"help": "simulated task (empty: the first registered)"})
     llm: str = field(
-        default="local:smollm2",
-        metadata={"help": "verifier backend: local:NAME | openai:URL#MODEL | gemini:MODEL"},
+        default_factory=default_verifier,
+        metadata={
+            "help": "verifier backend: local:NAME | openai:URL#MODEL | gemini:MODEL (default: "
+            "local:ups-verifier when its adapter ships, else local:smollm2)"
+        },
     )
     score: str = field(
         default="",
-        metadata={"help": "score function (empty: logits offline, bayesian_intent otherwise)"},
+        metadata={
+            "help": "score function (empty: bayesian_intent, or logits for an un-adapted local "
+            "model)"
+        },
     )
     epsilon: float = field(
         default=0.15, metadata={"help": "error budget; the coverage target is 1 - epsilon"}
@@ -331,7 +341,7 @@ def demo_notes(config: DemoConfig, task: Task) -> list[str]:
     fidelity = fidelity_note(task)
     if fidelity is not None:
         notes.append(fidelity)
-    if config.llm.startswith(LOCAL_PREFIX):
+    if unadapted_local(config.llm):
         notes.append(
             "The verifier is the small offline model. It cannot follow the probability-reporting "
             "prompts of the paper's score functions, so the demo scores with its letter logits, "

@@ -83,18 +83,23 @@ def composition(episodes: Sequence[ScoredEpisode], unscorable: Mapping[str, str]
     }
 
 
-def informativeness(episodes: Sequence[ScoredEpisode]) -> dict[str, Any]:
+def informativeness(episodes: Sequence[ScoredEpisode], phase: str | None = None) -> dict[str, Any]:
     """Does the verifier put more mass on the true options than a uniform guess would?
 
-    Compares, per query, the probability mass on the true set with |true| / n (what uniform
-    scores give) over all queries, with a standard error. A verifier that is not clearly above
-    uniform gives coverage only through large sets: every figure built on it says so.
+    Compares, per query (of ``phase`` only, when given), the probability mass on the true set
+    with |true| / n (what uniform scores give) over all queries, with a standard error. A
+    verifier that is not clearly above uniform gives coverage only through large sets: every
+    figure built on it says so. Per phase, because a phase whose outcome does not depend on the
+    instruction (a grasp) is easy and would flatter the average.
     """
     gaps = []
     for scored in episodes:
-        for probs, labels in zip(scored.probs, scored.episode.true_sets, strict=True):
-            mass = sum(probs[y] for y in labels)
-            gaps.append(mass - len(labels) / len(probs))
+        for query, probs, labels in zip(
+            scored.episode.queries, scored.probs, scored.episode.true_sets, strict=True
+        ):
+            if phase is None or query.phase == phase:
+                mass = sum(probs[y] for y in labels)
+                gaps.append(mass - len(labels) / len(probs))
     if not gaps:
         return {
             "queries": 0,
@@ -105,12 +110,16 @@ def informativeness(episodes: Sequence[ScoredEpisode]) -> dict[str, Any]:
     values = np.asarray(gaps)
     error = float(values.std(ddof=1) / math.sqrt(values.size)) if values.size > 1 else math.inf
     gap = float(values.mean())
-    return {
+    result: dict[str, Any] = {
         "queries": int(values.size),
         "true_mass_over_uniform": gap,
         "standard_error": error,
         "informative": bool(gap > 3 * error),
     }
+    if phase is None:
+        phases = dict.fromkeys(q.phase for e in episodes for q in e.episode.queries if q.phase)
+        result["by_phase"] = {name: informativeness(episodes, name) for name in phases}
+    return result
 
 
 @dataclass(frozen=True)
@@ -191,6 +200,15 @@ def uq_notes(evaluation: UQEvaluation) -> list[str]:
             f"(standard error {info['standard_error']:.3f}, {info['queries']} queries). Coverage "
             "below comes from large sets, not from the verifier; comparisons between score "
             "functions and UQ methods need an informative verifier to mean anything."
+        )
+    if info["queries"]:
+        phases = ", ".join(
+            f"{name} {part['true_mass_over_uniform']:+.3f}"
+            for name, part in info.get("by_phase", {}).items()
+        )
+        notes.append(
+            "Mass on the true options above a uniform guess: "
+            f"{info['true_mass_over_uniform']:+.3f} over all queries ({phases})."
         )
     if not evaluation.metrics:
         notes.append("No metrics: a split has no scored episode, so nothing can be calibrated.")

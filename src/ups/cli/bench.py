@@ -26,6 +26,7 @@ from ups.steer.factory import open_verifier_backend
 from ups.types import ScoredEpisode
 from ups.verify.cache import check_cache
 from ups.verify.config import VerifierConfig
+from ups.verify.paths import default_verifier
 from ups.verify.scores import SCORE_FUNCTIONS
 
 app = typer.Typer(
@@ -199,7 +200,7 @@ def clarification(
             "(e.g. a narration run's scored/calibration.jsonl)"
         ),
     ],
-    llm: Annotated[str, typer.Option(help="verifier backend spec")] = "local:ups-verifier",
+    llm: Annotated[str, typer.Option(help="verifier backend spec")] = default_verifier(),
     cache: Cache = None,
     run_dir: Annotated[Path | None, typer.Option(help="output directory")] = None,
     overrides: dict[str, Any] | None = None,

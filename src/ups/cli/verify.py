@@ -16,6 +16,7 @@ from ups.types import Decision, PredictionSet, Query
 from ups.verify.cache import check_cache
 from ups.verify.config import VerifierConfig
 from ups.verify.errors import VerifyError
+from ups.verify.paths import default_verifier
 from ups.verify.scores import SCORE_FUNCTIONS, build_score_function
 
 app = typer.Typer(no_args_is_help=True, subcommand_metavar="")
@@ -35,7 +36,13 @@ def verify(
     score: Annotated[
         str, typer.Option(help=f"Score function: {', '.join(SCORE_FUNCTIONS)}.")
     ] = "bayesian_intent",
-    llm: Annotated[str, typer.Option(help="Backend spec, e.g. local:smollm2.")] = "local:smollm2",
+    llm: Annotated[
+        str,
+        typer.Option(
+            help="Backend spec, e.g. local:ups-verifier (default when its adapter ships), "
+            "local:smollm2, openai:URL#MODEL, gemini:MODEL."
+        ),
+    ] = default_verifier(),
     qhat: Annotated[
         float | None, typer.Option(help="Calibrated threshold: the set is {y : 1 - p_y <= qhat}.")
     ] = None,

@@ -6,14 +6,18 @@ from dataclasses import dataclass, field
 
 from ups.config import SettingError, one_of
 from ups.verify.backends.spec import parse_spec
+from ups.verify.paths import default_verifier
 from ups.verify.scores import SCORE_FUNCTIONS
 
 
 @dataclass(frozen=True)
 class VerifierConfig:
     llm: str = field(
-        default="local:smollm2",
-        metadata={"help": "verifier backend: local:NAME | openai:URL#MODEL | gemini:MODEL"},
+        default_factory=default_verifier,
+        metadata={
+            "help": "verifier backend: local:NAME | openai:URL#MODEL | gemini:MODEL (default "
+            "offline: local:ups-verifier when its adapter ships, else local:smollm2)"
+        },
     )
     score: str = field(
         default="bayesian_intent",

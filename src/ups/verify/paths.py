@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from importlib import resources
 from pathlib import Path
 
 CACHE_DIR_ENV = "UPS_CACHE_DIR"
@@ -25,3 +26,20 @@ def user_cache_dir() -> Path:
 def default_response_cache_path() -> Path:
     """The response cache used when no path is given."""
     return user_cache_dir() / "responses.sqlite3"
+
+
+ADAPTED_VERIFIER = "ups-verifier"
+"""The local model name of the adapted verifier: the base model with the shipped adapter."""
+
+
+def shipped_adapter_dir() -> Path:
+    """Where the adapter of ``local:ups-verifier`` and its manifest ship in the package."""
+    with resources.as_file(resources.files("ups.verify").joinpath("assets", ADAPTED_VERIFIER)) as p:
+        return Path(p)
+
+
+def default_verifier() -> str:
+    """The offline default backend: the adapted verifier when its adapter ships, else the
+    un-adapted base model."""
+    adapter = shipped_adapter_dir() / "adapter.safetensors"
+    return f"local:{ADAPTED_VERIFIER}" if adapter.is_file() else "local:smollm2"
