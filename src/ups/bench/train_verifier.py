@@ -27,7 +27,8 @@ from ups.records import append_record, read_records
 from ups.runs import RunDir
 from ups.verify.adaptation.dataset import DataConfig, TrainingData, training_data
 from ups.verify.adaptation.examples import Example
-from ups.verify.adaptation.trainer import ADAPTER_FILE, AdapterConfig, train_adapter
+from ups.verify.adaptation.trainer import AdapterConfig, train_adapter
+from ups.verify.paths import ADAPTER_FILE
 
 MANIFEST = "manifest.json"
 ADAPTER_MANIFEST = "manifest-adapter.json"

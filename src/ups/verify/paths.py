@@ -30,6 +30,8 @@ def default_response_cache_path() -> Path:
 
 ADAPTED_VERIFIER = "ups-verifier"
 """The local model name of the adapted verifier: the base model with the shipped adapter."""
+ADAPTER_FILE = "adapter.safetensors"
+"""The adapter file, in a training run and in the shipped asset folder."""
 
 
 def shipped_adapter_dir() -> Path:
@@ -41,5 +43,5 @@ def shipped_adapter_dir() -> Path:
 def default_verifier() -> str:
     """The offline default backend: the adapted verifier when its adapter ships, else the
     un-adapted base model."""
-    adapter = shipped_adapter_dir() / "adapter.safetensors"
+    adapter = shipped_adapter_dir() / ADAPTER_FILE
     return f"local:{ADAPTED_VERIFIER}" if adapter.is_file() else "local:smollm2"

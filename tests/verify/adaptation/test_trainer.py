@@ -13,7 +13,6 @@ from ups import tasks
 from ups.verify.adaptation.dataset import DataConfig, training_data
 from ups.verify.adaptation.examples import Example
 from ups.verify.adaptation.trainer import (
-    ADAPTER_FILE,
     AdapterConfig,
     SplitModel,
     encode_examples,
@@ -21,6 +20,7 @@ from ups.verify.adaptation.trainer import (
     train_adapter,
 )
 from ups.verify.backends.weights import converted_dir, resolve_source
+from ups.verify.paths import ADAPTER_FILE
 
 TINY = AdapterConfig(top_layers=2, rank=4, epochs=3, accumulation=2, checkpoint_every=2)
 
@@ -95,3 +95,21 @@ def test_training_reduces_the_loss_and_resumes_exactly(
     assert resumed.resumed_from == 4 and resumed.steps == 12
     whole = (tmp_path / "whole" / ADAPTER_FILE).read_bytes()
     assert (tmp_path / "resumed" / ADAPTER_FILE).read_bytes() == whole
+
+
+def test_adapter_files_are_safetensors_with_stable_bytes(tmp_path: Path) -> None:
+    from safetensors.torch import load_file
+
+    from ups.verify.adaptation.lora import safetensors_bytes
+
+    tensors = {"b.lora_B": torch.arange(6.0).reshape(3, 2), "a.lora_A": torch.ones(2, 4)}
+    first = safetensors_bytes(tensors, {"rank": "2", "alpha": "4"})
+    again = safetensors_bytes(dict(reversed(tensors.items())), {"alpha": "4", "rank": "2"})
+    assert first == again
+    (tmp_path / "a.safetensors").write_bytes(first)
+    loaded = load_file(str(tmp_path / "a.safetensors"))
+    assert set(loaded) == set(tensors)
+    for name, tensor in tensors.items():
+        assert torch.equal(loaded[name], tensor)
+    with safe_open(str(tmp_path / "a.safetensors"), "pt") as handle:
+        assert handle.metadata() == {"rank": "2", "alpha": "4"}

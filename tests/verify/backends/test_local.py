@@ -95,3 +95,15 @@ def test_limits_are_explained(local_model: LocalModel) -> None:
         local_model.generate("word " * 10, max_tokens=local_model.context_length)
     with pytest.raises(ValueError, match="at least one message"):
         local_model.generate((), max_tokens=2)
+
+
+def test_a_bfloat16_model_is_a_separate_shared_model(local_backend: LocalBackend) -> None:
+    halved = LocalBackend.open("smollm2", dtype="bfloat16")
+    assert halved.local_model is LocalBackend.open("smollm2", dtype="bfloat16").local_model
+    assert halved.local_model is not local_backend.local_model
+    # same backend spec, different model name: the response cache keeps their replies apart
+    assert halved.name == local_backend.name == "local:smollm2"
+    assert (halved.model, local_backend.model) == ("smollm2@bfloat16", "smollm2")
+    completion = halved.complete(CHAT, max_tokens=4)
+    assert completion.prompt_tokens == local_backend.complete(CHAT, max_tokens=4).prompt_tokens
+    assert completion.completion_tokens > 0

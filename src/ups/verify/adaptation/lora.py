@@ -9,13 +9,14 @@ inference needs neither this module nor the training stack.
 
 from __future__ import annotations
 
+import json
 import math
+import struct
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import save_file
 from torch import nn
 
 ATTENTION = ("q_proj", "k_proj", "v_proj", "o_proj")
@@ -83,14 +84,33 @@ def adapter_state(adapted: dict[str, LoRALinear]) -> dict[str, torch.Tensor]:
     return state
 
 
-def save_adapter(
-    adapted: dict[str, LoRALinear], path: Path, rank: int, alpha: float, **metadata: str
-) -> Path:
-    """Write the adapter file (deterministic bytes for identical weights)."""
+def save_adapter(adapted: dict[str, LoRALinear], path: Path, rank: int, alpha: float) -> Path:
+    """Write the adapter file: identical weights give identical bytes (its sha256 names it)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    save_file(
-        adapter_state(adapted),
-        str(path),
-        metadata={"rank": str(rank), "alpha": str(alpha), **metadata},
+    path.write_bytes(
+        safetensors_bytes(adapter_state(adapted), {"rank": str(rank), "alpha": str(alpha)})
     )
     return path
+
+
+def safetensors_bytes(tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> bytes:
+    """float32 tensors in the safetensors format, every key in sorted order.
+
+    The ``safetensors`` package writes its metadata map in hash order, which changes from one
+    process to the next, so the same adapter would get another sha256 on every save.
+    """
+    header: dict[str, Any] = {"__metadata__": dict(sorted(metadata.items()))}
+    chunks, offset = [], 0
+    for name in sorted(tensors):
+        tensor = tensors[name].detach().to(torch.float32).contiguous()
+        data = tensor.numpy().tobytes()
+        header[name] = {
+            "dtype": "F32",
+            "shape": list(tensor.shape),
+            "data_offsets": [offset, offset + len(data)],
+        }
+        chunks.append(data)
+        offset += len(data)
+    text = json.dumps(header, separators=(",", ":"), sort_keys=True).encode()
+    text += b" " * (-len(text) % 8)  # the data starts 8-byte aligned
+    return struct.pack("<Q", len(text)) + text + b"".join(chunks)

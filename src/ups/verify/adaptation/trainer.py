@@ -34,8 +34,8 @@ from ups.verify.adaptation.lora import (
     save_adapter,
 )
 from ups.verify.backends.base import Message
+from ups.verify.paths import ADAPTER_FILE
 
-ADAPTER_FILE = "adapter.safetensors"
 CHECKPOINT_FILE = "checkpoint.pt"
 
 

@@ -1,14 +1,17 @@
-"""The embedded, fully offline backend: a small GGUF model run with ``transformers`` on CPU.
+"""The embedded, fully offline backend: a small GGUF model run on CPU.
 
 :class:`LocalModel` owns the weights and the decoding loop (greedy or seeded sampling, stop
 sequences, per-token log-probabilities and top alternatives, which the OpenAI-compatible server
 reports); :class:`LocalBackend` exposes it through the :class:`~ups.verify.backends.base.Backend`
-protocol. Loaded models are shared within a process, so building several score functions on
-``local:smollm2`` loads the weights once.
+protocol. ``transformers`` loads the weights and the tokenizer; the forward passes run in
+:class:`~ups.verify.backends.decoder.LlamaDecoder`, without transformers' per-step overhead and
+optionally with bfloat16 weights. Loaded models are shared within a process, so building
+several score functions on ``local:smollm2`` loads the weights once.
 """
 
 from __future__ import annotations
 
+import hashlib
 import threading
 import time
 from collections.abc import Sequence
@@ -25,10 +28,16 @@ from ups.verify.backends.base import (
     logsumexp,
     truncate_at_stop,
 )
-from ups.verify.backends.weights import converted_dir, resolve_source
+from ups.verify.backends.weights import converted_dir, merge_lora, resolve_source
+from ups.verify.paths import ADAPTED_VERIFIER, ADAPTER_FILE, shipped_adapter_dir
+
+ADAPTED_BASE = "smollm2"
+"""The base model the adapted verifier's adapter was trained on."""
 
 if TYPE_CHECKING:
     import torch
+
+    from ups.verify.backends.decoder import LlamaDecoder
 
 
 @dataclass(frozen=True)
@@ -62,33 +71,63 @@ class Generation:
 class LocalModel:
     """A causal language model and its tokenizer, used one request at a time."""
 
-    def __init__(self, name: str, model: Any, tokenizer: Any) -> None:
+    def __init__(
+        self, name: str, decoder: LlamaDecoder, tokenizer: Any, *, reference: Any = None
+    ) -> None:
         import torch
 
         self.name = name
-        self._model = model
+        self._decoder = decoder
+        self._model = reference
+        """The ``transformers`` model the weights were loaded into, kept for a float32 load
+        only, as the reference implementation that tests compare against: the decoder uses its
+        tensors in place, so keeping it costs no weight memory. ``None`` otherwise."""
         self._tokenizer = tokenizer
         self._lock = threading.Lock()
         self._vocabulary: list[str] | None = None
         self._spellings: dict[str, tuple[int, ...]] | None = None
         self._end_ids = frozenset(int(i) for i in tokenizer.all_special_ids)
-        self.context_length = int(getattr(model.config, "max_position_embeddings", 2048))
+        self.context_length = decoder.shape.max_positions
         self.model_seconds = 0.0
         """Cumulative wall time spent inside forward passes (for overhead measurements)."""
         self._torch = torch
 
     @classmethod
-    def load(cls, name_or_path: str, *, cache_dir: Path | None = None) -> LocalModel:
-        """Load from the safetensors copy, converting the GGUF file on first use."""
+    def load(
+        cls,
+        name_or_path: str,
+        *,
+        cache_dir: Path | None = None,
+        dtype: str = "float32",
+        adapter: Path | None = None,
+    ) -> LocalModel:
+        """Load from the safetensors copy, converting the GGUF file on first use.
+
+        ``dtype`` is the type of the decoder's projection weights (see
+        :mod:`~ups.verify.backends.decoder` for what stays in float32). ``adapter`` is a LoRA
+        adapter merged into the float32 weights before any conversion (see
+        :func:`~ups.verify.backends.weights.merge_lora`, which raises
+        :class:`~ups.verify.backends.weights.AdapterError` for a file that does not fit). Both
+        become part of :attr:`name`, so the response cache keeps their replies apart.
+        """
         import torch
         from transformers import AutoModelForCausalLM, AutoTokenizer
 
+        from ups.verify.backends.decoder import DTYPES, LlamaDecoder
+
+        if dtype not in DTYPES:
+            raise ValueError(f"unknown dtype {dtype!r}: use one of {', '.join(DTYPES)}")
         source = resolve_source(name_or_path)
         directory = converted_dir(source, cache_dir)
         tokenizer = AutoTokenizer.from_pretrained(directory)
         model: Any = AutoModelForCausalLM.from_pretrained(directory, dtype=torch.float32)
         model.eval()
-        return cls(source.name, model, tokenizer)
+        if adapter is not None:
+            merge_lora(model, adapter)
+        decoder = LlamaDecoder.from_state_dict(model.config, model.state_dict(), DTYPES[dtype])
+        name = variant_name(source.name, dtype, adapter)
+        # a bfloat16 decoder holds converted copies: the float32 model is dropped here
+        return cls(name, decoder, tokenizer, reference=model if dtype == "float32" else None)
 
     # --- tokens -----------------------------------------------------------------------------
 
@@ -135,11 +174,17 @@ class LocalModel:
 
     # --- forward passes ---------------------------------------------------------------------
 
-    def _forward(self, ids: torch.Tensor, cache: Any) -> tuple[torch.Tensor, Any]:
+    def _prefill(self, ids: Sequence[int], reserve: int) -> torch.Tensor:
         start = time.perf_counter()
-        output = self._model(input_ids=ids, cache=cache, use_cache=True)
+        logits = self._decoder.prefill(ids, reserve=reserve)
         self.model_seconds += time.perf_counter() - start
-        return output.logits[0, -1].float(), output.cache
+        return logits
+
+    def _step(self, token: int) -> torch.Tensor:
+        start = time.perf_counter()
+        logits = self._decoder.step(token)
+        self.model_seconds += time.perf_counter() - start
+        return logits
 
     def _check_length(self, prompt_tokens: int, new_tokens: int) -> None:
         if prompt_tokens + new_tokens > self.context_length:
@@ -150,14 +195,10 @@ class LocalModel:
 
     def next_token_logprobs(self, prompt: Prompt) -> tuple[torch.Tensor, int]:
         """Log-softmax over the vocabulary of the token after ``prompt``, and its length."""
-        from transformers import DynamicCache
-
         ids = self.encode(prompt)
         self._check_length(len(ids), 1)
-        with self._lock, self._torch.inference_mode():
-            logits, _ = self._forward(
-                self._torch.tensor([ids]), DynamicCache(config=self._model.config)
-            )
+        with self._lock:
+            logits = self._prefill(ids, len(ids))
         return self._torch.log_softmax(logits, dim=-1), len(ids)
 
     def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
@@ -183,8 +224,6 @@ class LocalModel:
         then required: the same seed gives the same reply. Reported log-probabilities are those
         of the model's untempered distribution, as OpenAI-compatible servers report them.
         """
-        from transformers import DynamicCache
-
         stops = check_sampling(temperature, max_tokens, stop)
         if temperature > 0 and seed is None:
             raise ValueError("sampling with temperature > 0 needs a seed, for reproducibility")
@@ -198,9 +237,7 @@ class LocalModel:
         tokens: list[GeneratedToken] = []
         text, finish, stopped = "", "length", False
         with self._lock, torch.inference_mode():
-            logits, cache = self._forward(
-                torch.tensor([ids]), DynamicCache(config=self._model.config)
-            )
+            logits = self._prefill(ids, len(ids) + max_tokens)
             for _ in range(max_tokens):
                 logprobs = torch.log_softmax(logits, dim=-1)
                 if generator is None:
@@ -219,7 +256,7 @@ class LocalModel:
                     break
                 if len(generated) == max_tokens:
                     break
-                logits, cache = self._forward(torch.tensor([[token]]), cache)
+                logits = self._step(token)
         return Generation(text, tuple(tokens), len(ids), finish, stopped_by_text=stopped)
 
     def _token_record(self, token: int, logprobs: torch.Tensor, k: int) -> GeneratedToken:
@@ -231,16 +268,48 @@ class LocalModel:
         return GeneratedToken(vocab[token], float(logprobs[token]), top)
 
 
-_LOADED: dict[tuple[str, Path | None], LocalModel] = {}
+def variant_name(base: str, dtype: str, adapter: Path | None) -> str:
+    """The model's name with what changes its replies: ``smollm2``, ``smollm2@bfloat16``,
+    ``smollm2+<adapter>-<sha256 prefix>``. The response cache is keyed by it."""
+    name = base
+    if adapter is not None:
+        digest = hashlib.sha256(adapter.read_bytes()).hexdigest()[:12]
+        name += f"+{adapter.stem}-{digest}"
+    if dtype != "float32":
+        name += f"@{dtype}"
+    return name
+
+
+_LOADED: dict[tuple[str, Path | None, str, Path | None], LocalModel] = {}
 _LOADING = threading.Lock()
 
 
-def shared_local_model(name_or_path: str, *, cache_dir: Path | None = None) -> LocalModel:
-    """The process-wide instance of a local model, loaded on first use."""
-    key = (name_or_path, cache_dir)
+def shared_local_model(
+    name_or_path: str,
+    *,
+    cache_dir: Path | None = None,
+    dtype: str = "float32",
+    adapter: Path | None = None,
+) -> LocalModel:
+    """The process-wide instance of a local model, loaded on first use.
+
+    ``ups-verifier`` names the adapted verifier: the base model in bfloat16 (as it was trained)
+    with the adapter that ships in the package merged in.
+    """
+    if name_or_path == ADAPTED_VERIFIER:
+        adapter = shipped_adapter_dir() / ADAPTER_FILE
+        if not adapter.is_file():
+            raise FileNotFoundError(
+                f"the adapter of local:{ADAPTED_VERIFIER} is not at {adapter}: train it with "
+                f"`ups train-verifier --export {adapter.parent}`"
+            )
+        name_or_path, dtype = ADAPTED_BASE, "bfloat16"
+    key = (name_or_path, cache_dir, dtype, adapter)
     with _LOADING:
         if key not in _LOADED:
-            _LOADED[key] = LocalModel.load(name_or_path, cache_dir=cache_dir)
+            _LOADED[key] = LocalModel.load(
+                name_or_path, cache_dir=cache_dir, dtype=dtype, adapter=adapter
+            )
         return _LOADED[key]
 
 
@@ -263,10 +332,18 @@ class LocalBackend:
 
     @classmethod
     def open(
-        cls, name_or_path: str = "smollm2", *, threads: int = 1, cache_dir: Path | None = None
+        cls,
+        name_or_path: str = "smollm2",
+        *,
+        threads: int = 1,
+        cache_dir: Path | None = None,
+        dtype: str = "float32",
+        adapter: Path | None = None,
     ) -> LocalBackend:
+        """The shared model behind a backend named ``local:<name_or_path>``; ``dtype`` and
+        ``adapter`` are as in :meth:`LocalModel.load` and show in :attr:`model`."""
         set_torch_threads(threads)
-        model = shared_local_model(name_or_path, cache_dir=cache_dir)
+        model = shared_local_model(name_or_path, cache_dir=cache_dir, dtype=dtype, adapter=adapter)
         return cls(model, spec=f"local:{name_or_path}")
 
     @property

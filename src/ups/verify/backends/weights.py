@@ -1,4 +1,5 @@
-"""Local model weights: find a GGUF file, convert it once to a fast-loading safetensors copy.
+"""Local model weights: find a GGUF file, convert it once to a fast-loading safetensors copy,
+and merge LoRA adapters into the loaded weights.
 
 ``transformers`` reads GGUF files directly but dequantises every tensor on each load (about 18 s
 for SmolLM2-135M on these machines). The first load therefore saves the dequantised model as
@@ -6,6 +7,11 @@ safetensors under the user cache directory, keyed by a fingerprint of the GGUF f
 read that copy in a fraction of a second. The copy is written to a temporary directory and
 renamed into place, so concurrent first loads in several processes cannot leave a half-written
 model behind.
+
+A LoRA adapter is a safetensors file with ``<module>.lora_A`` (``[rank, in]``) and
+``<module>.lora_B`` (``[out, rank]``) for linear modules of the base model, and the metadata
+``{"rank": ..., "alpha": ...}``. It is merged once at load time (``W += alpha / rank * B @ A``,
+in float32), so decoding with an adapter costs nothing extra.
 """
 
 from __future__ import annotations
@@ -19,8 +25,12 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ups.verify.paths import user_cache_dir
+
+if TYPE_CHECKING:
+    import torch
 
 logger = logging.getLogger(__name__)
 
@@ -136,3 +146,132 @@ def _convert(gguf: Path, out: Path) -> None:
         quantizer.remove_quantization_config(model)
     model.save_pretrained(out)
     tokenizer.save_pretrained(out)
+
+
+class AdapterError(ValueError):
+    """A LoRA adapter file that cannot be merged into the base model; the message names the
+    file and what does not fit."""
+
+
+@dataclass(frozen=True)
+class LoraAdapter:
+    """The low-rank factors of an adapter, by the base-model module they apply to."""
+
+    path: Path
+    rank: int
+    alpha: float
+    factors: dict[str, tuple[torch.Tensor, torch.Tensor]]
+    """module name -> (A ``[rank, in]``, B ``[out, rank]``), as stored."""
+
+    @classmethod
+    def read(cls, path: Path) -> LoraAdapter:
+        """Read and check the file's layout; shapes are checked against a model by
+        :func:`merge_lora`. Raises :class:`AdapterError`."""
+        from safetensors import SafetensorError, safe_open
+
+        if not path.is_file():
+            raise FileNotFoundError(f"LoRA adapter {path} does not exist")
+        try:
+            with safe_open(str(path), framework="pt") as handle:
+                metadata = handle.metadata() or {}
+                names = list(handle.keys())  # a safetensors handle is not iterable
+                tensors = {name: handle.get_tensor(name) for name in names}
+        except SafetensorError as error:
+            raise AdapterError(f"LoRA adapter {path} is not a safetensors file: {error}") from error
+        rank, alpha = _scaling_metadata(path, metadata)
+        return cls(path, rank, alpha, _pair_factors(path, tensors))
+
+    @property
+    def scale(self) -> float:
+        return self.alpha / self.rank
+
+
+def _scaling_metadata(path: Path, metadata: dict[str, str]) -> tuple[int, float]:
+    try:
+        rank, alpha = int(metadata["rank"]), float(metadata["alpha"])
+    except (KeyError, ValueError) as error:
+        raise AdapterError(
+            f"LoRA adapter {path} needs safetensors metadata rank (an integer) and alpha "
+            f"(a number), e.g. {{'rank': '16', 'alpha': '32'}}; it has {metadata}"
+        ) from error
+    if rank < 1:
+        raise AdapterError(f"LoRA adapter {path}: rank must be >= 1, got {rank}")
+    return rank, alpha
+
+
+def _pair_factors(
+    path: Path, tensors: dict[str, torch.Tensor]
+) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    """Group ``<module>.lora_A`` and ``<module>.lora_B`` by module, refusing anything else."""
+    halves: dict[str, dict[str, torch.Tensor]] = {}
+    for key, tensor in tensors.items():
+        module, _, factor = key.rpartition(".")
+        if factor not in ("lora_A", "lora_B") or not module:
+            raise AdapterError(
+                f"LoRA adapter {path}: unexpected tensor {key!r}; every key must be "
+                "<module>.lora_A or <module>.lora_B"
+            )
+        halves.setdefault(module, {})[factor] = tensor
+    if not halves:
+        raise AdapterError(f"LoRA adapter {path} holds no tensors")
+    for module, pair in halves.items():
+        if len(pair) != 2:
+            missing = "lora_B" if "lora_A" in pair else "lora_A"
+            raise AdapterError(f"LoRA adapter {path}: {module}.{missing} is missing")
+    return {module: (pair["lora_A"], pair["lora_B"]) for module, pair in halves.items()}
+
+
+def merge_lora(model: torch.nn.Module, path: Path) -> None:
+    """Merge the adapter at ``path`` into ``model`` in place: ``W += alpha / rank * B @ A``.
+
+    The model's weights must still be float32: merging after a conversion to bfloat16 would
+    round the small update away. Every module is checked before any weight changes, so a bad
+    adapter leaves the model untouched. Raises :class:`AdapterError` for a module the model
+    does not have, one that is not a linear layer or shares its weight with another module
+    (tied embeddings: merging would change both), or factors whose shapes do not fit.
+    """
+    import torch
+
+    adapter = LoraAdapter.read(path)
+    targets = {name: _target_weight(model, adapter, name) for name in adapter.factors}
+    with torch.no_grad():
+        for name, weight in targets.items():
+            a, b = adapter.factors[name]
+            weight.add_(adapter.scale * (b.float() @ a.float()))
+
+
+def _target_weight(model: torch.nn.Module, adapter: LoraAdapter, name: str) -> torch.Tensor:
+    import torch
+
+    try:
+        module = model.get_submodule(name)
+    except AttributeError:
+        raise AdapterError(
+            f"LoRA adapter {adapter.path}: the base model has no module {name!r}"
+        ) from None
+    if not isinstance(module, torch.nn.Linear):
+        raise AdapterError(
+            f"LoRA adapter {adapter.path}: {name!r} is a {type(module).__name__}, "
+            "not a linear layer"
+        )
+    sharing = [
+        other
+        for other, parameter in model.named_parameters(remove_duplicate=False)
+        if parameter is module.weight and other != f"{name}.weight"
+    ]
+    if sharing:
+        raise AdapterError(
+            f"LoRA adapter {adapter.path}: {name!r} shares its weight with {sharing[0]} "
+            "(tied embeddings); merging into it would change both"
+        )
+    if module.weight.dtype != torch.float32:
+        raise ValueError(f"merge adapters into float32 weights, not {module.weight.dtype}")
+    a, b = adapter.factors[name]
+    expected_a = (adapter.rank, module.in_features)
+    expected_b = (module.out_features, adapter.rank)
+    if tuple(a.shape) != expected_a or tuple(b.shape) != expected_b:
+        raise AdapterError(
+            f"LoRA adapter {adapter.path}: {name} needs lora_A {list(expected_a)} and lora_B "
+            f"{list(expected_b)} (rank {adapter.rank}), got {list(a.shape)} and {list(b.shape)}"
+        )
+    return module.weight
