@@ -152,48 +152,72 @@ def measure_reuse(local: LocalBackend, scratch: Path, repeats: int, console: Con
     return row
 
 
+TARGETS = {"logits": 0.3, "vanilla": 1.0, "bayesian_intent": 3.0}
+"""Latency per query on one core that the offline verifier should meet (issue targets)."""
+
+
+def measure_model(
+    spec: str, scores: Sequence[str], repeats: int, scratch: Path, console: Console
+) -> list[Row]:
+    start = time.perf_counter()
+    local = LocalBackend.open(spec.removeprefix("local:"))
+    console.print(f"{spec} ({local.model}) ready in {time.perf_counter() - start:.2f} s")
+    rows: list[Row] = []
+    for name in scores:
+        rows.append(measure(name, local, scratch / spec.replace(":", "_"), repeats, console))
+        if name == "bayesian_intent":
+            rows.append(measure_reuse(local, scratch / spec.replace(":", "_"), repeats, console))
+    for row in rows:
+        row.name = f"{spec} {row.name}"
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--scores", default=",".join(SCORE_FUNCTIONS))
+    parser.add_argument(
+        "--llm",
+        default="local:smollm2,local:ups-verifier",
+        help="local backends to compare, comma-separated",
+    )
     parser.add_argument("--out", type=Path, help="also write the raw samples as JSON")
     args = parser.parse_args()
-    console = Console(width=120, markup=False, highlight=False)
-    start = time.perf_counter()
-    local = LocalBackend.open("smollm2")
-    console.print(f"local model ready in {time.perf_counter() - start:.2f} s")
+    console = Console(width=140, markup=False, highlight=False)
+    scores = args.scores.split(",")
     rows: list[Row] = []
     with tempfile.TemporaryDirectory() as tmp:
-        scratch = Path(tmp)
-        for name in args.scores.split(","):
-            rows.append(measure(name, local, scratch, args.repeats, console))
-            if name == "bayesian_intent":
-                rows.append(measure_reuse(local, scratch, args.repeats, console))
-    table = Table(title=f"score functions on local:smollm2, per query, median of {args.repeats}")
+        for spec in args.llm.split(","):
+            (Path(tmp) / spec.replace(":", "_")).mkdir()
+            rows += measure_model(spec, scores, args.repeats, Path(tmp), console)
+    table = Table(title=f"score functions per query, one thread, median of {args.repeats}")
     for column in (
-        "score",
+        "backend and score",
         "calls",
         "prompt tok",
         "compl. tok",
         "latency s",
+        "target s",
         "cache hit ms",
         "outside model",
         "unusable",
     ):
-        table.add_column(column, justify="left" if column == "score" else "right")
+        table.add_column(column, justify="left" if column == "backend and score" else "right")
     for row in rows:
         if not row.cold:
-            table.add_row(row.name, *["n/a"] * 7)
+            table.add_row(row.name, *["n/a"] * 8)
             continue
         model = row.median("model_seconds")
         outside = (row.median("seconds") - model) / model
         failures = sum(s.failed is not None for s in row.cold)
+        target = TARGETS.get(row.name.split()[-1])
         table.add_row(
             row.name,
             f"{row.median('calls'):.1f}",
             f"{row.median('prompt_tokens'):.0f}",
             f"{row.median('completion_tokens'):.0f}",
             f"{row.median('seconds'):.2f}",
+            "" if target is None else f"{target:.1f}",
             f"{1000 * statistics.median(row.hit_seconds):.2f}",
             f"{100 * outside:.1f}%",
             f"{failures}/{len(row.cold)}",

@@ -1,0 +1,114 @@
+"""``local:ups-verifier``: the shipped adapter loads offline, answers every prompt of the
+verifier in the format its parser reads, and its letter log-probabilities are the model's."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+import torch
+from safetensors import safe_open
+
+from ups import tasks
+from ups.types import Query
+from ups.verify.backends.local import LocalBackend
+from ups.verify.backends.weights import converted_dir, resolve_source
+from ups.verify.clarify import generate_question, rewrite_instruction
+from ups.verify.conversation import Usage
+from ups.verify.paths import ADAPTER_FILE, shipped_adapter_dir
+from ups.verify.prompts import PromptRole, letters, option_values, render
+from ups.verify.scores import score_function
+
+pytestmark = pytest.mark.skipif(
+    not (shipped_adapter_dir() / ADAPTER_FILE).is_file(), reason="the adapter is not shipped"
+)
+
+PLACE = tasks.get("pnp_cup").outcomes.phase("place")
+QUERY = Query.from_narrations(
+    "Could you put the cup away?",
+    [PLACE.outcome(k).text for k in ("right", "left", "drop")],
+    outcomes=["right", "left", "drop"],
+    phase="place",
+)
+
+
+@pytest.fixture(scope="module")
+def backend() -> LocalBackend:
+    return LocalBackend.open("ups-verifier")
+
+
+@pytest.mark.parametrize("score", ["vanilla", "cot", "bayesian_intent", "logits", "forewarn"])
+def test_every_score_function_gets_a_usable_reply(backend: LocalBackend, score: str) -> None:
+    result = score_function(score, backend).score(QUERY)
+    assert len(result.probs) == QUERY.n_options and sum(result.probs) == pytest.approx(1.0)
+
+
+def test_questions_and_rewrites_come_back_as_text(backend: LocalBackend) -> None:
+    from ups.types import PredictionSet
+
+    usage = Usage()
+    both = PredictionSet(frozenset({0, 1}), QUERY.n_options)
+    question = generate_question(backend, QUERY, both, usage=usage)
+    assert question.strip()
+    rewritten = rewrite_instruction(
+        backend, QUERY.instruction, question, "The left one, please.", usage=usage
+    )
+    assert rewritten.strip() and usage.calls >= 2
+
+
+def test_letter_logprobs_are_the_models_own(backend: LocalBackend) -> None:
+    """The backend's choice distribution against a forward pass of the same weights in
+    transformers, the adapter merged by hand."""
+    from transformers import AutoModelForCausalLM
+
+    prompt = render(PromptRole.FOREWARN_SELECT, **option_values(QUERY)).messages
+    labels = letters(QUERY.n_options)
+    ours = backend.choice_distribution(prompt, labels)
+    model = AutoModelForCausalLM.from_pretrained(
+        converted_dir(resolve_source("smollm2")), dtype=torch.float32
+    )
+    with safe_open(str(shipped_adapter_dir() / ADAPTER_FILE), "pt") as handle:
+        metadata = handle.metadata()
+        scale = float(metadata["alpha"]) / float(metadata["rank"])
+        for key in handle.keys():  # noqa: SIM118 (a safetensors handle, not a dict)
+            if key.endswith(".lora_A"):
+                name = key.removesuffix(".lora_A")
+                delta = handle.get_tensor(f"{name}.lora_B") @ handle.get_tensor(key)
+                model.get_submodule(name).weight.data += scale * delta
+    ids = backend.local_model.encode(prompt)
+    with torch.no_grad():
+        logits = model(input_ids=torch.tensor([ids])).logits[0, -1]
+    reference = torch.log_softmax(logits.double(), -1)
+    for label, logprob in zip(labels, ours.logprobs, strict=True):
+        token_ids = backend.local_model.candidate_token_ids(label)
+        expected = float(torch.logsumexp(reference[list(token_ids)], 0))
+        # the backend runs its projections in bfloat16 (as the adapter was trained), the
+        # reference in float32: the decoder tests bound that difference at 0.15
+        assert logprob == pytest.approx(expected, abs=0.15)
+
+
+def test_it_loads_with_the_network_cut() -> None:
+    """No hub, no socket: everything comes from the installed packages and the user cache."""
+    code = textwrap.dedent(
+        """
+        import socket
+        def refuse(*args, **kwargs):
+            raise OSError("network access attempted")
+        socket.socket.connect = refuse
+        socket.create_connection = refuse
+        from ups.verify.backends.spec import open_backend
+        backend = open_backend("local:ups-verifier")
+        print(backend.complete("Say yes.", max_tokens=3).text is not None)
+        """
+    )
+    env = {"HF_HUB_OFFLINE": "1", "TRANSFORMERS_OFFLINE": "1", "PATH": "/usr/bin:/bin"}
+    import os
+
+    env.update({k: v for k, v in os.environ.items() if k in ("UPS_CACHE_DIR", "HOME")})
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.strip().endswith("True")
