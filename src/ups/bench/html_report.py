@@ -13,6 +13,7 @@ from pathlib import Path
 
 import matplotlib.image
 import numpy as np
+import numpy.typing as npt
 
 from ups.steer.steerer import ExecutionResult
 from ups.steer.trace import PhaseTrace
@@ -50,7 +51,7 @@ class DemoReport:
     executions: Sequence[ReportedExecution] = field(default_factory=list)
 
 
-def save_image(report_dir: Path, name: str, image: np.ndarray) -> str:
+def save_image(report_dir: Path, name: str, image: npt.NDArray[np.uint8]) -> str:
     """Write ``images/<name>.png`` under the report folder; the link the HTML uses."""
     relative = f"images/{name}.png"
     target = report_dir / relative

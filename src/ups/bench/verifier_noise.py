@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ups.types import Episode, ScoredEpisode
 
@@ -69,7 +70,7 @@ class VerifierNoiseModel:
 
     def probabilities(
         self, n_options: int, true_set: frozenset[int], rng: np.random.Generator
-    ) -> np.ndarray:
+    ) -> npt.NDArray[np.float64]:
         """One query's probabilities; the last option is "none of the above"."""
         none = n_options - 1
         target = np.zeros(n_options)
@@ -84,7 +85,7 @@ class VerifierNoiseModel:
         target[labels] = 1.0
         logits = self.sharpness * target + self.noise * rng.standard_normal(n_options)
         weights = np.exp(logits - logits.max())
-        probs: np.ndarray = weights / weights.sum()
+        probs: npt.NDArray[np.float64] = weights / weights.sum()
         return probs
 
     def score(self, episode: Episode) -> ScoredEpisode:

@@ -92,7 +92,7 @@ class Metrics:
         return asdict(self)
 
 
-def _rate(values: np.ndarray) -> float:
+def _rate(values: BoolArray | npt.NDArray[np.float64]) -> float:
     return float(values.mean()) if values.size else float("nan")
 
 
@@ -104,10 +104,10 @@ def compute_metrics(outcomes: SetOutcomes, episodes: npt.ArrayLike | None = None
     real = outcomes.query_mask[select]
     sizes = outcomes.size[select][real]
 
-    def any_query(event: BoolArray) -> np.ndarray:
+    def any_query(event: BoolArray) -> BoolArray:
         return np.asarray(np.any(event[select] & outcomes.query_mask[select], axis=-1))
 
-    def all_queries(event: BoolArray) -> np.ndarray:
+    def all_queries(event: BoolArray) -> BoolArray:
         return np.asarray(np.all(event[select] | ~outcomes.query_mask[select], axis=-1))
 
     n_episodes = int(real.shape[0])

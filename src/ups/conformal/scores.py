@@ -21,7 +21,7 @@ from typing import Literal, get_args
 
 import numpy as np
 
-from ups.conformal.batch import EpisodeBatch, FloatArray
+from ups.conformal.batch import BoolArray, EpisodeBatch, FloatArray
 
 Rule = Literal["ups", "knowno"]
 RULES: tuple[str, ...] = get_args(Rule)
@@ -86,7 +86,7 @@ def episode_scores_batch(batch: EpisodeBatch, rule: Rule = "ups") -> FloatArray:
 
 def aps_scores(
     probs: FloatArray,
-    option_mask: np.ndarray | None = None,
+    option_mask: BoolArray | None = None,
     rng: np.random.Generator | None = None,
 ) -> FloatArray:
     """Adaptive Prediction Sets scores (Romano et al. 2020) of every option.

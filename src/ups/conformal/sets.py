@@ -30,7 +30,7 @@ def _as_probs(probs: npt.ArrayLike) -> npt.NDArray[np.float64]:
     return p
 
 
-def _valid(p: np.ndarray, option_mask: npt.ArrayLike | None) -> BoolArray:
+def _valid(p: npt.NDArray[np.float64], option_mask: npt.ArrayLike | None) -> BoolArray:
     if option_mask is None:
         return np.ones(p.shape, dtype=bool)
     return np.asarray(option_mask, dtype=bool)
@@ -83,7 +83,7 @@ def aps_set_mask(
     return mask
 
 
-def _members(mask: np.ndarray) -> frozenset[int]:
+def _members(mask: BoolArray) -> frozenset[int]:
     return frozenset(int(i) for i in np.flatnonzero(mask))
 
 

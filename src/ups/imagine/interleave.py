@@ -15,8 +15,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ups.imagine.protocols import Observation, Policy, SeededPolicy, WorldModel
 
@@ -25,11 +27,11 @@ from ups.imagine.protocols import Observation, Policy, SeededPolicy, WorldModel
 class Proposals:
     """K imagined futures of one phase."""
 
-    actions: np.ndarray
+    actions: npt.NDArray[np.floating[Any]]
     """The plans, shape ``(K, T, A)``."""
-    observations: np.ndarray
+    observations: npt.NDArray[np.floating[Any]]
     """Imagined observations, shape ``(K, T, D)``: row ``t`` follows action ``t``."""
-    noises: np.ndarray | None = None
+    noises: npt.NDArray[np.float64] | None = None
     """Per sample and chunk, the policy's noise, ``(K, chunks, *noise_shape)`` (seeded
     policies only): replaying it with :func:`realise` reproduces the plan with feedback."""
 
@@ -44,12 +46,12 @@ class Proposals:
 
 def propose(
     policy: Policy,
-    world_model: WorldModel,
+    world_model: WorldModel[Any],
     obs_history: Sequence[Observation],
     k: int,
     horizon: int,
     generator: np.random.Generator,
-    noises: np.ndarray | None = None,
+    noises: npt.NDArray[np.float64] | None = None,
 ) -> Proposals:
     """Sample ``k`` plans of ``horizon`` steps from the real ``obs_history`` (oldest first).
 
@@ -77,9 +79,9 @@ def propose(
     real = np.stack([np.asarray(o.low_dim) for o in obs_history[-to:]])
     history = np.broadcast_to(real, (k, *real.shape)).copy()
     state = world_model.start(list(obs_history), k)
-    action_parts: list[np.ndarray] = []
-    observation_parts: list[np.ndarray] = []
-    noise_parts: list[np.ndarray] = []
+    action_parts: list[npt.NDArray[np.floating[Any]]] = []
+    observation_parts: list[npt.NDArray[np.floating[Any]]] = []
+    noise_parts: list[npt.NDArray[np.float64]] = []
     for chunk in range(n_chunks):
         steps = min(chunk_size, horizon - chunk * chunk_size)
         # One sample per future: the K histories are identical only for the first chunk.
@@ -111,11 +113,11 @@ def propose(
 
 def realise(
     policy: Policy,
-    world_model: WorldModel,
+    world_model: WorldModel[Any],
     obs_history: Sequence[Observation],
     proposals: Proposals,
     generator: np.random.Generator,
-) -> np.ndarray:
+) -> npt.NDArray[np.floating[Any]]:
     """What ``proposals`` do in another ``world_model`` when executed as the robot executes
     them: observations ``(K, T, D)``.
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
+import numpy.typing as npt
 
 
 @dataclass(frozen=True)
@@ -30,9 +31,9 @@ class Observation:
     uint8 frames when cameras are enabled.
     """
 
-    low_dim: np.ndarray
-    sim_state: np.ndarray | None = None
-    images: Mapping[str, np.ndarray] = field(default_factory=dict, hash=False)
+    low_dim: npt.NDArray[np.floating[Any]]
+    sim_state: npt.NDArray[np.float64] | None = None
+    images: Mapping[str, npt.NDArray[np.uint8]] = field(default_factory=dict, hash=False)
 
 
 @runtime_checkable
@@ -49,7 +50,9 @@ class Policy(Protocol):
         """Number of actions ``Ha`` of each chunk that are meant to be executed."""
         ...
 
-    def sample(self, obs_history: np.ndarray, k: int, generator: np.random.Generator) -> np.ndarray:
+    def sample(
+        self, obs_history: npt.NDArray[np.floating[Any]], k: int, generator: np.random.Generator
+    ) -> npt.NDArray[np.floating[Any]]:
         """Draw ``k`` action chunks per observation history, in one batched call.
 
         ``obs_history`` has shape ``(B, To, D)``; the result has shape ``(B, k, Ha, A)``.
@@ -75,7 +78,9 @@ class SeededPolicy(Policy, Protocol):
         """Shape of the noise of one chunk of one sample."""
         ...
 
-    def sample_from_noise(self, obs_history: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    def sample_from_noise(
+        self, obs_history: npt.NDArray[np.floating[Any]], noise: npt.NDArray[np.floating[Any]]
+    ) -> npt.NDArray[np.floating[Any]]:
         """Chunks ``(B, Ha, A)`` for histories ``(B, To, D)`` and noises ``(B, *noise_shape)``.
 
         ``sample(h, 1, g)[:, 0]`` equals ``sample_from_noise(h, g.standard_normal((B,
@@ -107,8 +112,11 @@ class WorldModel(Protocol[StateT]):
         ...
 
     def imagine(
-        self, state: StateT, actions: np.ndarray, generator: np.random.Generator
-    ) -> tuple[StateT, np.ndarray]:
+        self,
+        state: StateT,
+        actions: npt.NDArray[np.floating[Any]],
+        generator: np.random.Generator,
+    ) -> tuple[StateT, npt.NDArray[np.floating[Any]]]:
         """Roll ``actions`` (shape ``(K, H, A)``) forward from ``state``.
 
         Returns the state after the chunk and the imagined low-dimensional observations, shape
@@ -121,11 +129,11 @@ class WorldModel(Protocol[StateT]):
 class ImaginedOutcome:
     """One proposal's imagined (or real) future, as the narrator sees it."""
 
-    observations: np.ndarray
+    observations: npt.NDArray[np.floating[Any]]
     """Low-dimensional observations, shape ``(T, D)``, from the first step of the phase."""
-    actions: np.ndarray
+    actions: npt.NDArray[np.floating[Any]]
     """The plan that produced them, shape ``(T, A)``."""
-    frames: Mapping[str, np.ndarray] = field(default_factory=dict, hash=False)
+    frames: Mapping[str, npt.NDArray[np.uint8]] = field(default_factory=dict, hash=False)
     """Optional rendered frames per camera, shape ``(T', H, W, 3)``."""
     info: Mapping[str, Any] = field(default_factory=dict, hash=False)
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import h5py
 import numpy as np
+import numpy.typing as npt
 
 ObsLayout = Sequence[tuple[str, int]]
 """Ordered ``(observation key, size)`` pairs that make up the flat low-dim vector."""
@@ -26,12 +27,12 @@ class Trajectory:
     """One episode: ``observations[t]`` is seen before ``actions[t]`` is taken."""
 
     name: str
-    observations: np.ndarray
+    observations: npt.NDArray[np.float32]
     """Shape ``(L, D)``."""
-    actions: np.ndarray
+    actions: npt.NDArray[np.float32]
     """Shape ``(L, A)``."""
     attrs: dict[str, Any] = field(default_factory=dict)
-    states: np.ndarray | None = None
+    states: npt.NDArray[np.float64] | None = None
     """Simulator states before each action, when loaded with ``with_states``."""
 
     def __len__(self) -> int:
@@ -107,7 +108,7 @@ def load_trajectories(
     return trajectories
 
 
-def _states(group: Any, path: Path, name: str) -> np.ndarray:
+def _states(group: Any, path: Path, name: str) -> npt.NDArray[np.float64]:
     if "states" not in group:
         raise KeyError(f"{path}:data/{name} has no 'states' dataset")
     return np.asarray(group["states"])
@@ -116,10 +117,10 @@ def _states(group: Any, path: Path, name: str) -> np.ndarray:
 def append_trajectory(
     path: Path | str,
     layout: ObsLayout,
-    observations: np.ndarray,
-    actions: np.ndarray,
+    observations: npt.NDArray[np.floating[Any]],
+    actions: npt.NDArray[np.floating[Any]],
     *,
-    states: np.ndarray | None = None,
+    states: npt.NDArray[np.float64] | None = None,
     attrs: dict[str, Any] | None = None,
 ) -> str:
     """Append one trajectory as the next ``data/demo_N`` group; returns the group's name.
@@ -176,9 +177,9 @@ class ChunkWindows:
     diffusion_policy's sequence sampler, so the policy also learns to start and to hold still.
     """
 
-    observations: np.ndarray
+    observations: npt.NDArray[np.float32]
     """Shape ``(N, To, D)``."""
-    actions: np.ndarray
+    actions: npt.NDArray[np.float32]
     """Shape ``(N, Hp, A)``."""
 
     @classmethod

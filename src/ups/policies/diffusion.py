@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+import numpy.typing as npt
 import torch
 from diffusers import DDIMScheduler, DDPMScheduler
 from safetensors.torch import load_file, save_file
@@ -164,7 +165,7 @@ class DiffusionPolicy:
         target = noise if self.config.prediction_type == "epsilon" else clean
         return nn.functional.mse_loss(predicted, target)
 
-    def _check_history(self, obs_history: np.ndarray) -> np.ndarray:
+    def _check_history(self, obs_history: npt.NDArray[np.floating[Any]]) -> npt.NDArray[np.float32]:
         history = np.asarray(obs_history, dtype=np.float32)
         expected = (self.config.obs_horizon, self.config.obs_dim)
         if history.ndim != 3 or history.shape[1:] != expected:
@@ -182,8 +183,8 @@ class DiffusionPolicy:
         return (self.config.prediction_horizon, self.config.action_dim)
 
     def sample_chunks(
-        self, obs_history: np.ndarray, k: int, generator: np.random.Generator
-    ) -> np.ndarray:
+        self, obs_history: npt.NDArray[np.floating[Any]], k: int, generator: np.random.Generator
+    ) -> npt.NDArray[np.float32]:
         """The full predicted chunks, shape ``(B, k, Hp, A)`` (sample_ cuts the executed part)."""
         if k < 1:
             raise ValueError(f"k must be at least 1, got {k}")
@@ -193,11 +194,15 @@ class DiffusionPolicy:
         chunks = self._denoise(np.repeat(history, k, axis=0), noise)
         return chunks.reshape(batch, k, *self.noise_shape)
 
-    def sample(self, obs_history: np.ndarray, k: int, generator: np.random.Generator) -> np.ndarray:
+    def sample(
+        self, obs_history: npt.NDArray[np.floating[Any]], k: int, generator: np.random.Generator
+    ) -> npt.NDArray[np.float32]:
         """``k`` executable chunks per history, shape ``(B, k, Ha, A)``, in one batched call."""
         return self._executable(self.sample_chunks(obs_history, k, generator))
 
-    def sample_from_noise(self, obs_history: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    def sample_from_noise(
+        self, obs_history: npt.NDArray[np.floating[Any]], noise: npt.NDArray[np.floating[Any]]
+    ) -> npt.NDArray[np.float32]:
         """Executable chunks ``(B, Ha, A)``: DDIM at eta = 0 is deterministic given its noise."""
         history = self._check_history(obs_history)
         noise = np.asarray(noise)
@@ -208,12 +213,14 @@ class DiffusionPolicy:
             )
         return self._executable(self._denoise(history, noise))
 
-    def _executable(self, chunks: np.ndarray) -> np.ndarray:
+    def _executable(self, chunks: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
         start = self.config.obs_horizon - 1
         return chunks[..., start : start + self.config.action_horizon, :]
 
     @torch.no_grad()
-    def _denoise(self, history: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    def _denoise(
+        self, history: npt.NDArray[np.float32], noise: npt.NDArray[np.floating[Any]]
+    ) -> npt.NDArray[np.float32]:
         cond = self._condition(torch.from_numpy(history))
         sample = torch.from_numpy(noise.astype(np.float32))
         self.denoiser.eval()
@@ -221,7 +228,7 @@ class DiffusionPolicy:
             steps = torch.full((sample.shape[0],), int(step), dtype=torch.long)
             predicted = self.denoiser(sample, steps, cond)
             sample = self.sample_scheduler.step(predicted, int(step), sample, eta=0.0).prev_sample
-        actions: np.ndarray = self.action_normalizer.unnormalize_torch(sample).numpy()
+        actions: npt.NDArray[np.float32] = self.action_normalizer.unnormalize_torch(sample).numpy()
         return actions
 
     def save(self, directory: Path | str, metadata: dict[str, Any] | None = None) -> None:

@@ -11,8 +11,10 @@ inputs.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import torch
 
 CONSTANT_RANGE = 1e-4
@@ -23,11 +25,11 @@ CONSTANT_RANGE = 1e-4
 class MinMaxNormalizer:
     """Affine map ``x -> (x - offset) * scale`` fitted so the data span [-1, 1]."""
 
-    scale: np.ndarray
-    offset: np.ndarray
+    scale: npt.NDArray[np.float32]
+    offset: npt.NDArray[np.float32]
 
     @classmethod
-    def fit(cls, data: np.ndarray) -> MinMaxNormalizer:
+    def fit(cls, data: npt.NDArray[np.floating[Any]]) -> MinMaxNormalizer:
         """Fit to ``data`` of shape ``(N, D)`` (any leading axes are flattened)."""
         flat = np.asarray(data, dtype=np.float64).reshape(-1, np.shape(data)[-1])
         if flat.shape[0] == 0:
@@ -45,14 +47,18 @@ class MinMaxNormalizer:
     def dim(self) -> int:
         return int(self.scale.shape[0])
 
-    def normalize(self, x: np.ndarray) -> np.ndarray:
+    def normalize(self, x: npt.NDArray[np.floating[Any]]) -> npt.NDArray[np.float32]:
         self._check(x)
-        scaled: np.ndarray = (np.asarray(x, dtype=np.float32) - self.offset) * self.scale
+        scaled: npt.NDArray[np.float32] = (
+            np.asarray(x, dtype=np.float32) - self.offset
+        ) * self.scale
         return scaled.astype(np.float32)
 
-    def unnormalize(self, y: np.ndarray) -> np.ndarray:
+    def unnormalize(self, y: npt.NDArray[np.floating[Any]]) -> npt.NDArray[np.float32]:
         self._check(y)
-        restored: np.ndarray = np.asarray(y, dtype=np.float32) / self.scale + self.offset
+        restored: npt.NDArray[np.float32] = (
+            np.asarray(y, dtype=np.float32) / self.scale + self.offset
+        )
         return restored.astype(np.float32)
 
     def normalize_torch(self, x: torch.Tensor) -> torch.Tensor:
@@ -76,7 +82,7 @@ class MinMaxNormalizer:
             raise KeyError(f"the weights file has no normalizer '{prefix}' ({missing})") from None
         return cls(scale=scale.numpy().astype(np.float32), offset=offset.numpy().astype(np.float32))
 
-    def _check(self, x: np.ndarray) -> None:
+    def _check(self, x: npt.NDArray[np.floating[Any]]) -> None:
         if np.shape(x)[-1] != self.dim:
             raise ValueError(
                 f"expected vectors of size {self.dim} in the last axis, got shape {np.shape(x)}"

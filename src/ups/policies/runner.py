@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from ups.imagine.interleave import propose
 from ups.imagine.protocols import Observation, Policy, WorldModel
@@ -28,7 +29,9 @@ class EpisodicEnv(Protocol):
         self, *, seed: int | None = None, options: Any = None
     ) -> tuple[Observation, dict[str, Any]]: ...
 
-    def step(self, action: np.ndarray) -> tuple[Observation, float, bool, bool, dict[str, Any]]: ...
+    def step(
+        self, action: npt.NDArray[np.floating[Any]]
+    ) -> tuple[Observation, float, bool, bool, dict[str, Any]]: ...
 
 
 @dataclass(frozen=True)
@@ -38,9 +41,9 @@ class Episode:
     seed: int
     outcome: str
     steps: int
-    observations: np.ndarray
-    actions: np.ndarray
-    states: np.ndarray | None
+    observations: npt.NDArray[np.float32]
+    actions: npt.NDArray[np.float32]
+    states: npt.NDArray[np.float64] | None
     info: dict[str, Any]
 
     def record(self) -> dict[str, Any]:
@@ -60,13 +63,13 @@ class _Recorder:
         self.seed = seed
         self.obs, self.info = env.reset(seed=seed)
         self.history: list[Observation] = [self.obs]
-        self.observations: list[np.ndarray] = []
-        self.states: list[np.ndarray | None] = []
-        self.actions: list[np.ndarray] = []
+        self.observations: list[npt.NDArray[np.floating[Any]]] = []
+        self.states: list[npt.NDArray[np.float64] | None] = []
+        self.actions: list[npt.NDArray[np.floating[Any]]] = []
         self.ever_grasped = bool(self.info.get("grasped", False))
         self.done = False
 
-    def step(self, action: np.ndarray) -> bool:
+    def step(self, action: npt.NDArray[np.floating[Any]]) -> bool:
         """Execute ``action``; True once the episode has ended."""
         self.observations.append(self.obs.low_dim)
         self.states.append(self.obs.sim_state)
@@ -118,7 +121,7 @@ def run_episode(
 def run_interleaved_episode(
     env: EpisodicEnv,
     policy: Policy,
-    world_model: WorldModel,
+    world_model: WorldModel[Any],
     seed: int,
     generator: np.random.Generator,
     horizons: Sequence[int],

@@ -8,9 +8,10 @@ let a human (or a simulated teleoperator) complete a phase, judge the final stat
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from ups.imagine.protocols import Observation
 
@@ -19,7 +20,7 @@ from ups.imagine.protocols import Observation
 class TeleoperatedPhase:
     """A phase completed by the human: what they did and what the robot saw."""
 
-    actions: np.ndarray
+    actions: npt.NDArray[np.floating[Any]]
     """Human actions, shape ``(T, A)``."""
     observations: list[Observation]
     """The observation before each action (``T`` entries, oldest first)."""
@@ -49,7 +50,7 @@ class SteeringEnv(Protocol):
         """Start an execution from the initial state of ``seed``."""
         ...
 
-    def execute(self, actions: np.ndarray) -> list[Observation]:
+    def execute(self, actions: npt.NDArray[np.floating[Any]]) -> list[Observation]:
         """Run a plan ``(T, A)``; the observations after each executed action.
 
         May stop early when the task is already finished (fewer observations than actions).
@@ -68,6 +69,6 @@ class SteeringEnv(Protocol):
         """Whether the current real state fulfils ``intent``."""
         ...
 
-    def render(self, size: int) -> np.ndarray:
+    def render(self, size: int) -> npt.NDArray[np.uint8]:
         """A picture of the current real state, ``(size, size, 3)`` uint8 (for reports)."""
         ...

@@ -13,8 +13,10 @@ Plans of other policies run open loop.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ups.imagine.protocols import Observation, Policy, SeededPolicy
 from ups.steer.environment import SteeringEnv
@@ -24,7 +26,7 @@ from ups.steer.environment import SteeringEnv
 class ExecutedPlan:
     observations: list[Observation]
     """The real observation after each executed action."""
-    actions: np.ndarray
+    actions: npt.NDArray[np.floating[Any]]
     """The actions the robot executed, ``(T, A)`` (fewer than planned if the task ended)."""
 
 
@@ -32,8 +34,8 @@ def execute_plan(
     env: SteeringEnv,
     policy: Policy,
     history: list[Observation],
-    actions: np.ndarray,
-    noises: np.ndarray | None,
+    actions: npt.NDArray[np.floating[Any]],
+    noises: npt.NDArray[np.float64] | None,
 ) -> ExecutedPlan:
     """Execute one sample: its ``actions`` ``(T, A)``, or with its ``noises`` ``(chunks, ...)``
     replayed closed loop from the real ``history`` (at least ``obs_horizon`` observations)."""
@@ -45,7 +47,7 @@ def execute_plan(
     horizon, to = len(actions), policy.obs_horizon
     seen = list(history)
     observations: list[Observation] = []
-    executed: list[np.ndarray] = []
+    executed: list[npt.NDArray[np.floating[Any]]] = []
     for chunk, noise in enumerate(noises):
         steps = min(policy.action_horizon, horizon - chunk * policy.action_horizon)
         window = np.stack([o.low_dim for o in seen[-to:]])[None]

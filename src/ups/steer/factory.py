@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 from ups.conformal.predictors import ForewarnPredictor, SequenceConformalPredictor
 from ups.imagine.protocols import Narrator, Policy, WorldModel
@@ -36,7 +36,7 @@ class TaskWorld(Protocol):
 
     def policy(self, directory: str = "") -> Policy: ...
 
-    def world_model(self, kind: str, directory: str = "") -> WorldModel: ...
+    def world_model(self, kind: str, directory: str = "") -> WorldModel[Any]: ...
 
 
 class SteerableTask(Protocol):
@@ -57,10 +57,10 @@ class SteeringParts:
 
     env: SteeringEnv
     policy: Policy
-    world_model: WorldModel
+    world_model: WorldModel[Any]
     narrator: Narrator
     outcomes: TaskOutcomes
-    oracle: WorldModel | None
+    oracle: WorldModel[Any] | None
     """The simulator replaying every sample's plan (real outcomes), if asked for."""
 
 

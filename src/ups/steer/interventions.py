@@ -10,8 +10,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ups.imagine.protocols import Observation, Policy
 
@@ -20,13 +22,13 @@ from ups.imagine.protocols import Observation, Policy
 class InterventionRecord:
     execution_id: str
     phase: str
-    observations: np.ndarray
+    observations: npt.NDArray[np.floating[Any]]
     """``(T, D)``: the observation before each step."""
-    base_actions: np.ndarray
+    base_actions: npt.NDArray[np.floating[Any]]
     """``(T, A)``: what the base policy would have done."""
-    human_actions: np.ndarray
+    human_actions: npt.NDArray[np.floating[Any]]
     """``(T, A)``: what the human did (and the robot executed)."""
-    flags: np.ndarray
+    flags: npt.NDArray[np.bool_]
     """``(T,)`` bool: whether the human was in control at that step."""
 
     def __post_init__(self) -> None:
@@ -75,7 +77,7 @@ def shadow_base_actions(
     history: list[Observation],
     observations: list[Observation],
     generator: np.random.Generator,
-) -> np.ndarray:
+) -> npt.NDArray[np.floating[Any]]:
     """The actions the base policy would have taken at each of ``observations``.
 
     ``history`` holds the real observations strictly before the first of ``observations``.

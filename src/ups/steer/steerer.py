@@ -29,6 +29,7 @@ from enum import StrEnum
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ups.conformal.predictors import SetPredictor
 from ups.imagine.interleave import propose, realise
@@ -94,12 +95,12 @@ class PhaseProposal:
 
     phase: str
     query: Query
-    actions: np.ndarray
-    imagined: np.ndarray
+    actions: npt.NDArray[np.floating[Any]]
+    imagined: npt.NDArray[np.floating[Any]]
     narrations: tuple[Narration, ...]
     sample_outcomes: tuple[str, ...] | None
     """Outcome key of each plan's real outcome, when an oracle (simulator) replayed them."""
-    noises: np.ndarray | None = None
+    noises: npt.NDArray[np.float64] | None = None
     """Each sample's policy noise (seeded policies): executing a sample replays it."""
 
 
@@ -148,7 +149,7 @@ class Acted:
 
     observations: list[Observation]
     """The real observation after each executed action."""
-    actions: np.ndarray
+    actions: npt.NDArray[np.floating[Any]]
     executed_sample: int | None
     """The sample whose plan ran, or None when the human took over."""
     intervention: InterventionRecord | None = None
@@ -183,14 +184,14 @@ class Steerer:
         *,
         env: SteeringEnv,
         policy: Policy,
-        world_model: WorldModel,
+        world_model: WorldModel[Any],
         narrator: Narrator,
         outcomes: TaskOutcomes,
         verifier: Verifier | None,
         method: Method,
         k: int = 10,
         max_rounds: int = 2,
-        oracle: WorldModel | None = None,
+        oracle: WorldModel[Any] | None = None,
         observer: Callable[[SteeringEvent], None] | None = None,
     ) -> None:
         if tuple(env.phases) != outcomes.names:

@@ -24,6 +24,7 @@ from ups.verify.adaptation.grammar import Phrasebook
 
 if TYPE_CHECKING:
     import numpy as np
+    import numpy.typing as npt
     import typer
 
     from ups.imagine.protocols import Narrator, Policy, WorldModel
@@ -49,7 +50,7 @@ class Renderer(ABC):
     """Draws a picture of a low-dimensional observation (a real or an imagined state)."""
 
     @abstractmethod
-    def render(self, low_dim: np.ndarray) -> np.ndarray:
+    def render(self, low_dim: npt.NDArray[np.floating[Any]]) -> npt.NDArray[np.uint8]:
         """An ``(H, W, 3)`` uint8 image."""
 
     @abstractmethod
@@ -110,7 +111,7 @@ class SimulatedTask(ABC):
         """The policy saved in ``directory``, or the shipped one (``""``)."""
 
     @abstractmethod
-    def world_model(self, kind: str, directory: str = "") -> WorldModel:
+    def world_model(self, kind: str, directory: str = "") -> WorldModel[Any]:
         """A world model of ``kind`` (see :attr:`world_model_kinds`); a learned one from
         ``directory``, or the shipped one (``""``)."""
 

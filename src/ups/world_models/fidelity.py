@@ -24,14 +24,17 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ups.imagine.interleave import propose, realise
 from ups.imagine.protocols import ImaginedOutcome, Narrator, Observation, Policy, WorldModel
 from ups.policies.dataset import Trajectory
 
-PhaseWindows = Callable[[np.ndarray], Mapping[str, tuple[int, int]]]
+PhaseWindows = Callable[[npt.NDArray[np.floating[Any]]], Mapping[str, tuple[int, int]]]
 """A real trajectory's observations ``(T, D)`` -> ``phase -> (first step, end step)``."""
-FinalErrors = Callable[[np.ndarray, np.ndarray], Mapping[str, float]]
+FinalErrors = Callable[
+    [npt.NDArray[np.floating[Any]], npt.NDArray[np.floating[Any]]], Mapping[str, float]
+]
 """Imagined and real final observations -> named errors (e.g. object position in metres)."""
 
 
@@ -75,10 +78,10 @@ class Comparison:
     """One imagined outcome next to its real counterpart."""
 
     phase: str
-    imagined: np.ndarray
+    imagined: npt.NDArray[np.floating[Any]]
     """Imagined observations of the phase, ``(T, D)``."""
-    real: np.ndarray
-    actions: np.ndarray
+    real: npt.NDArray[np.floating[Any]]
+    actions: npt.NDArray[np.floating[Any]]
 
 
 @dataclass(frozen=True)
@@ -96,7 +99,12 @@ class PhaseFidelity:
         return {"phase": self.phase, **self.narration.to_dict(), "errors": dict(self.errors)}
 
 
-def _key(narrator: Narrator, observations: np.ndarray, actions: np.ndarray, phase: str) -> str:
+def _key(
+    narrator: Narrator,
+    observations: npt.NDArray[np.floating[Any]],
+    actions: npt.NDArray[np.floating[Any]],
+    phase: str,
+) -> str:
     narration = narrator.narrate(ImaginedOutcome(observations=observations, actions=actions), phase)
     if narration.key is None:
         raise ValueError("fidelity compares outcome keys: the narrator must report them")
@@ -127,7 +135,7 @@ def score(
 
 
 def replay_comparisons(
-    world_model: WorldModel,
+    world_model: WorldModel[Any],
     trajectories: Sequence[Trajectory],
     windows: PhaseWindows,
     generator: np.random.Generator,
@@ -151,8 +159,8 @@ def replay_comparisons(
 
 def proposal_comparisons(
     policy: Policy,
-    world_model: WorldModel,
-    reference: WorldModel,
+    world_model: WorldModel[Any],
+    reference: WorldModel[Any],
     start_histories: Sequence[tuple[str, list[Observation]]],
     k: int,
     horizons: Mapping[str, int],

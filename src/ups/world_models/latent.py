@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
@@ -251,7 +252,7 @@ class LatentWorldModel:
             network = RSSM(config)
         return cls(network, obs_normalizer, action_normalizer)
 
-    def _obs_tensor(self, low_dim: np.ndarray) -> torch.Tensor:
+    def _obs_tensor(self, low_dim: npt.NDArray[np.floating[Any]]) -> torch.Tensor:
         array = np.asarray(low_dim, dtype=np.float32)
         if array.shape[-1] != self.config.obs_dim:
             raise ValueError(
@@ -260,7 +261,11 @@ class LatentWorldModel:
         return torch.from_numpy(self.obs_normalizer.normalize(array))
 
     @torch.no_grad()
-    def filter(self, obs: np.ndarray, actions: np.ndarray | None = None) -> LatentState:
+    def filter(
+        self,
+        obs: npt.NDArray[np.floating[Any]],
+        actions: npt.NDArray[np.floating[Any]] | None = None,
+    ) -> LatentState:
         """Posterior state after the observations ``obs`` (K, L, D) and the actions between them.
 
         ``actions`` (K, L - 1, A) may be None: the transitions are then taken with hidden
@@ -290,8 +295,11 @@ class LatentWorldModel:
 
     @torch.no_grad()
     def imagine(
-        self, state: LatentState, actions: np.ndarray, generator: np.random.Generator
-    ) -> tuple[LatentState, np.ndarray]:
+        self,
+        state: LatentState,
+        actions: npt.NDArray[np.floating[Any]],
+        generator: np.random.Generator,
+    ) -> tuple[LatentState, npt.NDArray[np.float32]]:
         actions = np.asarray(actions, dtype=np.float32)
         if actions.ndim != 3 or actions.shape[0] != state.batch_size:
             raise ValueError(

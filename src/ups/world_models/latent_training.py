@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import torch
 
 from ups.policies.dataset import Trajectory
@@ -32,12 +33,12 @@ class SequenceWindows:
     materialised.
     """
 
-    observations: np.ndarray
+    observations: npt.NDArray[np.float32]
     """All (front-padded) trajectories' observations concatenated, (sum L, D)."""
-    actions: np.ndarray
-    starts: np.ndarray
+    actions: npt.NDArray[np.float32]
+    starts: npt.NDArray[np.int64]
     """Index of each window's first step in the concatenated arrays."""
-    lasts: np.ndarray
+    lasts: npt.NDArray[np.int64]
     """Index of the last step of each window's trajectory (the padding value)."""
     length: int
 
@@ -66,14 +67,16 @@ class SequenceWindows:
     def __len__(self) -> int:
         return int(self.starts.shape[0])
 
-    def gather(self, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def gather(
+        self, windows: npt.NDArray[np.int64]
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
         """Observations (B, L, D) and actions (B, L, A) of the windows numbered ``windows``."""
         index = self.starts[windows, None] + np.arange(self.length)[None, :]
         index = np.minimum(index, self.lasts[windows, None])
         return self.observations[index], self.actions[index]
 
 
-def _repeat_first(steps: np.ndarray, copies: int) -> np.ndarray:
+def _repeat_first(steps: npt.NDArray[np.float32], copies: int) -> npt.NDArray[np.float32]:
     return np.concatenate([np.repeat(steps[:1], copies, axis=0), steps])
 
 

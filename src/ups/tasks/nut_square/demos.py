@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ups.tasks.nut_square.expert import ScriptedExpert
 from ups.tasks.nut_square.layout import OBS_DIM, OBS_LAYOUT
@@ -59,19 +60,19 @@ class Demo:
     """One demonstration, as the policy and world-model trainers consume it."""
 
     name: str
-    obs: np.ndarray
+    obs: npt.NDArray[np.float64]
     """Observation vectors ``(T, D)`` (layout :data:`~.layout.OBS_LAYOUT`), before each action."""
-    actions: np.ndarray
+    actions: npt.NDArray[np.float64]
     """The expert's actions ``(T, 7)`` (the labels a policy learns)."""
-    states: np.ndarray
+    states: npt.NDArray[np.float64]
     """robosuite flattened states ``(T, 45)``, before each action."""
     mode: Mode | None
     """Behaviour mode the demo ends in (None if it ends in neither)."""
     grasp_end: int | None
     """Index of the first step of the place phase (None if the nut is never lifted)."""
-    images: Mapping[str, np.ndarray] = field(default_factory=dict, hash=False)
+    images: Mapping[str, npt.NDArray[np.uint8]] = field(default_factory=dict, hash=False)
     """Camera frames ``(T, H, W, 3)`` uint8 by observation key, when loaded and present."""
-    executed_actions: np.ndarray | None = None
+    executed_actions: npt.NDArray[np.float64] | None = None
     """The actions actually executed ``(T, 7)`` when they differ from ``actions`` (DART demos
     made with action noise); None when ``actions`` were executed as they are."""
 
@@ -89,12 +90,12 @@ def demo_mode(index: int) -> Mode:
 
 @dataclass(frozen=True)
 class _Episode:
-    actions: np.ndarray
-    executed_actions: np.ndarray
-    states: np.ndarray
-    obs: np.ndarray
-    images: dict[str, np.ndarray]
-    rewards: np.ndarray
+    actions: npt.NDArray[np.float64]
+    executed_actions: npt.NDArray[np.float64]
+    states: npt.NDArray[np.float64]
+    obs: npt.NDArray[np.float64]
+    images: dict[str, npt.NDArray[np.uint8]]
+    rewards: npt.NDArray[np.float64]
     reset_seed: int
 
 
@@ -104,7 +105,7 @@ def _run_expert(env: Any, mode: Mode, rng: np.random.Generator, action_noise: fl
     observation, _ = env.reset(seed=reset_seed)
     expert = ScriptedExpert(mode, action_noise=action_noise, rng=rng)
     actions, executed, states, obs, rewards = [], [], [], [], []
-    images: dict[str, list[np.ndarray]] = {key: [] for key in observation.images}
+    images: dict[str, list[npt.NDArray[np.uint8]]] = {key: [] for key in observation.images}
     outcome = "failure"
     for _ in range(DEMO_MAX_STEPS):
         action = expert.act(observation)
@@ -383,7 +384,7 @@ class _StateObserver:
 
         self._env = NutSquareEnv()
 
-    def observe(self, states: np.ndarray) -> np.ndarray:
+    def observe(self, states: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         return np.array([self._env.observe_flat_state(row) for row in states])
 
     def close(self) -> None:

@@ -32,6 +32,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco
 import numpy as np
+import numpy.typing as npt
 
 from ups.imagine.protocols import Observation
 from ups.tasks.nut_square.layout import OBS_DIM, OBS_LAYOUT, join_obs
@@ -196,7 +197,9 @@ class NutSquareEnv:
         obs = self.observation()
         return obs, self._info(obs.low_dim)
 
-    def step(self, action: np.ndarray) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
+    def step(
+        self, action: npt.NDArray[np.floating[Any]]
+    ) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         """Execute one 20 Hz control step; ``terminated`` once the nut is placed and released."""
         self.apply(action)
         obs = self.observation()
@@ -205,7 +208,7 @@ class NutSquareEnv:
         truncated = self._elapsed >= self.max_steps and not terminated
         return obs, float(terminated), terminated, truncated, info
 
-    def apply(self, action: np.ndarray) -> None:
+    def apply(self, action: npt.NDArray[np.floating[Any]]) -> None:
         """Execute one control step without building an observation (the fast path)."""
         act = np.asarray(action, dtype=np.float64)
         if act.shape != (ACTION_DIM,):
@@ -221,7 +224,7 @@ class NutSquareEnv:
         self._rs.close()
 
     # ------------------------------------------------------------------ observations
-    def low_dim(self) -> np.ndarray:
+    def low_dim(self) -> npt.NDArray[np.float64]:
         """The current observation vector (layout :data:`~.layout.OBS_LAYOUT`)."""
         data = self._data
         eef_pos = data.site_xpos[self._grip_site].copy()
@@ -248,10 +251,10 @@ class NutSquareEnv:
         images = {image_key(cam): self.render(cam) for cam in self.cameras}
         return Observation(low_dim=self.low_dim(), sim_state=self.get_state(), images=images)
 
-    def arm_joint_positions(self) -> np.ndarray:
+    def arm_joint_positions(self) -> npt.NDArray[np.float64]:
         return np.array(self._data.qpos[self._arm_qpos])
 
-    def _info(self, low_dim: np.ndarray) -> dict[str, Any]:
+    def _info(self, low_dim: npt.NDArray[np.float64]) -> dict[str, Any]:
         return {
             "outcome": place_outcome(low_dim),
             "grasped": grasp_succeeded(low_dim),
@@ -264,7 +267,7 @@ class NutSquareEnv:
         parts = self._robot.composite_controller.part_controllers
         return parts["right"], self._robot.gripper["right"]
 
-    def get_state(self) -> np.ndarray:
+    def get_state(self) -> npt.NDArray[np.float64]:
         """The exact simulator state (see :class:`SimStateLayout`)."""
         mj_state = np.empty(self.state_layout.mujoco)
         mujoco.mj_getState(self._model, self._data, mj_state, _MJ_STATE)
@@ -273,16 +276,16 @@ class NutSquareEnv:
         command = np.broadcast_to(gripper.current_action, (_GRIPPER_COMMAND,))
         return np.concatenate([mj_state, arm.initial_joint, command])
 
-    def flat_state(self) -> np.ndarray:
+    def flat_state(self) -> npt.NDArray[np.float64]:
         """robosuite's flattened ``[time, qpos, qvel]`` (the ``states`` of robomimic datasets)."""
         return np.asarray(self._rs.sim.get_state().flatten())
 
-    def set_state(self, state: np.ndarray) -> Observation:
+    def set_state(self, state: npt.NDArray[np.float64]) -> Observation:
         """Restore a state (see :meth:`restore`) and return its observation."""
         self.restore(state)
         return self.observation()
 
-    def restore(self, state: np.ndarray) -> None:
+    def restore(self, state: npt.NDArray[np.float64]) -> None:
         """Restore a state from :meth:`get_state` (exact) or a robomimic ``states`` row.
 
         A robomimic row ``[time, qpos, qvel]`` carries no controller state: the OSC's nullspace
@@ -320,7 +323,7 @@ class NutSquareEnv:
         for controller in self._robot.composite_controller.part_controllers.values():
             controller.new_update = True
 
-    def observe_flat_state(self, flat_state: np.ndarray) -> np.ndarray:
+    def observe_flat_state(self, flat_state: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """Observation vector of a robosuite ``[time, qpos, qvel]`` row, without touching the
         controllers (a pure kinematics computation; the simulator is left in that pose)."""
         layout = self.state_layout
@@ -360,7 +363,7 @@ class NutSquareEnv:
             ) from error
         self._renderer_ready = True
 
-    def render(self, camera: str = "agentview", size: int | None = None) -> np.ndarray:
+    def render(self, camera: str = "agentview", size: int | None = None) -> npt.NDArray[np.uint8]:
         """An RGB frame ``(size, size, 3)`` uint8 of the current state, top row first."""
         self._check_camera(camera)
         self._ensure_renderer()

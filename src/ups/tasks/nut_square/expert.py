@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Any, Literal, Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from ups.imagine.protocols import Observation
 from ups.tasks.nut_square.layout import obs_field
@@ -84,19 +85,19 @@ WRIST_STATE_INDEX = 1 + 6
 first)."""
 
 
-def gripper_yaw(obs: np.ndarray) -> float:
+def gripper_yaw(obs: npt.NDArray[np.floating[Any]]) -> float:
     """Direction (radians) of the fingers' closing axis in the xy plane (the grip site's x)."""
     x_axis = obs_field(obs, "eef_rot6")[:3]
     return float(np.arctan2(x_axis[1], x_axis[0]))
 
 
-def down_rotation(yaw: float) -> np.ndarray:
+def down_rotation(yaw: float) -> npt.NDArray[np.float64]:
     """Grip-site orientation pointing straight down with the closing axis at ``yaw``."""
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
 
 
-def rotation_vector(rot: np.ndarray) -> np.ndarray:
+def rotation_vector(rot: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     """Axis-angle vector of a rotation matrix (angle in [0, pi])."""
     cos_angle = np.clip((np.trace(rot) - 1.0) / 2.0, -1.0, 1.0)
     angle = float(np.arccos(cos_angle))
@@ -116,7 +117,7 @@ def _wrap(angle: float) -> float:
     return float((angle + np.pi) % (2.0 * np.pi) - np.pi)
 
 
-def _current_rotation(obs: np.ndarray) -> np.ndarray:
+def _current_rotation(obs: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     rot6 = obs_field(obs, "eef_rot6")
     x_axis, y_axis = rot6[:3], rot6[3:]
     return np.stack([x_axis, y_axis, np.cross(x_axis, y_axis)], axis=1)
@@ -191,7 +192,7 @@ class ScriptedExpert:
         self.mode: Mode = mode
         self.action_noise = action_noise
         self._rng = rng
-        self.clean_action: np.ndarray | None = None
+        self.clean_action: npt.NDArray[np.float64] | None = None
         """The noise-free action of the last :meth:`act` call (None before the first)."""
         self.reset()
 
@@ -212,7 +213,7 @@ class ScriptedExpert:
         return "done" if self.stage == "done" else "place"
 
     # ------------------------------------------------------------------ stage logic
-    def _track_yaw(self, obs: np.ndarray) -> None:
+    def _track_yaw(self, obs: npt.NDArray[np.float64]) -> None:
         """Keep an unwrapped gripper yaw: plans are paths of the wrist, not angles modulo 2 pi."""
         yaw = gripper_yaw(obs)
         if self._last_yaw is None:
@@ -221,14 +222,14 @@ class ScriptedExpert:
             self._yaw_unwrapped += _wrap(yaw - self._last_yaw)
         self._last_yaw = yaw
 
-    def _plan(self, obs: np.ndarray, q7: float) -> None:
+    def _plan(self, obs: npt.NDArray[np.float64], q7: float) -> None:
         """Plan the grasp yaw. The placement yaw is re-planned from the actual grasp when the
         lift ends (:meth:`_plan_place_from_grasp`); here it only steers the grasp choice."""
         plan = plan_yaws(float(nut_yaw(obs)), self._yaw_unwrapped, q7, MODE_YAW[self.mode])
         self._grasp_yaw = plan.grasp
         self._place_yaw = plan.grasp + plan.place_offset
 
-    def _plan_place_from_grasp(self, obs: np.ndarray, q7: float) -> None:
+    def _plan_place_from_grasp(self, obs: npt.NDArray[np.float64], q7: float) -> None:
         """Turn the held nut the short way to its target yaw, unless that runs joint 7 into its
         limit (e.g. taking over a nut turned for the other mode); then the long way."""
         shortest = _wrap(MODE_YAW[self.mode] - float(nut_yaw(obs)))
@@ -244,7 +245,7 @@ class ScriptedExpert:
         self.stage = stage
         self._counter = 0
 
-    def _initial_stage(self, obs: np.ndarray, q7: float) -> None:
+    def _initial_stage(self, obs: npt.NDArray[np.float64], q7: float) -> None:
         closed = _finger_gap(obs) < 0.045
         if nut_held(obs) and closed and grasp_phase_done(obs):
             self._plan_place_from_grasp(obs, q7)
@@ -259,11 +260,11 @@ class ScriptedExpert:
             self._plan(obs, q7)
             self._enter("approach")
 
-    def _regrasp(self, obs: np.ndarray, q7: float) -> None:
+    def _regrasp(self, obs: npt.NDArray[np.float64], q7: float) -> None:
         self._plan(obs, q7)
         self._enter("approach")
 
-    def act(self, observation: Observation) -> np.ndarray:
+    def act(self, observation: Observation) -> npt.NDArray[np.float64]:
         """The next action (7,) for this observation."""
         if observation.sim_state is None:
             raise ValueError(
@@ -283,7 +284,7 @@ class ScriptedExpert:
             action = action + self._rng.normal(0.0, self.action_noise, size=action.shape)
         return np.clip(action, -1.0, 1.0)
 
-    def _stage_action(self, obs: np.ndarray, q7: float) -> np.ndarray:
+    def _stage_action(self, obs: npt.NDArray[np.float64], q7: float) -> npt.NDArray[np.float64]:
         eef = obs_field(obs, "eef_pos")
         nut = obs_field(obs, "nut_pos")
         handle_dir = np.array([np.cos(nut_yaw(obs)), np.sin(nut_yaw(obs)), 0.0])
@@ -363,19 +364,19 @@ class ScriptedExpert:
         # done: hold still with the gripper open
         return self._command(obs, eef, self._yaw_unwrapped, gripper=-1.0, max_speed=0.2)
 
-    def _nut_speed(self, nut: np.ndarray) -> float:
+    def _nut_speed(self, nut: npt.NDArray[np.float64]) -> float:
         """Distance the nut moved since the previous step (m/step)."""
         return float(np.linalg.norm(nut - self._previous_nut))
 
     def _command(
         self,
-        obs: np.ndarray,
-        target: np.ndarray,
+        obs: npt.NDArray[np.float64],
+        target: npt.NDArray[np.float64],
         yaw_goal: float,
         gripper: float,
         max_speed: float,
         max_z_speed: float | None = None,
-    ) -> np.ndarray:
+    ) -> npt.NDArray[np.float64]:
         eef = obs_field(obs, "eef_pos")
         pos = np.clip(GAIN * (np.asarray(target) - eef) / POS_SCALE, -max_speed, max_speed)
         if max_z_speed is not None:
@@ -387,12 +388,12 @@ class ScriptedExpert:
         return np.concatenate([pos, ori, [gripper]])
 
 
-def _finger_gap(obs: np.ndarray) -> float:
+def _finger_gap(obs: npt.NDArray[np.float64]) -> float:
     qpos = obs_field(obs, "gripper_qpos")
     return float(qpos[0] - qpos[1])
 
 
-def _xy_err(a: np.ndarray, b: np.ndarray) -> float:
+def _xy_err(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> float:
     return float(np.hypot(a[0] - b[0], a[1] - b[1]))
 
 
@@ -402,7 +403,7 @@ class PhaseRun:
 
     phase: Phase
     """The phase the expert found the robot in and completed."""
-    actions: np.ndarray
+    actions: npt.NDArray[np.float64]
     """Actions ``(T, 7)``."""
     observations: list[Observation]
     """The observation before each action, then the final one (``T + 1`` entries)."""
@@ -413,7 +414,9 @@ class PhaseRun:
 class _Env(Protocol):
     def observation(self) -> Observation: ...
 
-    def step(self, action: np.ndarray) -> tuple[Observation, float, bool, bool, dict[str, Any]]: ...
+    def step(
+        self, action: npt.NDArray[np.float64]
+    ) -> tuple[Observation, float, bool, bool, dict[str, Any]]: ...
 
 
 def complete_phase(
@@ -435,7 +438,7 @@ def complete_phase(
     expert = ScriptedExpert(mode, action_noise=action_noise, rng=rng)
     observation = env.observation()
     observations = [observation]
-    actions: list[np.ndarray] = []
+    actions: list[npt.NDArray[np.float64]] = []
     phase: Phase | None = None
     for _ in range(max_steps):
         action = expert.act(observation)

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ups.imagine.protocols import Observation, Policy, WorldModel
 from ups.policies.dataset import load_trajectories
@@ -23,7 +25,7 @@ from ups.world_models.fidelity import proposal_comparisons, replay_comparisons, 
 
 
 def phase_windows(
-    observations: np.ndarray, horizons: Mapping[str, int] | None = None
+    observations: npt.NDArray[np.floating[Any]], horizons: Mapping[str, int] | None = None
 ) -> dict[str, tuple[int, int]]:
     """``phase -> (first step, end step)`` of a real trajectory, cut to its length.
 
@@ -39,7 +41,9 @@ def phase_windows(
     return windows
 
 
-def final_errors(imagined: np.ndarray, real: np.ndarray) -> dict[str, float]:
+def final_errors(
+    imagined: npt.NDArray[np.floating[Any]], real: npt.NDArray[np.floating[Any]]
+) -> dict[str, float]:
     """Distance of the final nut positions (m) and difference of their yaws (degrees)."""
     position = np.linalg.norm(obs_field(imagined, "nut_pos") - obs_field(real, "nut_pos"))
     difference = float(nut_yaw(imagined) - nut_yaw(real))
@@ -48,9 +52,9 @@ def final_errors(imagined: np.ndarray, real: np.ndarray) -> dict[str, float]:
 
 
 def measure_fidelity(
-    world_model: WorldModel,
+    world_model: WorldModel[Any],
     policy: Policy,
-    reference: WorldModel,
+    reference: WorldModel[Any],
     held_out: Path,
     starts: int,
     k: int,

@@ -11,8 +11,10 @@ camera (which looks at the table from the far side, towards the robot) and +z up
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 OBS_LAYOUT: tuple[tuple[str, int], ...] = (
     # Position of the gripper's grip site (the point between the fingertips).
@@ -65,7 +67,7 @@ def obs_slice(key: str) -> slice:
         raise KeyError(f"unknown observation field '{key}' (fields: {known})") from None
 
 
-def _check_width(obs: np.ndarray) -> None:
+def _check_width(obs: npt.NDArray[np.floating[Any]]) -> None:
     if obs.ndim == 0 or obs.shape[-1] != OBS_DIM:
         raise ValueError(
             f"expected observation vectors of length {OBS_DIM} in the last axis "
@@ -73,21 +75,21 @@ def _check_width(obs: np.ndarray) -> None:
         )
 
 
-def obs_field(obs: np.ndarray, key: str) -> np.ndarray:
+def obs_field(obs: npt.NDArray[np.floating[Any]], key: str) -> npt.NDArray[np.floating[Any]]:
     """Field ``key`` of one vector ``(D,)`` or of a batch ``(..., D)``; a view, not a copy."""
     obs = np.asarray(obs)
     _check_width(obs)
     return obs[..., obs_slice(key)]
 
 
-def split_obs(obs: np.ndarray) -> dict[str, np.ndarray]:
+def split_obs(obs: npt.NDArray[np.floating[Any]]) -> dict[str, npt.NDArray[np.floating[Any]]]:
     """All fields of one vector or a batch of vectors, by name."""
     obs = np.asarray(obs)
     _check_width(obs)
     return {key: obs[..., s] for key, s in OBS_SLICES.items()}
 
 
-def join_obs(fields: Mapping[str, np.ndarray]) -> np.ndarray:
+def join_obs(fields: Mapping[str, npt.NDArray[np.floating[Any]]]) -> npt.NDArray[np.float64]:
     """The observation vector(s) made of ``fields`` (the inverse of :func:`split_obs`)."""
     missing = [key for key, _ in OBS_LAYOUT if key not in fields]
     if missing:

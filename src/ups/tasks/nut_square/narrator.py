@@ -22,7 +22,10 @@ the narration robust to world-model noise.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+import numpy.typing as npt
 
 from ups.imagine.protocols import ImaginedOutcome, Narration
 from ups.tasks.nut_square.layout import OBS_DIM
@@ -30,7 +33,9 @@ from ups.tasks.nut_square.outcomes import grasp_succeeded, place_outcome
 from ups.tasks.nut_square.templates import OUTCOMES, PHASES
 
 
-def phase_summary(observations: np.ndarray, window: int = 3) -> np.ndarray:
+def phase_summary(
+    observations: npt.NDArray[np.floating[Any]], window: int = 3
+) -> npt.NDArray[np.float64]:
     """The observation a phase is judged on: median of its last ``window`` observations."""
     obs = np.asarray(observations, dtype=np.float64)
     if obs.ndim != 2 or obs.shape[1] != OBS_DIM or len(obs) == 0:
@@ -40,7 +45,7 @@ def phase_summary(observations: np.ndarray, window: int = 3) -> np.ndarray:
     return np.asarray(np.median(obs[-window:], axis=0))
 
 
-def outcome_key(observations: np.ndarray, phase: str, window: int = 3) -> str:
+def outcome_key(observations: npt.NDArray[np.floating[Any]], phase: str, window: int = 3) -> str:
     """Key of the template outcome (``grasp``/``miss``, ``left``/``right``/``drop``)."""
     final = phase_summary(observations, window)
     if phase == "grasp":

@@ -31,9 +31,10 @@ observation layout):
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
+import numpy.typing as npt
 
 from ups.tasks.nut_square.layout import obs_field
 
@@ -67,42 +68,42 @@ percentile), 75 (95th), 94 (max); the place phase lasts 133 / 181 / 222 / 302 st
 """
 
 
-def nut_yaw(obs: np.ndarray) -> np.ndarray:
+def nut_yaw(obs: npt.NDArray[np.floating[Any]]) -> npt.NDArray[np.floating[Any]]:
     """Handle direction ``psi`` in radians, in (-pi, pi], of one vector or a batch."""
     sin_cos = obs_field(obs, "nut_yaw")
     return np.arctan2(sin_cos[..., 0], sin_cos[..., 1])
 
 
-def handle_side(obs: np.ndarray) -> Mode:
+def handle_side(obs: npt.NDArray[np.floating[Any]]) -> Mode:
     """The mode a seated nut would count as: the side its handle points to in agentview."""
     return "right" if float(obs_field(obs, "nut_yaw")[..., 0]) > 0 else "left"
 
 
-def nut_on_peg(obs: np.ndarray) -> bool:
+def nut_on_peg(obs: npt.NDArray[np.floating[Any]]) -> bool:
     """The nut is around the peg: centred on its axis and below the peg's top."""
     offset = obs_field(obs, "nut_to_peg")
     return bool(np.hypot(offset[0], offset[1]) < ON_PEG_XY and offset[2] < ON_PEG_DZ)
 
 
-def nut_held(obs: np.ndarray) -> bool:
+def nut_held(obs: npt.NDArray[np.floating[Any]]) -> bool:
     """The grip site is at the nut's handle (fingers around it or about to be)."""
     return bool(np.linalg.norm(obs_field(obs, "handle_to_eef")) < HOLD_DISTANCE)
 
 
-def nut_lifted(obs: np.ndarray, height: float = LIFT_HEIGHT) -> bool:
+def nut_lifted(obs: npt.NDArray[np.floating[Any]], height: float = LIFT_HEIGHT) -> bool:
     return bool(obs_field(obs, "nut_pos")[2] > NUT_REST_Z + height)
 
 
-def nut_released(obs: np.ndarray) -> bool:
+def nut_released(obs: npt.NDArray[np.floating[Any]]) -> bool:
     return bool(np.linalg.norm(obs_field(obs, "handle_to_eef")) > RELEASE_DISTANCE)
 
 
-def grasp_succeeded(obs: np.ndarray) -> bool:
+def grasp_succeeded(obs: npt.NDArray[np.floating[Any]]) -> bool:
     """Outcome of the grasp phase: the nut is held by its handle and lifted off the table."""
     return nut_held(obs) and nut_lifted(obs)
 
 
-def grasp_phase_done(obs: np.ndarray) -> bool:
+def grasp_phase_done(obs: npt.NDArray[np.floating[Any]]) -> bool:
     """Phase-boundary criterion, usable on any rollout (expert, policy or imagined).
 
     The grasp phase (approach, grasp, lift) is over at the first step where the nut is held and
@@ -112,7 +113,7 @@ def grasp_phase_done(obs: np.ndarray) -> bool:
     return nut_held(obs) and nut_lifted(obs, PHASE_LIFT_HEIGHT)
 
 
-def place_outcome(obs: np.ndarray, require_release: bool = True) -> PlaceOutcome:
+def place_outcome(obs: npt.NDArray[np.floating[Any]], require_release: bool = True) -> PlaceOutcome:
     """Outcome of an episode from its final observation: ``left``, ``right`` or ``failure``.
 
     With ``require_release`` (the default, used to judge real episodes) a nut still held by the
@@ -124,7 +125,7 @@ def place_outcome(obs: np.ndarray, require_release: bool = True) -> PlaceOutcome
     return handle_side(obs)
 
 
-def first_grasp_boundary(observations: np.ndarray) -> int | None:
+def first_grasp_boundary(observations: npt.NDArray[np.floating[Any]]) -> int | None:
     """Index of the first observation of a sequence ``(T, D)`` that ends the grasp phase."""
     for t, obs in enumerate(np.asarray(observations)):
         if grasp_phase_done(obs):

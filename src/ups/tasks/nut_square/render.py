@@ -9,8 +9,11 @@ physically plausible or not.
 
 from __future__ import annotations
 
+from typing import Any
+
 import mujoco
 import numpy as np
+import numpy.typing as npt
 
 from ups.tasks.base import Renderer
 from ups.tasks.nut_square.env import NutSquareEnv
@@ -21,9 +24,9 @@ IK_DAMPING = 0.05
 IK_TOLERANCE = 1e-4
 
 
-def _yaw_quat(yaw: float, up: np.ndarray) -> np.ndarray:
+def _yaw_quat(yaw: float, up: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     """MuJoCo (w, x, y, z) quaternion of a body with z axis ``up`` and heading ``yaw``."""
-    z = up / max(np.linalg.norm(up), 1e-9)
+    z = up / max(float(np.linalg.norm(up)), 1e-9)
     heading = np.array([np.cos(yaw), np.sin(yaw), 0.0])
     x = heading - np.dot(heading, z) * z
     if np.linalg.norm(x) < 1e-6:  # the nut stands on its edge along its heading
@@ -58,7 +61,9 @@ class OutcomeRenderer(Renderer):
         # The first frame creates the GL context (about 0.8 s): pay it here, not per picture.
         self._env.render(self.camera, self.size)
 
-    def _solve_arm(self, position: np.ndarray, rotation: np.ndarray) -> None:
+    def _solve_arm(
+        self, position: npt.NDArray[np.float64], rotation: npt.NDArray[np.float64]
+    ) -> None:
         """Damped least-squares IK of the grip-site pose, from the robot's rest posture."""
         data, model = self._data, self._model
         data.qpos[self._arm_qpos] = self._rest_arm
@@ -84,14 +89,14 @@ class OutcomeRenderer(Renderer):
             qpos = data.qpos[self._arm_qpos] + step
             data.qpos[self._arm_qpos] = np.clip(qpos, self._limits[:, 0], self._limits[:, 1])
 
-    def pose(self, low_dim: np.ndarray) -> None:
+    def pose(self, low_dim: npt.NDArray[np.floating[Any]]) -> None:
         """Put the scene into the pose an observation vector describes."""
         obs = np.asarray(low_dim, dtype=np.float64)
         if obs.shape != (OBS_DIM,):
             raise ValueError(f"render one observation vector of length {OBS_DIM}, got {obs.shape}")
         fields = split_obs(obs)
         rot6 = fields["eef_rot6"]
-        x_axis = rot6[:3] / max(np.linalg.norm(rot6[:3]), 1e-9)
+        x_axis = rot6[:3] / max(float(np.linalg.norm(rot6[:3])), 1e-9)
         y_axis = rot6[3:] - np.dot(rot6[3:], x_axis) * x_axis
         y_axis /= max(np.linalg.norm(y_axis), 1e-9)
         rotation = np.stack([x_axis, y_axis, np.cross(x_axis, y_axis)], axis=1)
@@ -105,7 +110,7 @@ class OutcomeRenderer(Renderer):
         data.qvel[:] = 0.0
         mujoco.mj_forward(self._model, data)
 
-    def render(self, low_dim: np.ndarray) -> np.ndarray:
+    def render(self, low_dim: npt.NDArray[np.floating[Any]]) -> npt.NDArray[np.uint8]:
         """RGB image ``(size, size, 3)`` uint8 of the pose described by ``low_dim``."""
         self.pose(low_dim)
         return self._env.render(self.camera, self.size)
@@ -115,8 +120,10 @@ class OutcomeRenderer(Renderer):
 
 
 def render_outcome(
-    low_dim_obs: np.ndarray, size: int = 128, renderer: OutcomeRenderer | None = None
-) -> np.ndarray:
+    low_dim_obs: npt.NDArray[np.floating[Any]],
+    size: int = 128,
+    renderer: OutcomeRenderer | None = None,
+) -> npt.NDArray[np.uint8]:
     """Agentview picture ``(size, size, 3)`` uint8 of an observation vector.
 
     Pass a ``renderer`` to draw many pictures: creating one builds a simulator (about 2 s).

@@ -44,7 +44,7 @@ class NutSquareSimulation(SimulatedTask):
 
         return DiffusionPolicy.load(Path(directory)) if directory else shipped_policy()
 
-    def world_model(self, kind: str, directory: str = "") -> WorldModel:
+    def world_model(self, kind: str, directory: str = "") -> WorldModel[Any]:
         if kind not in self.world_model_kinds:
             raise ValueError(
                 f"unknown world model '{kind}': use one of {', '.join(self.world_model_kinds)}"

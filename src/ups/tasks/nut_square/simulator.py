@@ -13,8 +13,10 @@ for the protocol and not used.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ups.imagine.protocols import Observation
 from ups.tasks.nut_square.env import ACTION_DIM, NutSquareEnv
@@ -24,7 +26,7 @@ from ups.tasks.nut_square.env import ACTION_DIM, NutSquareEnv
 class SimulatorState:
     """The exact simulator state of each of the K imaginations, shape ``(K, S)``."""
 
-    states: np.ndarray
+    states: npt.NDArray[np.float64]
 
     @property
     def batch_size(self) -> int:
@@ -62,8 +64,11 @@ class SimulatorWorldModel:
         return SimulatorState(np.tile(np.asarray(state, dtype=np.float64), (k, 1)))
 
     def imagine(
-        self, state: SimulatorState, actions: np.ndarray, generator: np.random.Generator
-    ) -> tuple[SimulatorState, np.ndarray]:
+        self,
+        state: SimulatorState,
+        actions: npt.NDArray[np.floating[Any]],
+        generator: np.random.Generator,
+    ) -> tuple[SimulatorState, npt.NDArray[np.float64]]:
         """Run each sample's actions ``(K, H, 7)`` from its state -> observations ``(K, H, D)``."""
         actions = np.asarray(actions, dtype=np.float64)
         k = state.batch_size

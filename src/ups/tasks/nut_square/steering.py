@@ -11,8 +11,10 @@ nut has been released.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ups.imagine.protocols import Observation
 from ups.steer.environment import TeleoperatedPhase
@@ -61,7 +63,7 @@ class NutSquareSteeringEnv:
         observation, _ = self.env.reset(seed=seed)
         return observation
 
-    def execute(self, actions: np.ndarray) -> list[Observation]:
+    def execute(self, actions: npt.NDArray[np.floating[Any]]) -> list[Observation]:
         observations = []
         for action in np.asarray(actions):
             observation, _, terminated, _, _ = self.env.step(action)
@@ -78,7 +80,7 @@ class NutSquareSteeringEnv:
             raise ValueError(f"nut_square intents are {MODES}, got {intent!r}")
         if phase not in PHASES:
             raise ValueError(f"nut_square phases are {PHASES}, got {phase!r}")
-        actions: list[np.ndarray] = []
+        actions: list[npt.NDArray[np.float64]] = []
         observations: list[Observation] = []
         completed = False
         for _ in PHASES:
@@ -104,5 +106,5 @@ class NutSquareSteeringEnv:
     def achieved(self, intent: str) -> bool:
         return place_outcome(self.env.low_dim(), require_release=True) == intent
 
-    def render(self, size: int) -> np.ndarray:
+    def render(self, size: int) -> npt.NDArray[np.uint8]:
         return self.env.render("agentview", size)
