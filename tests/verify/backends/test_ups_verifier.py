@@ -3,15 +3,19 @@ verifier in the format its parser reads, and its letter log-probabilities are th
 
 from __future__ import annotations
 
+import hashlib
+import json
 import subprocess
 import sys
 import textwrap
+from dataclasses import asdict
 
 import pytest
 import torch
 from safetensors import safe_open
 
 from ups import tasks
+from ups.bench.train_verifier import VerifierTrainingConfig
 from ups.types import Query
 from ups.verify.backends.local import LocalBackend
 from ups.verify.backends.weights import converted_dir, resolve_source
@@ -20,10 +24,6 @@ from ups.verify.conversation import Usage
 from ups.verify.paths import ADAPTER_FILE, shipped_adapter_dir
 from ups.verify.prompts import PromptRole, letters, option_values, render
 from ups.verify.scores import score_function
-
-pytestmark = pytest.mark.skipif(
-    not (shipped_adapter_dir() / ADAPTER_FILE).is_file(), reason="the adapter is not shipped"
-)
 
 PLACE = tasks.get("pnp_cup").outcomes.phase("place")
 QUERY = Query.from_narrations(
@@ -37,6 +37,18 @@ QUERY = Query.from_narrations(
 @pytest.fixture(scope="module")
 def backend() -> LocalBackend:
     return LocalBackend.open("ups-verifier")
+
+
+def test_the_shipped_adapter_is_the_one_its_manifest_describes() -> None:
+    """The manifest names the file's sha256 and size, and the configuration it was trained with
+    is the default one, so ``ups train-verifier`` without options is the command that made it."""
+    directory = shipped_adapter_dir()
+    manifest = json.loads((directory / "manifest.json").read_text())
+    adapter = (directory / ADAPTER_FILE).read_bytes()
+    assert manifest["adapter_sha256"] == hashlib.sha256(adapter).hexdigest()
+    assert manifest["adapter_bytes"] == len(adapter) <= 20 * 2**20
+    assert manifest["config"] == json.loads(json.dumps(asdict(VerifierTrainingConfig())))
+    assert manifest["steps"] > 0 and manifest["data"]["max_jaccard_to_evaluation"] <= 0.8
 
 
 @pytest.mark.parametrize("score", ["vanilla", "cot", "bayesian_intent", "logits", "forewarn"])
