@@ -198,3 +198,15 @@ def test_audit_on_synthetic_and_on_scored_episodes(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     (cell,) = json.loads((tmp_path / "scored" / "audit.json").read_text())
     assert cell["n_calibration"] == 60 and cell["n_test"] == 60
+
+
+def test_compare_rejects_what_is_not_a_narration_run(
+    tmp_path: Path, one_line_error: OneLineError
+) -> None:
+    one_line_error(["bench", "compare", str(tmp_path / "absent")], "error: RUNS ")
+    one_line_error(["bench", "compare", str(tmp_path)], "error: RUNS ")
+    (tmp_path / "results.json").write_text(json.dumps({"steering": {}}))
+    one_line_error(
+        ["bench", "compare", str(tmp_path), "--out", str(tmp_path / "out")], "error: RUNS "
+    )
+    assert not (tmp_path / "out").exists()

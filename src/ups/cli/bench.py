@@ -9,10 +9,13 @@ from typing import Annotated, Any
 
 import typer
 from rich.markdown import Markdown
+from rich.table import Table
 
 from ups import tasks
 from ups.bench.audit import AuditGrid, audit_table, load_scored_pool, run_audit_grid, write_audit
 from ups.bench.clarification import ClarificationConfig, run_clarification
+from ups.bench.compare import ComparisonError, find_runs, write_comparison
+from ups.bench.figures import CATEGORIES
 from ups.bench.narration import NarrationConfig, NarrationResult, run_narration_benchmark
 from ups.bench.scorers import LLM_PREFIX, build_episode_scorer
 from ups.bench.sim import SimBenchConfig, SimBenchmark
@@ -223,3 +226,51 @@ def clarification(
     for key, value in summary.items():
         console.print(f"{key}: {value:.3f}" if isinstance(value, float) else f"{key}: {value}")
     console.print(f"every case with its question, answer and rewrite in [bold]{directory}[/bold]")
+
+
+@app.command("compare")
+def compare(
+    runs: Annotated[
+        list[Path], typer.Argument(help="narration run directories (searched for results.json)")
+    ],
+    out: Annotated[Path, typer.Option(help="where the table, JSON and figure go")] = Path(
+        "runs/bench-compare"
+    ),
+) -> None:
+    """Side-by-side table of narration runs: every verifier, score function, UQ method, task."""
+    for path in runs:
+        if not path.is_dir():
+            fail("RUNS", path, "must be a directory of ups bench narration results")
+    try:
+        found = find_runs(runs)
+    except ComparisonError as error:
+        fail("RUNS", error.path, error.reason)
+    if not found:
+        fail("RUNS", " ".join(map(str, runs)), "hold no results.json of ups bench narration")
+    written = write_comparison(found, out)
+    table = Table(title="CP per run (every method in the markdown table)")
+    for header in (
+        "task",
+        "verifier",
+        "inform.",
+        "unscorable",
+        "q-hat",
+        "coverage S/A/I",
+        "size S/A/I",
+    ):
+        table.add_column(header)
+    for run in found:
+        per_category = [
+            "/".join(f"{run.metrics['CP'][c][metric]:.2f}" for c in CATEGORIES)
+            for metric in ("coverage", "mean_set_size")
+        ]
+        table.add_row(
+            run.task,
+            run.verifier,
+            f"{run.informativeness:+.3f}",
+            f"{run.unscorable}/{run.episodes}",
+            f"{run.qhat:.3f}",
+            *per_category,
+        )
+    console.print(table)
+    console.print(f"{len(found)} runs compared: [bold]{', '.join(map(str, written))}[/bold]")

@@ -1,0 +1,184 @@
+"""Side by side: narration benchmark runs of several verifiers and score functions.
+
+The paper's Fig. 5 compares score functions by what each UQ method does with them, per
+category. Each ``ups bench narration`` run answers that for one (verifier, score, task); this
+module reads the ``results.json`` of many runs and lays them out together, so that a base
+model and its adapted version, or two score functions, can be read in one table and one figure.
+Nothing is recomputed: the rows are the runs' own numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.patches import Patch
+
+from ups.bench.figures import CATEGORIES, save_figure
+
+RESULTS_FILE = "results.json"
+METHODS = ("Simple Set", "APS", "CP", "Forewarn")
+_VERIFIER = re.compile(r"^(?P<score>\S+) \((?P<backend>.+)\)$")
+
+
+class ComparisonError(ValueError):
+    """A results file that is not a narration benchmark's."""
+
+    def __init__(self, path: Path, reason: str) -> None:
+        super().__init__(f"{path}: {reason}")
+        self.path = path
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class NarrationRun:
+    """One narration benchmark run, as its ``results.json`` reports it."""
+
+    task: str
+    backend: str
+    score: str
+    informativeness: float
+    unscorable: int
+    episodes: int
+    qhat: float
+    metrics: dict[str, dict[str, dict[str, Any]]]
+    """method -> category (and ``overall``) -> metric name -> value."""
+
+    @property
+    def verifier(self) -> str:
+        return f"{self.backend} {self.score}"
+
+    @classmethod
+    def from_results(cls, path: Path) -> NarrationRun:
+        data = json.loads(path.read_text())
+        try:
+            match = _VERIFIER.match(data["verifier"])
+            if match is None:
+                raise ComparisonError(path, f"verifier {data['verifier']!r} names no backend")
+            composition = data["composition"]
+            return cls(
+                task=str(data["config"]["task"]),
+                backend=match["backend"],
+                score=match["score"],
+                informativeness=float(data["informativeness"]["true_mass_over_uniform"]),
+                unscorable=sum(int(composition[s]["unscorable"]) for s in composition),
+                episodes=sum(int(composition[s]["n"]) for s in composition),
+                qhat=float(data["qhat"]["CP"]),
+                metrics=data["metrics"],
+            )
+        except KeyError as missing:
+            raise ComparisonError(
+                path, f"not a narration benchmark result (no {missing})"
+            ) from None
+
+
+def find_runs(roots: Iterable[Path]) -> list[NarrationRun]:
+    """Every narration result under the given directories, ordered by task, backend, score."""
+    runs = [NarrationRun.from_results(p) for root in roots for p in root.rglob(RESULTS_FILE)]
+    return sorted(runs, key=lambda r: (r.task, r.backend, r.score))
+
+
+def _value(run: NarrationRun, method: str, category: str, metric: str) -> float | None:
+    cell = run.metrics.get(method, {}).get(category)
+    return None if cell is None else float(cell[metric])
+
+
+def _cell(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"
+
+
+def comparison_markdown(runs: Sequence[NarrationRun]) -> str:
+    """One table per task: a row per (verifier, method); coverage, clarification rate and mean
+    set size per category, with the verifier's informativeness, unscorable episodes and CP's
+    q-hat beside them."""
+    per_category = " | ".join(
+        f"{name} {c[:5]}." for name in ("cov.", "clarify", "size") for c in CATEGORIES
+    )
+    header = f"| verifier | inform. | unscorable | q-hat CP | method | {per_category} |"
+    rule = "|" + "---|" * (5 + 3 * len(CATEGORIES))
+    sections = []
+    for task in sorted({r.task for r in runs}):
+        lines = [f"### {task}", "", header, rule]
+        for run in (r for r in runs if r.task == task):
+            for method in METHODS:
+                cells = [
+                    _cell(_value(run, method, category, metric))
+                    for metric in ("coverage", "clarification_rate", "mean_set_size")
+                    for category in CATEGORIES
+                ]
+                lines.append(
+                    f"| {run.verifier} | {run.informativeness:+.3f} | "
+                    f"{run.unscorable}/{run.episodes} | {run.qhat:.3f} | {method} | "
+                    + " | ".join(cells)
+                    + " |"
+                )
+        sections.append("\n".join(lines))
+    return "\n\n".join(sections) + "\n"
+
+
+def plot_comparison(runs: Sequence[NarrationRun], method: str, path: Path) -> Path:
+    """Per task, the chosen method's coverage, clarification rate and set size per category,
+    one bar per verifier (the layout of the paper's Fig. 5)."""
+    task_names = sorted({r.task for r in runs})
+    metrics = (
+        ("coverage", "coverage"),
+        ("clarification_rate", "clarify"),
+        ("mean_set_size", "set size"),
+    )
+    figure, axes = plt.subplots(
+        len(task_names),
+        len(metrics),
+        figsize=(4.2 * len(metrics), 2.8 * len(task_names)),
+        squeeze=False,
+    )
+    positions = np.arange(len(CATEGORIES))
+    verifiers = sorted({r.verifier for r in runs})
+    width = 0.8 / len(verifiers)
+    colours = plt.get_cmap("tab10")
+    for row, task in enumerate(task_names):
+        for column, (metric, label) in enumerate(metrics):
+            axis = axes[row][column]
+            for run in (r for r in runs if r.task == task):
+                number = verifiers.index(run.verifier)
+                values = [_value(run, method, c, metric) or 0.0 for c in CATEGORIES]
+                axis.bar(
+                    positions + number * width,
+                    values,
+                    width,
+                    color=colours(number % 10),
+                    label=run.verifier,
+                )
+            axis.set_xticks(positions + 0.4 - width / 2, CATEGORIES)
+            axis.set_title(f"{task}: {label}")
+    handles = [Patch(color=colours(n % 10)) for n in range(len(verifiers))]
+    axes[0][-1].legend(handles, verifiers, fontsize=7)
+    return save_figure(figure, path, f"{method} per verifier and score function")
+
+
+def write_comparison(runs: Sequence[NarrationRun], directory: Path) -> list[Path]:
+    """``comparison.md``, ``comparison.json`` and ``comparison_cp.png`` in ``directory``."""
+    directory.mkdir(parents=True, exist_ok=True)
+    markdown = directory / "comparison.md"
+    markdown.write_text(comparison_markdown(runs))
+    table = directory / "comparison.json"
+    rows = [
+        {
+            "task": r.task,
+            "backend": r.backend,
+            "score": r.score,
+            "informativeness": r.informativeness,
+            "unscorable": r.unscorable,
+            "episodes": r.episodes,
+            "qhat_cp": r.qhat,
+            "metrics": r.metrics,
+        }
+        for r in runs
+    ]
+    table.write_text(json.dumps(rows, indent=2, sort_keys=True) + "\n")
+    return [markdown, table, plot_comparison(runs, "CP", directory / "comparison_cp.png")]

@@ -1,0 +1,83 @@
+"""The side-by-side table reads each run's own numbers into the right row and column."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from ups.bench.compare import ComparisonError, NarrationRun, find_runs, write_comparison
+
+CATEGORIES = ("straightforward", "ambiguous", "incapable")
+
+
+def results(task: str, verifier: str, coverage: float, size: float) -> dict[str, Any]:
+    """A narration result with every method's coverage / set size set to the given values in
+    the straightforward category and 0.5 / 3.0 elsewhere."""
+
+    def cell(category: str) -> dict[str, float]:
+        first = category == "straightforward"
+        return {
+            "coverage": coverage if first else 0.5,
+            "clarification_rate": 0.25,
+            "mean_set_size": size if first else 3.0,
+        }
+
+    return {
+        "config": {"task": task, "epsilon": 0.15},
+        "verifier": verifier,
+        "qhat": {"APS": 1.0, "CP": 0.7},
+        "composition": {
+            "calibration": {"n": 80, "unscorable": 2},
+            "test": {"n": 40, "unscorable": 1},
+        },
+        "informativeness": {"true_mass_over_uniform": 0.4321},
+        "metrics": {
+            method: {c: cell(c) for c in ("overall", *CATEGORIES)}
+            for method in ("Simple Set", "APS", "CP", "Forewarn")
+        },
+    }
+
+
+def write(path: Path, data: dict[str, Any]) -> None:
+    path.mkdir(parents=True)
+    (path / "results.json").write_text(json.dumps(data))
+
+
+def test_rows_and_cells_come_from_each_run(tmp_path: Path) -> None:
+    write(tmp_path / "b" / "pnp_cup", results("pnp_cup", "vanilla (local:smollm2)", 0.9, 1.25))
+    write(
+        tmp_path / "a" / "nut_square",
+        results("nut_square", "logits (local:ups-verifier)", 0.8, 2.0),
+    )
+    runs = find_runs([tmp_path])
+    assert [(r.task, r.backend, r.score) for r in runs] == [
+        ("nut_square", "local:ups-verifier", "logits"),
+        ("pnp_cup", "local:smollm2", "vanilla"),
+    ]
+    assert runs[1].unscorable == 3 and runs[1].episodes == 120
+    markdown, table, figure = write_comparison(runs, tmp_path / "out")
+    text = markdown.read_text()
+    # header: verifier, inform., unscorable, q-hat, method, then coverage / clarify / size for
+    # the three categories in order
+    row = next(
+        line for line in text.splitlines() if "smollm2 vanilla | " in line and "| CP |" in line
+    )
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[:5] == ["local:smollm2 vanilla", "+0.432", "3/120", "0.700", "CP"]
+    assert cells[5:] == ["0.90", "0.50", "0.50", "0.25", "0.25", "0.25", "1.25", "3.00", "3.00"]
+    assert text.index("### nut_square") < text.index("### pnp_cup")
+    assert len(json.loads(table.read_text())) == 2
+    assert figure.stat().st_size > 0
+
+
+def test_a_file_that_is_no_narration_result_is_named(tmp_path: Path) -> None:
+    write(tmp_path / "sim", {"config": {"task": "nut_square"}, "steering": {}})
+    with pytest.raises(ComparisonError, match="not a narration benchmark result"):
+        find_runs([tmp_path])
+    data = results("nut_square", "a verifier without backend", 0.9, 1.0)
+    (tmp_path / "sim" / "results.json").write_text(json.dumps(data))
+    with pytest.raises(ComparisonError, match="names no backend"):
+        NarrationRun.from_results(tmp_path / "sim" / "results.json")
