@@ -148,7 +148,14 @@ def config_options(
 
     def decorate(command: F) -> F:
         signature = inspect.signature(command)
-        own = [p for p in signature.parameters.values() if p.name != OVERRIDES]
+        # the command's own annotations are strings under `from __future__ import annotations`;
+        # typer would read them in this module's namespace and lose their typer.Option metadata
+        hints = typing.get_type_hints(command, include_extras=True)
+        own = [
+            p.replace(annotation=hints.get(p.name, p.annotation))
+            for p in signature.parameters.values()
+            if p.name != OVERRIDES
+        ]
         converters: dict[str, tuple[tuple[str, ...], Callable[[Any], Any]]] = {}
         generated = []
         for path, item, hint, value in leaves:

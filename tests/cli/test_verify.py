@@ -101,7 +101,7 @@ def test_cache_commands_reject_bad_paths_on_one_line(
 
 def test_cache_stats_export_import(tmp_path: Path) -> None:
     cache = tmp_path / "a.sqlite3"
-    assert runner.invoke(app, verify(cache)).exit_code == 0
+    assert runner.invoke(app, verify(cache, "--llm", "local:smollm2")).exit_code == 0
     stats = runner.invoke(app, ["cache", "stats", "--path", str(cache)])
     assert stats.exit_code == 0, stats.output
     assert "1 entries" in stats.output and "local:smollm2" in stats.output
@@ -115,6 +115,8 @@ def test_cache_stats_export_import(tmp_path: Path) -> None:
     assert imported.exit_code == 0 and "imported 1 entries" in imported.output
     again = runner.invoke(app, ["cache", "import", str(dump), "--path", str(other)])
     assert "imported 0 entries; 1 were already present" in again.output
-    replay = runner.invoke(app, [*verify(other), "--cache-mode", "ro", "--json"])
+    replay = runner.invoke(
+        app, [*verify(other, "--llm", "local:smollm2"), "--cache-mode", "ro", "--json"]
+    )
     assert replay.exit_code == 0, replay.output
     assert json.loads(replay.stdout)["details"]["cache_hits"] == 1

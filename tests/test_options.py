@@ -1,0 +1,49 @@
+"""Options derived from configuration dataclasses, beside a command's own options."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from typer.testing import CliRunner
+
+from ups.options import config_options
+
+
+@dataclass(frozen=True)
+class Inner:
+    k: int = field(default=3, metadata={"help": "samples per phase"})
+
+
+@dataclass(frozen=True)
+class Outer:
+    inner: Inner = field(default_factory=Inner)
+    epsilon: float = 0.15
+
+
+app = typer.Typer()
+received: dict[str, Any] = {}
+
+
+@app.command()
+@config_options(Outer)
+def run(
+    data: Annotated[Path, typer.Option(help="where the episodes are")],
+    label: Annotated[str, typer.Option(help="a name for the run")] = "x",
+    overrides: dict[str, Any] | None = None,
+) -> None:
+    received.update(data=data, label=label, overrides=overrides)
+
+
+def test_the_commands_own_options_keep_their_help_and_stay_options() -> None:
+    """The command's annotations are strings here (``from __future__ import annotations``);
+    a required ``typer.Option`` must stay an option, not turn into a positional argument."""
+    help_text = CliRunner().invoke(app, ["--help"]).output
+    assert "--data" in help_text and "where the episodes are" in help_text
+    assert "a name for the run" in help_text and "samples per phase" in help_text
+    result = CliRunner().invoke(app, ["--data", "d.jsonl", "--k", "10"])
+    assert result.exit_code == 0, result.output
+    assert received == {"data": Path("d.jsonl"), "label": "x", "overrides": {"inner": {"k": 10}}}
+    assert CliRunner().invoke(app, ["d.jsonl"]).exit_code == 2
