@@ -210,3 +210,22 @@ def test_compare_rejects_what_is_not_a_narration_run(
         ["bench", "compare", str(tmp_path), "--out", str(tmp_path / "out")], "error: RUNS "
     )
     assert not (tmp_path / "out").exists()
+
+
+def test_clarification_checks_its_calibration_file(
+    tmp_path: Path, one_line_error: OneLineError
+) -> None:
+    absent = tmp_path / "calibration.jsonl"
+    one_line_error(
+        ["bench", "clarification", "--calibration", str(absent), "--llm", "local:smollm2"],
+        f"error: --calibration {absent}: must be a JSONL file",
+    )
+    absent.write_text("")
+    one_line_error(
+        ["bench", "clarification", "--calibration", str(absent), "--llm", "local:smollm2"],
+        f"error: --calibration {absent}: holds no scored episodes",
+    )
+    one_line_error(
+        ["bench", "clarification", "--calibration", str(absent), "--llm", "nonsense:x"],
+        "error: --llm nonsense:x",
+    )
