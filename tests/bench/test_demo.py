@@ -12,6 +12,7 @@ from ups.bench.demo import (
     DemoConfig,
     default_clarify,
     default_score,
+    demo_notes,
     fidelity_note,
     pick_scenarios,
     run_demo,
@@ -48,6 +49,23 @@ def test_scenarios_one_per_category_in_order() -> None:
     assert [e.episode_id for _, e in picked] == ["test/002", "test/000", "calibration/007"]
     assert default_score("local:smollm2") == "logits"
     assert default_score("gemini:gemini-2.0-flash") == "bayesian_intent"
+
+
+def test_the_report_says_which_kind_of_verifier_it_shows() -> None:
+    from ups import tasks
+
+    task = tasks.get("nut_square")
+
+    def notes(llm: str) -> str:
+        return " ".join(demo_notes(DemoConfig(llm=llm), task))
+
+    assert "letter logits" in notes("local:smollm2") and "ups-verifier" not in notes(
+        "local:smollm2"
+    )
+    adapted = notes("local:ups-verifier")
+    assert "adapted by this project" in adapted and "letter logits" not in adapted
+    capable = notes("gemini:gemini-2.0-flash")
+    assert "small offline model" not in capable
 
 
 def test_offline_demo_asks_structured_questions() -> None:

@@ -350,6 +350,15 @@ def demo_notes(config: DemoConfig, task: Task) -> list[str]:
             "the machinery, not a capable verifier. Run `ups demo --llm gemini:gemini-2.0-flash` "
             "or `--llm openai:<url>#<model>` for a real one."
         )
+    elif config.llm == f"local:{ADAPTED_VERIFIER}":
+        notes.append(
+            "The verifier is the small offline model adapted by this project to the paper's "
+            "prompts (local:ups-verifier). It often reads an ambiguous request as one side, and "
+            "its replies cannot express doubt below a fixed floor, so calibration needs large "
+            "sets and the robot asks on most phases; the README ('The adapted verifier') has "
+            "its measured quality. Run `ups demo --llm gemini:gemini-2.0-flash` or "
+            "`--llm openai:<url>#<model>` for a capable one."
+        )
     return notes
 
 
