@@ -57,7 +57,8 @@ def test_rows_and_cells_come_from_each_run(tmp_path: Path) -> None:
         ("nut_square", "local:ups-verifier", "logits"),
         ("pnp_cup", "local:smollm2", "vanilla"),
     ]
-    assert runs[1].unscorable == 3 and runs[1].episodes == 120
+    # composition counts the scored episodes; the unscorable ones come on top
+    assert runs[1].unscorable == 3 and runs[1].episodes == 123
     markdown, table, figure = write_comparison(runs, tmp_path / "out")
     text = markdown.read_text()
     # header: verifier, inform., unscorable, q-hat, method, then coverage / clarify / size for
@@ -66,7 +67,7 @@ def test_rows_and_cells_come_from_each_run(tmp_path: Path) -> None:
         line for line in text.splitlines() if "smollm2 vanilla | " in line and "| CP |" in line
     )
     cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[:5] == ["local:smollm2 vanilla", "+0.432", "3/120", "0.700", "CP"]
+    assert cells[:5] == ["local:smollm2 vanilla", "+0.432", "3/123", "0.700", "CP"]
     assert cells[5:] == ["0.90", "0.50", "0.50", "0.25", "0.25", "0.25", "1.25", "3.00", "3.00"]
     assert text.index("### nut_square") < text.index("### pnp_cup")
     assert len(json.loads(table.read_text())) == 2

@@ -46,6 +46,7 @@ class NarrationRun:
     informativeness: float
     unscorable: int
     episodes: int
+    """Episodes the run tried to score, the unscorable ones included."""
     qhat: float
     metrics: dict[str, dict[str, dict[str, Any]]]
     """method -> category (and ``overall``) -> metric name -> value."""
@@ -68,7 +69,10 @@ class NarrationRun:
                 score=match["score"],
                 informativeness=float(data["informativeness"]["true_mass_over_uniform"]),
                 unscorable=sum(int(composition[s]["unscorable"]) for s in composition),
-                episodes=sum(int(composition[s]["n"]) for s in composition),
+                episodes=sum(
+                    int(composition[s]["n"]) + int(composition[s]["unscorable"])
+                    for s in composition
+                ),
                 qhat=float(data["qhat"]["CP"]),
                 metrics=data["metrics"],
             )
