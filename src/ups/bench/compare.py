@@ -144,7 +144,7 @@ def plot_comparison(runs: Sequence[NarrationRun], method: str, path: Path) -> Pa
     positions = np.arange(len(CATEGORIES))
     verifiers = sorted({r.verifier for r in runs})
     width = 0.8 / len(verifiers)
-    colours = plt.get_cmap("tab10")
+    colours = plt.get_cmap("tab20")
     for row, task in enumerate(task_names):
         for column, (metric, label) in enumerate(metrics):
             axis = axes[row][column]
@@ -155,12 +155,11 @@ def plot_comparison(runs: Sequence[NarrationRun], method: str, path: Path) -> Pa
                     positions + number * width,
                     values,
                     width,
-                    color=colours(number % 10),
-                    label=run.verifier,
+                    color=colours(number % 20),
                 )
             axis.set_xticks(positions + 0.4 - width / 2, CATEGORIES)
             axis.set_title(f"{task}: {label}")
-    handles = [Patch(color=colours(n % 10)) for n in range(len(verifiers))]
+    handles = [Patch(color=colours(n % 20)) for n in range(len(verifiers))]
     axes[0][-1].legend(handles, verifiers, fontsize=7)
     return save_figure(figure, path, f"{method} per verifier and score function")
 
