@@ -8,7 +8,13 @@ from typing import Any
 
 import pytest
 
-from ups.bench.compare import ComparisonError, NarrationRun, find_runs, write_comparison
+from ups.bench.compare import (
+    ComparisonError,
+    NarrationRun,
+    comparison_markdown,
+    find_runs,
+    write_comparison,
+)
 
 CATEGORIES = ("straightforward", "ambiguous", "incapable")
 
@@ -72,6 +78,18 @@ def test_rows_and_cells_come_from_each_run(tmp_path: Path) -> None:
     assert text.index("### nut_square") < text.index("### pnp_cup")
     assert len(json.loads(table.read_text())) == 2
     assert figure.stat().st_size > 0
+
+
+def test_a_category_without_episodes_shows_as_a_dash(tmp_path: Path) -> None:
+    data = results("insert_block", "cot (local:smollm2)", 0.9, 1.0)
+    for by_category in data["metrics"].values():
+        del by_category["incapable"]
+    write(tmp_path / "run", data)
+    (run,) = find_runs([tmp_path])
+    assert run.value("CP", "incapable", "coverage") is None
+    row = next(line for line in comparison_markdown([run]).splitlines() if "| CP |" in line)
+    assert row.rstrip(" |").endswith("1.00 | 3.00 | -")
+    write_comparison([run], tmp_path / "out")  # the figure draws the missing bar as 0
 
 
 def test_a_file_that_is_no_narration_result_is_named(tmp_path: Path) -> None:

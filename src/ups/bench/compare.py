@@ -55,6 +55,12 @@ class NarrationRun:
     def verifier(self) -> str:
         return f"{self.backend} {self.score}"
 
+    def value(self, method: str, category: str, metric: str) -> float | None:
+        """A metric of one method in one category; None where the run had no such episode
+        (e.g. every incapable test episode was unscorable)."""
+        cell = self.metrics.get(method, {}).get(category)
+        return None if cell is None else float(cell[metric])
+
     @classmethod
     def from_results(cls, path: Path) -> NarrationRun:
         data = json.loads(path.read_text())
@@ -88,12 +94,7 @@ def find_runs(roots: Iterable[Path]) -> list[NarrationRun]:
     return sorted(runs, key=lambda r: (r.task, r.backend, r.score))
 
 
-def _value(run: NarrationRun, method: str, category: str, metric: str) -> float | None:
-    cell = run.metrics.get(method, {}).get(category)
-    return None if cell is None else float(cell[metric])
-
-
-def _cell(value: float | None) -> str:
+def format_value(value: float | None) -> str:
     return "-" if value is None else f"{value:.2f}"
 
 
@@ -112,7 +113,7 @@ def comparison_markdown(runs: Sequence[NarrationRun]) -> str:
         for run in (r for r in runs if r.task == task):
             for method in METHODS:
                 cells = [
-                    _cell(_value(run, method, category, metric))
+                    format_value(run.value(method, category, metric))
                     for metric in ("coverage", "clarification_rate", "mean_set_size")
                     for category in CATEGORIES
                 ]
@@ -150,7 +151,7 @@ def plot_comparison(runs: Sequence[NarrationRun], method: str, path: Path) -> Pa
             axis = axes[row][column]
             for run in (r for r in runs if r.task == task):
                 number = verifiers.index(run.verifier)
-                values = [_value(run, method, c, metric) or 0.0 for c in CATEGORIES]
+                values = [run.value(method, c, metric) or 0.0 for c in CATEGORIES]
                 axis.bar(
                     positions + number * width,
                     values,

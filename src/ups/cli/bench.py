@@ -14,7 +14,7 @@ from rich.table import Table
 from ups import tasks
 from ups.bench.audit import AuditGrid, audit_table, load_scored_pool, run_audit_grid, write_audit
 from ups.bench.clarification import ClarificationConfig, run_clarification
-from ups.bench.compare import ComparisonError, find_runs, write_comparison
+from ups.bench.compare import ComparisonError, find_runs, format_value, write_comparison
 from ups.bench.figures import CATEGORIES
 from ups.bench.narration import NarrationConfig, NarrationResult, run_narration_benchmark
 from ups.bench.scorers import LLM_PREFIX, build_episode_scorer
@@ -261,7 +261,7 @@ def compare(
         table.add_column(header)
     for run in found:
         per_category = [
-            "/".join(f"{run.metrics['CP'][c][metric]:.2f}" for c in CATEGORIES)
+            "/".join(format_value(run.value("CP", c, metric)) for c in CATEGORIES)
             for metric in ("coverage", "mean_set_size")
         ]
         table.add_row(
