@@ -8,6 +8,7 @@ directory can check that it is resuming the same experiment rather than mixing t
 
 from __future__ import annotations
 
+import hashlib
 import importlib.metadata
 import json
 import platform
@@ -47,6 +48,11 @@ def package_versions(names: tuple[str, ...] = TRACKED_PACKAGES) -> dict[str, str
         except importlib.metadata.PackageNotFoundError:
             continue
     return versions
+
+
+def file_sha256(path: Path) -> str:
+    """The sha256 of a file's bytes: how manifests name the weights and adapters they used."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def git_revision(path: Path | None = None) -> str | None:

@@ -16,7 +16,6 @@ Every step appends its records as it goes and resumes where it stopped.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
@@ -35,7 +34,7 @@ from ups.bench.tables import steering_markdown
 from ups.bench.uq import UQEvaluation, UQSettings, evaluate_uq, write_uq
 from ups.config import all_of, at_least, one_of
 from ups.records import append_record, read_records
-from ups.runs import RunDir
+from ups.runs import RunDir, file_sha256
 from ups.steer.config import (
     SIMULATOR,
     Method,
@@ -174,10 +173,7 @@ EPISODES_MANIFEST = "manifest.json"
 
 def weights_sha256(directory: Path) -> dict[str, str]:
     """sha256 of every weights file (``*.safetensors``) of a model folder."""
-    return {
-        path.name: hashlib.sha256(path.read_bytes()).hexdigest()
-        for path in sorted(directory.glob("*.safetensors"))
-    }
+    return {path.name: file_sha256(path) for path in sorted(directory.glob("*.safetensors"))}
 
 
 def command_name(task: Task) -> str:

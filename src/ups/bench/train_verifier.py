@@ -10,7 +10,6 @@ them from.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 import time
@@ -24,7 +23,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from ups import tasks
 from ups.bench.figures import save_figure
 from ups.records import append_record, read_records
-from ups.runs import RunDir
+from ups.runs import RunDir, file_sha256
 from ups.verify.adaptation.dataset import DataConfig, TrainingData, training_data
 from ups.verify.adaptation.examples import Example
 from ups.verify.adaptation.trainer import AdapterConfig, train_adapter
@@ -42,10 +41,6 @@ class VerifierTrainingConfig:
     data: DataConfig = field(default_factory=DataConfig)
     adapter: AdapterConfig = field(default_factory=AdapterConfig)
     base: str = field(default="smollm2", metadata={"help": "local base model"})
-
-
-def sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _write_data(run: RunDir, data: TrainingData) -> None:
@@ -131,7 +126,7 @@ def train_verifier(
         "config": asdict(config),
         "base_model": config.base,
         "adapter_file": ADAPTER_FILE,
-        "adapter_sha256": sha256(report.adapter),
+        "adapter_sha256": file_sha256(report.adapter),
         "adapter_bytes": report.adapter.stat().st_size,
         "data": data_summary(data),
         "steps": report.steps,

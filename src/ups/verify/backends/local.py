@@ -11,7 +11,6 @@ several score functions on ``local:smollm2`` loads the weights once.
 
 from __future__ import annotations
 
-import hashlib
 import threading
 import time
 from collections.abc import Sequence
@@ -19,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ups.runs import file_sha256
 from ups.verify.backends.base import (
     ChoiceDistribution,
     Completion,
@@ -273,7 +273,7 @@ def variant_name(base: str, dtype: str, adapter: Path | None) -> str:
     ``smollm2+<adapter>-<sha256 prefix>``. The response cache is keyed by it."""
     name = base
     if adapter is not None:
-        digest = hashlib.sha256(adapter.read_bytes()).hexdigest()[:12]
+        digest = file_sha256(adapter)[:12]
         name += f"+{adapter.stem}-{digest}"
     if dtype != "float32":
         name += f"@{dtype}"
