@@ -165,7 +165,5 @@ def summarise(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "verifier_errors": sum("error" in c for c in cases),
         "names_alternatives": share(answered, "names_alternatives"),
         "resolved_to_the_users_intent": share(answered, "resolved"),
-        "resolved_among_all_cases": sum(bool(c.get("resolved")) for c in cases) / len(cases)
-        if cases
-        else float("nan"),
+        "resolved_among_all_cases": share(cases, "resolved"),
     }
