@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/bench_models.py [--repeats 5] [--train-steps 50]
 
 Measures: policy sampling for K=10 in one batched call against 10 sequential calls;
-imagining K x T steps with the latent world model against the simulator; the full interleaved
+imagining K x T steps with the shipped world-model ensemble against the simulator (target:
+both phases <= 1 s); the full interleaved
 proposal loop (policy + world model) for each phase horizon; training time per step (and the
 preset's total) for the policy and the world model; and that two trainings with the same seed
 write byte-identical weights. The shipped models are used when present (latency does not
@@ -36,13 +37,13 @@ from ups.tasks.nut_square.outcomes import PHASE_HORIZONS
 from ups.tasks.nut_square.presets import (
     POLICY,
     POLICY_TRAINING,
-    SEQUENCE_LENGTH,
+    ROLLOUT_STEPS,
     WORLD_MODEL,
     WORLD_MODEL_TRAINING,
 )
 from ups.tasks.nut_square.shipped import shipped_policy, shipped_world_model
 from ups.tasks.nut_square.simulator import SimulatorWorldModel
-from ups.world_models.latent_training import train_latent_world_model
+from ups.world_models.ensemble_training import train_ensemble_world_model
 
 K = 10
 
@@ -89,7 +90,7 @@ def main() -> None:
     simulator = SimulatorWorldModel(NutSquareEnv())
     for phase, horizon in PHASE_HORIZONS.items():
         actions = rng.uniform(-1, 1, size=(K, horizon, 7))
-        latent = timed(
+        learned = timed(
             lambda a=actions: world_model.imagine(world_model.start(history, K), a, rng),
             args.repeats,
         )
@@ -97,15 +98,17 @@ def main() -> None:
             lambda a=actions: simulator.imagine(simulator.start(history, K), a, rng),
             max(1, args.repeats // 2),
         )
-        rows.append((f"imagine K=10 x T={horizon} ({phase}), latent", f"{latent * 1e3:.0f} ms", ""))
+        rows.append(
+            (f"imagine K=10 x T={horizon} ({phase}), learned", f"{learned * 1e3:.0f} ms", "")
+        )
         rows.append(
             (
                 f"imagine K=10 x T={horizon} ({phase}), simulator",
                 f"{sim * 1e3:.0f} ms",
-                f"x{sim / latent:.1f} latent",
+                f"x{sim / learned:.1f} learned",
             )
         )
-        for name, model in (("latent", world_model), ("simulator", simulator)):
+        for name, model in (("learned", world_model), ("simulator", simulator)):
             loop = timed(
                 lambda m=model, h=horizon: propose(policy, m, history, K, h, rng),
                 max(1, args.repeats // 2),
@@ -134,7 +137,7 @@ def main() -> None:
             wm_steps = max(args.train_steps // 5, 2)
             wm_config = replace(WORLD_MODEL_TRAINING, steps=wm_steps, checkpoint_every=10**9)
             started = time.perf_counter()
-            train_latent_world_model(executed, WORLD_MODEL, wm_config, SEQUENCE_LENGTH, root / "w1")
+            train_ensemble_world_model(executed, WORLD_MODEL, wm_config, ROLLOUT_STEPS, root / "w1")
             per_step = (time.perf_counter() - started) / wm_steps
             total = per_step * WORLD_MODEL_TRAINING.steps / 60
             rows.append(
@@ -144,7 +147,7 @@ def main() -> None:
                     f"~{total:.0f} min for preset",
                 )
             )
-            train_latent_world_model(executed, WORLD_MODEL, wm_config, SEQUENCE_LENGTH, root / "w2")
+            train_ensemble_world_model(executed, WORLD_MODEL, wm_config, ROLLOUT_STEPS, root / "w2")
             same = _sha(root / "w1" / WEIGHTS_FILE) == _sha(root / "w2" / WEIGHTS_FILE)
             rows.append(
                 ("world model retrained, same weights bytes", str(same), f"{wm_steps} steps")

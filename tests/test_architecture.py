@@ -18,7 +18,7 @@ from ups import tasks
 SOURCE = Path(ups.__file__).parent
 
 ROOT = "<root>"
-"""The top-level modules (types, outcomes, users, config, options, records, runs)."""
+"""The top-level modules (types, outcomes, users, config, options, records, runs, parallel)."""
 
 ALLOWED: dict[str, set[str]] = {
     ROOT: set(),

@@ -47,3 +47,30 @@ def test_the_commands_own_options_keep_their_help_and_stay_options() -> None:
     assert result.exit_code == 0, result.output
     assert received == {"data": Path("d.jsonl"), "label": "x", "overrides": {"inner": {"k": 10}}}
     assert CliRunner().invoke(app, ["d.jsonl"]).exit_code == 2
+
+
+@dataclass(frozen=True)
+class Execution:
+    workers: int = field(default=1, metadata={"help": "processes at once"})
+
+
+both = typer.Typer()
+
+
+@both.command()
+@config_options(Outer)
+@config_options(Execution, into="execution")
+def run_both(
+    overrides: dict[str, Any] | None = None, execution: dict[str, Any] | None = None
+) -> None:
+    received.update(overrides=overrides, execution=execution)
+
+
+def test_two_dataclasses_give_one_command_their_options_separately() -> None:
+    help_text = CliRunner().invoke(both, ["--help"]).output
+    assert "processes at once" in help_text and "samples per phase" in help_text
+    result = CliRunner().invoke(both, ["--workers", "3", "--k", "5"])
+    assert result.exit_code == 0, result.output
+    assert received["overrides"] == {"inner": {"k": 5}} and received["execution"] == {"workers": 3}
+    CliRunner().invoke(both, [])
+    assert received["overrides"] == {} and received["execution"] == {}

@@ -130,14 +130,16 @@ def _leaves(
 
 
 def config_options(
-    cls: type, *, default: Any = None, exclude: tuple[str, ...] = ()
+    cls: type, *, default: Any = None, exclude: tuple[str, ...] = (), into: str = OVERRIDES
 ) -> Callable[[F], F]:
     """Decorate a typer command: add one option per (leaf) field of dataclass ``cls``.
 
-    The command must take a parameter named ``overrides``; it receives a nested dict of the
-    options the user gave (``{"steering": {"k": 10}}``), ready for
+    The command must take a parameter named ``overrides`` (or ``into``); it receives a nested
+    dict of the options the user gave (``{"steering": {"k": 10}}``), ready for
     :func:`ups.config.with_overrides`. ``default`` is the instance whose values the help shows
-    (``cls()`` when omitted); ``exclude`` names fields that get no option.
+    (``cls()`` when omitted); ``exclude`` names fields that get no option. A command built from
+    two dataclasses (an experiment's and the execution's, say) stacks two decorators with
+    different ``into`` names.
     """
     shown_default = default if default is not None else cls()
     leaves = list(_leaves(cls, shown_default, (), frozenset(exclude)))
@@ -154,7 +156,7 @@ def config_options(
         own = [
             p.replace(annotation=hints.get(p.name, p.annotation))
             for p in signature.parameters.values()
-            if p.name != OVERRIDES
+            if p.name != into
         ]
         converters: dict[str, tuple[tuple[str, ...], Callable[[Any], Any]]] = {}
         generated = []
@@ -195,7 +197,7 @@ def config_options(
                     target = target.setdefault(part, {})
                 target[path[-1]] = value
             with setting_errors():
-                return command(*args, **kwargs, **{OVERRIDES: overrides})
+                return command(*args, **kwargs, **{into: overrides})
 
         parameters = [*own, *generated]
         wrapper.__signature__ = signature.replace(parameters=parameters)  # type: ignore[attr-defined]

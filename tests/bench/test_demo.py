@@ -120,6 +120,12 @@ def test_demo_writes_traces_and_a_report(tiny_episodes: Path, tmp_path: Path) ->
                 assert (
                     tmp_path / "images" / f"{traces.index(trace)}-{number}-{letter}.png"
                 ).exists()
+            # the real state at the end of every phase, beside the executed option's picture
+            real = f"images/{traces.index(trace)}-{number}-real.png"
+            assert (tmp_path / real).exists() and real in page
+            if phase["decision"]["kind"] == "execute":
+                letter = "ABCDEFGH"[phase["decision"]["option"]]
+                assert f"imagined (option {letter})" in page
 
 
 def test_the_report_states_the_measured_fidelity_or_nothing() -> None:

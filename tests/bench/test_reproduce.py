@@ -32,7 +32,7 @@ STEPS = (
     "finetune",
     "held_out",
     "fidelity",
-    "bench_latent",
+    "bench_learned",
     "bench_simulator",
 )
 
@@ -81,7 +81,7 @@ def test_benchmarks_use_the_reproduced_models(root: Path) -> None:
     candidates = {"base": root / "world_model", "finetuned": root / "world_model_finetuned"}
     best = max(candidates, key=lambda name: _agreement(fidelity["measures"][name]))
     assert fidelity["selected"] == str(candidates[best])
-    for world_model in ("latent", "simulator"):
+    for world_model in ("learned", "simulator"):
         manifest = json.loads((root / f"bench-{world_model}" / "manifest.json").read_text())
         proposer = manifest["config"]["steering"]["proposer"]
         assert proposer["world_model"] == world_model
@@ -113,7 +113,7 @@ def test_a_rerun_redoes_only_the_unfinished_steps(
         return original(*args, **kwargs)  # type: ignore[arg-type]
 
     monkeypatch.setattr(pipeline, "measure_fidelity", counted)
-    episodes = root / "bench-latent" / "episodes" / "calibration.jsonl"
+    episodes = root / "bench-learned" / "episodes" / "calibration.jsonl"
     before = episodes.read_text()
     Reproduction(ReproduceConfig.quick(), root, _quiet(), progress=False).run_all()
     assert calls == ["fidelity", "fidelity"]  # the base and the fine-tuned world model

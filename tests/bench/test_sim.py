@@ -13,7 +13,9 @@ import pytest
 from ups import tasks
 from ups.bench.sim import SimBenchConfig, SimBenchmark, scenario_seeds, scenarios
 from ups.config import SettingError, with_overrides
+from ups.parallel import Parallelism
 from ups.records import read_records
+from ups.steer.config import Method
 from ups.steer.evaluation import summarize_by
 from ups.steer.steerer import Steerer
 from ups.steer.trace import ExecutionTrace
@@ -131,3 +133,32 @@ def test_exported_episodes_name_their_command_and_models(collected: Path, tmp_pa
         assert manifest["weights_sha256"][name] == {"model.safetensors": expected}
     exported = list(read_records(tmp_path / "export" / "test.jsonl"))
     assert exported == list(read_records(collected / "episodes" / "test.jsonl"))
+
+
+def test_two_workers_write_the_records_of_one(tmp_path: Path) -> None:
+    """Calibration episodes and closed-loop traces collected by two worker processes are, byte
+    for byte, those of one process: each scenario carries its own seeds."""
+    config = with_overrides(
+        TINY,
+        {
+            "methods": ("base",),
+            "steering": {"proposer": {"horizons": (("grasp", 16), ("place", 16))}},
+        },
+    )
+    files: dict[int, dict[str, bytes]] = {}
+    for workers in (1, 2):
+        run_dir = tmp_path / f"workers-{workers}"
+        benchmark = SimBenchmark(
+            config, run_dir, progress=False, parallelism=Parallelism(workers=workers)
+        )
+        assert len(benchmark.episodes("calibration")) == 2
+        assert len(benchmark.traces(Method.BASE)) == 2
+        files[workers] = {
+            str(p.relative_to(run_dir)): p.read_bytes()
+            for p in sorted(run_dir.rglob("*"))
+            if p.is_file() and p.name != "manifest.json"
+        }
+    assert files[1] == files[2]
+    assert set(files[2]) >= {"episodes/calibration.jsonl", "traces/base.jsonl"}
+    traces = [json.loads(line) for line in files[2]["traces/base.jsonl"].splitlines()]
+    assert [t["execution_id"] for t in traces] == ["test/000", "test/001"]  # scenario order

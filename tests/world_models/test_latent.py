@@ -13,29 +13,7 @@ from ups.policies.dataset import Trajectory
 from ups.policies.training import TrainConfig
 from ups.world_models.latent import WEIGHTS_FILE, LatentWorldModel, LatentWorldModelConfig
 from ups.world_models.latent_training import SequenceWindows, train_latent_world_model
-
-STEP = 0.1
-
-
-def point_mass(count: int, length: int, seed: int) -> list[Trajectory]:
-    """obs = (x, y, vx, vy); action = velocity command, held for a few steps at a time."""
-    rng = np.random.default_rng(seed)
-    trajectories = []
-    for index in range(count):
-        position = rng.uniform(-1, 1, size=2)
-        commands = np.repeat(rng.uniform(-1, 1, size=(length // 5 + 1, 2)), 5, axis=0)[:length]
-        observations, velocity = [], np.zeros(2)
-        for command in commands:
-            observations.append(np.concatenate([position, velocity]))
-            velocity = command
-            position = position + STEP * command
-        trajectories.append(
-            Trajectory(
-                f"demo_{index}", np.asarray(observations, np.float32), commands.astype(np.float32)
-            )
-        )
-    return trajectories
-
+from world_models.point_mass import point_mass
 
 CONFIG = LatentWorldModelConfig(
     obs_dim=4, action_dim=2, embed_dim=32, deter_dim=64, stoch_dim=8, hidden_dim=64

@@ -284,8 +284,12 @@ def run_demo(config: DemoConfig, console: Console, cache_path: Path | None = Non
                 name = f"{index}-{number}-{option.letter}"
                 pictures[option.index] = save_image(runner.run.path, name, renderer.render(final))
             images.append(pictures)
+        reals = [
+            save_image(runner.run.path, f"{index}-{number}-real", renderer.render(end))
+            for number, end in enumerate(result.phase_ends)
+        ]
         final = save_image(runner.run.path, f"{index}-final", steerer.env.render(192))
-        reported.append(ReportedExecution(label, result, images, final))
+        reported.append(ReportedExecution(label, result, images, final, reals))
     renderer.close()
     histogram = plot_score_histograms(
         predictor.calibration_scores_.tolist(),

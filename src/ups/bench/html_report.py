@@ -39,6 +39,9 @@ class ReportedExecution:
     """Per phase: option index -> picture of an imagined outcome (path relative to the HTML)."""
     final_image: str = ""
     """Picture of the real final state."""
+    real_images: Sequence[str] = ()
+    """Per phase: picture of the real state at the phase's end, drawn by the same renderer as
+    the imagined outcomes, so the two can be compared side by side."""
 
 
 @dataclass(frozen=True)
@@ -60,7 +63,7 @@ def save_image(report_dir: Path, name: str, image: npt.NDArray[np.uint8]) -> str
     return relative
 
 
-def _phase_html(phase: PhaseTrace, images: Mapping[int, str]) -> str:
+def _phase_html(phase: PhaseTrace, images: Mapping[int, str], real_image: str = "") -> str:
     e = html.escape
     members = phase.prediction_set.members
     rows = []
@@ -100,6 +103,20 @@ def _phase_html(phase: PhaseTrace, images: Mapping[int, str]) -> str:
         f'<p class="{kind.value}"><b>decision: {kind.value}</b> &mdash; {e(action)}. '
         f"Real outcome: <b>{e(phase.real_outcome.text if phase.real_outcome else '')}</b></p>"
     )
+    if real_image:
+        chosen = phase.decision.option
+        imagined = images.get(chosen) if chosen is not None else None
+        pictures = []
+        if chosen is not None and imagined:
+            pictures.append((f"imagined (option {phase.query.options[chosen].letter})", imagined))
+        pictures.append(("real, at the end of the phase", real_image))
+        parts.append(
+            '<table class="compare"><tr>'
+            + "".join(f"<th>{e(label)}</th>" for label, _ in pictures)
+            + "</tr><tr>"
+            + "".join(f'<td><img src="{e(src)}" width="192"></td>' for _, src in pictures)
+            + "</tr></table>"
+        )
     return "\n".join(parts)
 
 
@@ -122,8 +139,9 @@ def write_report(report: DemoReport, path: Path) -> Path:
             f"questions asked: {trace.questions}; result: <b>{verdict}</b> "
             f"&mdash; {e(trace.final_outcome.text)}</p>"
         )
-        for phase, images in zip(trace.phases, execution.option_images, strict=True):
-            body.append(_phase_html(phase, images))
+        reals = list(execution.real_images) or [""] * len(trace.phases)
+        for phase, images, real in zip(trace.phases, execution.option_images, reals, strict=True):
+            body.append(_phase_html(phase, images, real))
         if execution.final_image:
             body.append(
                 f'<p>real final state:<br><img src="{e(execution.final_image)}" width="192"></p>'

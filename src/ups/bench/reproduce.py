@@ -22,7 +22,7 @@ from ups import tasks
 from ups.bench.sim import SimBenchConfig, SimBenchmark
 from ups.records import append_record, read_records
 from ups.runs import RunDir, Step
-from ups.steer.config import SIMULATOR
+from ups.steer.config import LEARNED, SIMULATOR
 
 STEPS_FILE = "steps.jsonl"
 REPORT_FILE = "report.md"
@@ -99,7 +99,7 @@ class Reproduction:
         return [
             *self.simulation.pipeline_steps(self.root, self.config.toy, self.progress),
             Step(
-                "bench_latent", "calibration, UQ and steering, learned world model", bench("latent")
+                "bench_learned", "calibration, UQ and steering, learned world model", bench(LEARNED)
             ),
             Step(
                 "bench_simulator",

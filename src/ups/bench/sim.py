@@ -11,12 +11,17 @@ The paper's simulation protocol (Section V-A, Appendices C-E), end to end:
    clarification, a simulated user holding the hidden intent (Tables, Section V-B);
 4. report tables, figures and narration fidelity, all recomputed from the stored records.
 
-Every step appends its records as it goes and resumes where it stopped.
+Every step appends its records as it goes and resumes where it stopped. Scenarios are
+independent (each has its own seeds), so collection and closed-loop steering run on several
+workers (:mod:`ups.parallel`) with the same records as one.
 """
 
 from __future__ import annotations
 
+import functools
 import json
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
@@ -33,6 +38,7 @@ from ups.bench.scorers import LanguageModelScorer
 from ups.bench.tables import steering_markdown
 from ups.bench.uq import UQEvaluation, UQSettings, evaluate_uq, write_uq
 from ups.config import all_of, at_least, one_of
+from ups.parallel import SEQUENTIAL, Parallelism, Workers
 from ups.records import append_record, read_records
 from ups.runs import RunDir, file_sha256
 from ups.steer.config import (
@@ -44,7 +50,8 @@ from ups.steer.config import (
 )
 from ups.steer.evaluation import summarize_by
 from ups.steer.factory import SteeringParts, make_parts, make_steerer, open_verifier_backend
-from ups.steer.steerer import ExecutionSpec, Steerer
+from ups.steer.interventions import InterventionRecord
+from ups.steer.steerer import ExecutionSpec
 from ups.steer.trace import ExecutionTrace
 from ups.tasks.base import Task
 from ups.tasks.instructions import SPLITS, Split, SplitSpec
@@ -168,6 +175,74 @@ def scenarios(config: SimBenchConfig, split: Split) -> list[SimScenario]:
     return result
 
 
+@functools.lru_cache(maxsize=1)
+def steering_parts(proposer: ProposerConfig, task: str) -> SteeringParts:
+    """The environment, policy and world models of ``proposer`` on ``task``, built once per
+    process and shared by the consecutive jobs of a run (building them takes seconds)."""
+    return make_parts(proposer, tasks.get(task))
+
+
+@dataclass(frozen=True)
+class EpisodeCollection:
+    """Labelled episodes of scenarios, as a :class:`~ups.parallel.Job`: each worker builds the
+    annotating steerer (environment, policy, world model) once."""
+
+    config: SimBenchConfig
+
+    def start(self) -> Callable[[SimScenario], Episode]:
+        steering = replace(self.config.steering, method=Method.BASE)
+        parts = steering_parts(steering.proposer, self.config.task)
+        annotator = make_steerer(steering, tasks.get(self.config.task), parts=parts)
+        seed = self.config.seed
+
+        def collect(scenario: SimScenario) -> Episode:
+            rng = np.random.default_rng(scenario.seeds(seed).collection)
+            episode, _ = annotator.collect(scenario.spec, scenario.plausible_intents, rng)
+            return episode
+
+        return collect
+
+
+Executed = tuple[ExecutionTrace, list[InterventionRecord]]
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """Closed-loop executions of test scenarios by one method, as a :class:`~ups.parallel.Job`:
+    each worker builds its steerer, and opens the verifier through the shared response cache,
+    once."""
+
+    task: str
+    seed: int
+    steering: SteeringConfig
+    """With the method to steer with."""
+    calibration: tuple[ScoredEpisode, ...] = ()
+    cache_path: Path | None = None
+
+    def start(self) -> Callable[[SimScenario], Executed]:
+        task = tasks.get(self.task)
+        backend = (
+            None
+            if self.steering.method is Method.BASE
+            else open_verifier_backend(self.steering.verifier.llm, self.cache_path)
+        )
+        parts = steering_parts(self.steering.proposer, self.task)
+        steerer = make_steerer(
+            self.steering, task, calibration=self.calibration, parts=parts, backend=backend
+        )
+        seed = self.seed
+
+        def execute(scenario: SimScenario) -> Executed:
+            seeds = scenario.seeds(seed)
+            user = SimulatedUser(
+                task.outcomes, scenario.spec.user_intent, np.random.default_rng(seeds.user)
+            )
+            result = steerer.run(scenario.spec, user, np.random.default_rng(seeds.steering))
+            return result.trace, result.interventions
+
+        return execute
+
+
 EPISODES_MANIFEST = "manifest.json"
 
 
@@ -183,13 +258,20 @@ def command_name(task: Task) -> str:
 
 @dataclass
 class SimBenchmark:
-    """One run of the simulated benchmark in one run directory."""
+    """One run of the simulated benchmark in one run directory.
+
+    ``parallelism`` says how many scenarios are collected or steered at once; the records do
+    not depend on it, so it is not part of the run's configuration. The steps of
+    :meth:`run_all` share one set of workers; a step called on its own starts its own.
+    """
 
     config: SimBenchConfig
     run_dir: Path
     progress: bool = True
     cache_path: Path | None = None
+    parallelism: Parallelism = SEQUENTIAL
     _unavailable: dict[str, str] = field(default_factory=dict)
+    _workers: Workers | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.task = tasks.get(self.config.task)
@@ -202,15 +284,11 @@ class SimBenchmark:
 
     # ------------------------------------------------------------------ components
     @cached_property
-    def parts(self) -> SteeringParts:
-        return make_parts(self.config.steering.proposer, self.task)
-
-    @cached_property
     def backend(self) -> Backend:
         return open_verifier_backend(self.config.steering.verifier.llm, self.cache_path)
 
-    def steerer(self, method: Method) -> Steerer | None:
-        """The closed-loop steerer of ``method``, or None when it cannot run (said why)."""
+    def closed_loop(self, method: Method) -> ClosedLoop | None:
+        """The closed-loop executions of ``method``, or None when it cannot run (said why)."""
         config = replace(self.config.steering, method=method)
         calibration: list[ScoredEpisode] = []
         if method is Method.UPS:
@@ -221,10 +299,18 @@ class SimBenchmark:
                     "episode, so there is no q-hat to steer with"
                 )
                 return None
-        backend = None if method is Method.BASE else self.backend
-        return make_steerer(
-            config, self.task, calibration=calibration, parts=self.parts, backend=backend
+        return ClosedLoop(
+            self.config.task, self.config.seed, config, tuple(calibration), self.cache_path
         )
+
+    @contextmanager
+    def _started(self) -> Iterator[Workers]:
+        """The workers :meth:`run_all` shares between its steps, or this step's own."""
+        if self._workers is not None:
+            yield self._workers
+            return
+        with Workers(self.parallelism) as workers:
+            yield workers
 
     # ------------------------------------------------------------------ 1. labelled episodes
     def episodes(self, split: Split) -> list[Episode]:
@@ -232,14 +318,12 @@ class SimBenchmark:
         stored = {r["episode_id"]: Episode.from_dict(r) for r in read_records(path)}
         todo = [s for s in scenarios(self.config, split) if s.spec.execution_id not in stored]
         if todo:
-            annotator = make_steerer(
-                replace(self.config.steering, method=Method.BASE), self.task, parts=self.parts
-            )
-            with Progress(disable=not self.progress, transient=True) as bar:
+            with (
+                self._started() as workers,
+                Progress(disable=not self.progress, transient=True) as bar,
+            ):
                 task = bar.add_task(f"collecting {split} episodes", total=len(todo))
-                for scenario in todo:
-                    rng = np.random.default_rng(scenario.seeds(self.config.seed).collection)
-                    episode, _ = annotator.collect(scenario.spec, scenario.plausible_intents, rng)
+                for episode in workers.run_in_order(EpisodeCollection(self.config), todo):
                     append_record(path, episode.to_dict())
                     stored[episode.episode_id] = episode
                     bar.advance(task)
@@ -275,24 +359,20 @@ class SimBenchmark:
         stored = {r["execution_id"]: ExecutionTrace.from_dict(r) for r in read_records(path)}
         todo = [s for s in scenarios(self.config, "test") if s.spec.execution_id not in stored]
         if todo:
-            steerer = self.steerer(method)
-            if steerer is None:
+            job = self.closed_loop(method)
+            if job is None:
                 return []
-            with Progress(disable=not self.progress, transient=True) as bar:
+            with (
+                self._started() as workers,
+                Progress(disable=not self.progress, transient=True) as bar,
+            ):
                 task = bar.add_task(f"steering with {method.value}", total=len(todo))
-                for scenario in todo:
-                    seeds = scenario.seeds(self.config.seed)
-                    user = SimulatedUser(
-                        self.task.outcomes,
-                        scenario.spec.user_intent,
-                        np.random.default_rng(seeds.user),
-                    )
-                    result = steerer.run(scenario.spec, user, np.random.default_rng(seeds.steering))
-                    for record in result.interventions:
+                for trace, interventions in workers.run_in_order(job, todo):
+                    for record in interventions:
                         name = f"{record.execution_id.replace('/', '-')}-{record.phase}.npz"
                         record.save(self.run.file(f"interventions/{method.value}/{name}"))
-                    append_record(path, result.trace.to_dict())
-                    stored[scenario.spec.execution_id] = result.trace
+                    append_record(path, trace.to_dict())
+                    stored[trace.execution_id] = trace
                     bar.advance(task)
         return [stored[s.spec.execution_id] for s in scenarios(self.config, "test")]
 
@@ -325,10 +405,15 @@ class SimBenchmark:
 
     # ------------------------------------------------------------------ 4. everything + report
     def run_all(self) -> dict[str, Any]:
-        for split in SPLITS:
-            self.episodes(split)
-        uq = {score: self.uq(score) for score in self.config.scores}
-        traces = {method: self.traces(Method(method)) for method in self.config.methods}
+        """Every step, on one set of workers (each started once, not once per step)."""
+        with Workers(self.parallelism) as self._workers:
+            try:
+                for split in SPLITS:
+                    self.episodes(split)
+                uq = {score: self.uq(score) for score in self.config.scores}
+                traces = {method: self.traces(Method(method)) for method in self.config.methods}
+            finally:
+                self._workers = None
         return self.report(uq, traces)
 
     def report(

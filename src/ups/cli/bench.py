@@ -24,6 +24,7 @@ from ups.bench.uq import UQEvaluation, uq_notes
 from ups.cli.console import console
 from ups.config import with_overrides
 from ups.options import config_options, fail, setting_errors
+from ups.parallel import PARALLEL, Parallelism, from_options
 from ups.records import read_records
 from ups.steer.factory import open_verifier_backend
 from ups.types import ScoredEpisode
@@ -158,6 +159,7 @@ def audit(
 
 @app.command("sim")
 @config_options(SimBenchConfig, exclude=("method",))
+@config_options(Parallelism, into=PARALLEL)
 def sim(
     quick: Annotated[bool, typer.Option(help="a reduced run of every step (minutes)")] = False,
     cache: Cache = None,
@@ -168,13 +170,16 @@ def sim(
     ] = None,
     progress: Progress = True,
     overrides: dict[str, Any] | None = None,
+    parallel: dict[str, Any] | None = None,
 ) -> None:
     """Calibrate on the simulator and evaluate UQ and closed-loop steering (paper, Section V).
 
-    With --quick, every option given still applies on top of the reduced run.
+    With --quick, every option given still applies on top of the reduced run. Scenarios are
+    collected and steered --workers at a time, with the same records whatever their number.
     """
     base = SimBenchConfig.quick() if quick else SimBenchConfig()
     config = with_overrides(base, overrides or {})
+    parallelism = from_options(parallel or {})
     check_cache(cache, "rw")
     if export_episodes is not None and export_episodes.exists() and not export_episodes.is_dir():
         fail("--export-episodes", export_episodes, "must be a folder (or not exist yet)")
@@ -183,7 +188,9 @@ def sim(
         f"{config.task}-{steering.proposer.world_model}-{_slug(steering.verifier.llm)}"
         f"-seed{config.seed}" + ("-quick" if quick else "")
     )
-    benchmark = SimBenchmark(config, directory, progress=progress, cache_path=cache)
+    benchmark = SimBenchmark(
+        config, directory, progress=progress, cache_path=cache, parallelism=parallelism
+    )
     benchmark.run_all()
     console.print(Markdown((directory / "results.md").read_text()))
     console.print(f"results, figures, traces and intervention data in [bold]{directory}[/bold]")

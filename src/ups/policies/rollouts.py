@@ -13,6 +13,7 @@ from pathlib import Path
 import h5py
 
 from ups.imagine.protocols import Policy
+from ups.parallel import SEQUENTIAL, Parallelism
 from ups.policies.dataset import ObsLayout, append_trajectory
 from ups.policies.runner import (
     Episode,
@@ -47,11 +48,13 @@ def collect_rollouts(
     progress: bool = False,
     runner: EpisodeRunner | None = None,
     source: str = "base policy rollout",
+    parallelism: Parallelism = SEQUENTIAL,
 ) -> EvaluationSummary:
     """Run the policy once per seed and store every episode in ``out_dir/rollouts.hdf5``.
 
-    ``runner`` replaces the closed-loop episode (see :func:`~ups.policies.runner.run_episodes`);
-    ``source`` is recorded in each trajectory's attributes.
+    ``runner`` replaces the closed-loop episode and ``parallelism`` runs several at once (see
+    :func:`~ups.policies.runner.run_episodes`); episodes are stored in seed order whatever the
+    number of workers. ``source`` is recorded in each trajectory's attributes.
     """
     path = out_dir / ROLLOUTS_FILE
     already = stored_seeds(path)
@@ -83,4 +86,5 @@ def collect_rollouts(
         progress=progress,
         description="rollouts",
         runner=runner,
+        parallelism=parallelism,
     )

@@ -4,7 +4,8 @@ The runner only needs a gymnasium-style environment (``reset(seed=...) -> (Obser
 the five-tuple ``step``) whose ``info`` names the episode's ``outcome``; the policy is any
 :class:`ups.imagine.protocols.Policy`. Each episode draws its samples from a generator seeded
 by (policy seed, episode seed), so an episode's result does not depend on which episodes ran
-before it — an interrupted evaluation resumes with exactly the results it would have had.
+before it — an interrupted evaluation resumes with exactly the results it would have had, and
+episodes run on several workers (:mod:`ups.parallel`) give the results of one.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy.typing as npt
 
 from ups.imagine.interleave import propose
 from ups.imagine.protocols import Observation, Policy, WorldModel
+from ups.parallel import SEQUENTIAL, Parallelism, run_in_order
 from ups.policies.training import make_progress
 from ups.records import append_record, read_records
 
@@ -156,6 +158,43 @@ EpisodeRunner = Callable[[EpisodicEnv, int, np.random.Generator], Episode]
 
 
 @dataclass(frozen=True)
+class InterleavedRunner:
+    """:func:`run_interleaved_episode` as an :data:`EpisodeRunner` that pickles (a closure
+    would not), so interleaved episodes can run on worker processes."""
+
+    policy: Policy
+    world_model: WorldModel[Any]
+    horizons: tuple[int, ...]
+
+    def __call__(self, env: EpisodicEnv, seed: int, generator: np.random.Generator) -> Episode:
+        return run_interleaved_episode(
+            env, self.policy, self.world_model, seed, generator, self.horizons
+        )
+
+
+@dataclass(frozen=True)
+class EpisodeJob:
+    """Episodes by seed, as a :class:`~ups.parallel.Job`: each worker makes its environment
+    once; the generator of an episode comes from its own seed."""
+
+    make_env: Callable[[], EpisodicEnv]
+    policy: Policy
+    policy_seed: int
+    runner: EpisodeRunner | None = None
+
+    def start(self) -> Callable[[int], Episode]:
+        env = self.make_env()
+
+        def run(seed: int) -> Episode:
+            generator = episode_generator(self.policy_seed, seed)
+            if self.runner is not None:
+                return self.runner(env, seed, generator)
+            return run_episode(env, self.policy, seed, generator)
+
+        return run
+
+
+@dataclass(frozen=True)
 class EvaluationSummary:
     episodes: int
     outcomes: dict[str, int]
@@ -192,18 +231,20 @@ def run_episodes(
     progress: bool = False,
     description: str = "episodes",
     runner: EpisodeRunner | None = None,
+    parallelism: Parallelism = SEQUENTIAL,
 ) -> EvaluationSummary:
-    """Run one episode per seed, appending each result to ``log`` (JSON lines) as it ends.
+    """Run one episode per seed, appending each result to ``log`` (JSON lines) in seed order.
 
     Seeds already in ``log`` are skipped, so a rerun after an interruption continues where
-    it stopped. ``on_episode`` receives every newly finished episode (e.g. to store it).
-    ``runner`` replaces the closed-loop :func:`run_episode` of ``policy`` (e.g. with
-    :func:`run_interleaved_episode`).
+    it stopped. ``on_episode`` receives every newly finished episode, in seed order (e.g. to
+    store it). ``runner`` replaces the closed-loop :func:`run_episode` of ``policy`` (e.g. with
+    :class:`InterleavedRunner`). With several workers in ``parallelism``, ``make_env``,
+    ``policy`` and ``runner`` must pickle (a module-level function, a model, no closure).
     """
     wanted = list(seeds)
     done = {int(r["seed"]) for r in read_records(log)}
     todo = [s for s in wanted if s not in done]
-    env = make_env() if todo else None
+    episodes = run_in_order(EpisodeJob(make_env, policy, policy_seed, runner), todo, parallelism)
     bar = make_progress() if progress else None
     task = (
         bar.add_task(description, total=len(wanted), completed=len(wanted) - len(todo), status="")
@@ -213,14 +254,7 @@ def run_episodes(
     if bar:
         bar.start()
     try:
-        for seed in todo:
-            assert env is not None
-            generator = episode_generator(policy_seed, seed)
-            episode = (
-                runner(env, seed, generator)
-                if runner is not None
-                else run_episode(env, policy, seed, generator)
-            )
+        for episode in episodes:
             if on_episode is not None:
                 on_episode(episode)
             append_record(log, episode.record())

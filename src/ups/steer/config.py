@@ -38,6 +38,8 @@ class ClarifyMode(StrEnum):
 
 SIMULATOR = "simulator"
 """The world model that imagines by executing in the task's simulator (no model error)."""
+LEARNED = "learned"
+"""A trained world model (the task's shipped one, or ``world_model_dir``)."""
 
 
 @dataclass(frozen=True)
@@ -47,13 +49,13 @@ class ProposerConfig:
         default=(), metadata={"help": "steps per phase, e.g. grasp=64,place=96 (empty: the task's)"}
     )
     world_model: str = field(
-        default="latent", metadata={"help": "latent (learned) | simulator (no model error)"}
+        default=LEARNED, metadata={"help": "learned (trained model) | simulator (no model error)"}
     )
     policy_dir: str = field(
         default="", metadata={"help": "policy checkpoint directory (empty: the shipped one)"}
     )
     world_model_dir: str = field(
-        default="", metadata={"help": "latent world-model directory (empty: the shipped one)"}
+        default="", metadata={"help": "learned world-model directory (empty: the shipped one)"}
     )
     oracle: bool = field(
         default=True,

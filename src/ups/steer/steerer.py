@@ -116,6 +116,9 @@ class ExecutionResult:
     trace: ExecutionTrace
     interventions: list[InterventionRecord]
     proposals: list[PhaseProposal]
+    phase_ends: list[npt.NDArray[np.floating[Any]]] = field(default_factory=list)
+    """The real observation at the end of each phase: what the imagined outcomes of that
+    phase are to be compared with."""
 
 
 @dataclass(frozen=True)
@@ -171,6 +174,7 @@ class _Run:
     proposals: list[PhaseProposal] = field(default_factory=list)
     resolutions: list[Resolution] = field(default_factory=list)
     acts: list[Acted] = field(default_factory=list)
+    phase_ends: list[npt.NDArray[np.floating[Any]]] = field(default_factory=list)
 
 
 class Steerer:
@@ -388,6 +392,7 @@ class Steerer:
             run.instruction = resolution.query.instruction
             acted = self.act(proposal, resolution.decision, run, rng, record=record)
             run.history = [*run.history, *acted.observations][-self.policy.obs_horizon :]
+            run.phase_ends.append(np.asarray(run.history[-1].low_dim))
             acted = replace(
                 acted, outcome=self._narrate_real(phase, acted.observations, run.history)
             )
@@ -429,7 +434,7 @@ class Steerer:
             metadata={"seed": spec.seed, **spec.metadata},
         )
         interventions = [a.intervention for a in run.acts if a.intervention is not None]
-        return ExecutionResult(trace, interventions, run.proposals)
+        return ExecutionResult(trace, interventions, run.proposals, run.phase_ends)
 
     def collect(
         self, spec: ExecutionSpec, plausible_intents: Sequence[str], rng: np.random.Generator

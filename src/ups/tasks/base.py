@@ -91,8 +91,9 @@ class SimulatedTask(ABC):
     the training pipeline need from it. Implementations import their simulator lazily, so
     that registering a task costs nothing."""
 
-    world_model_kinds: tuple[str, ...] = ("latent", "simulator")
-    """World models ``world_model`` can open; ``simulator`` imagines by executing."""
+    world_model_kinds: tuple[str, ...] = ("learned", "simulator")
+    """World models ``world_model`` can open: ``learned`` (a trained model, whatever its
+    class), ``simulator`` (imagines by executing)."""
 
     @property
     @abstractmethod

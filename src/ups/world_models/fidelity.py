@@ -11,7 +11,9 @@ Two measurements, both per phase, share one aggregation (:func:`score`):
 - proposals: plans generated with the interleaved policy + world-model loop, executed as the
   robot would execute them in a reference world (the simulator,
   :func:`ups.imagine.interleave.realise`), each imagined outcome against its real one
-  (:func:`proposal_comparisons`). This is what steering relies on.
+  (:func:`proposal_comparisons`). This is what steering relies on. Each start is independent
+  (its own seed), so the replays run on several workers (:mod:`ups.parallel`) with the results
+  of one.
 
 Where a phase starts and how far imagined and real states are apart (in the task's own terms)
 is the task's business: it passes phase windows and an error function.
@@ -28,6 +30,7 @@ import numpy.typing as npt
 
 from ups.imagine.interleave import propose, realise
 from ups.imagine.protocols import ImaginedOutcome, Narrator, Observation, Policy, WorldModel
+from ups.parallel import SEQUENTIAL, Parallelism, run_in_order
 from ups.policies.dataset import Trajectory
 
 PhaseWindows = Callable[[npt.NDArray[np.floating[Any]]], Mapping[str, tuple[int, int]]]
@@ -157,24 +160,59 @@ def replay_comparisons(
     return comparisons
 
 
+ProposalStart = tuple[str, list[Observation], int]
+"""``(phase, real history, seed)``: where one start's proposals begin, and their seed."""
+
+
+@dataclass(frozen=True)
+class ProposalReplay:
+    """K interleaved proposals from a start, each executed in the reference world, as a
+    :class:`~ups.parallel.Job`: each worker makes its reference world (a simulator) once."""
+
+    policy: Policy
+    world_model: WorldModel[Any]
+    make_reference: Callable[[], WorldModel[Any]]
+    k: int
+    horizons: Mapping[str, int]
+
+    def start(self) -> Callable[[ProposalStart], list[Comparison]]:
+        reference = self.make_reference()
+
+        def replay(start: ProposalStart) -> list[Comparison]:
+            phase, history, seed = start
+            generator = np.random.default_rng(seed)
+            proposals = propose(
+                self.policy, self.world_model, history, self.k, self.horizons[phase], generator
+            )
+            real = realise(self.policy, reference, history, proposals, generator)
+            return [
+                Comparison(phase, proposals.observations[i], real[i], proposals.actions[i])
+                for i in range(self.k)
+            ]
+
+        return replay
+
+
 def proposal_comparisons(
     policy: Policy,
     world_model: WorldModel[Any],
-    reference: WorldModel[Any],
+    make_reference: Callable[[], WorldModel[Any]],
     start_histories: Sequence[tuple[str, list[Observation]]],
     k: int,
     horizons: Mapping[str, int],
     generator: np.random.Generator,
+    parallelism: Parallelism = SEQUENTIAL,
 ) -> list[Comparison]:
-    """Interleaved proposals from each ``(phase, real history)``, executed in ``reference``."""
-    comparisons = []
-    for phase, history in start_histories:
-        proposals = propose(policy, world_model, history, k, horizons[phase], generator)
-        real = realise(policy, reference, history, proposals, generator)
-        for sample in range(k):
-            comparisons.append(
-                Comparison(
-                    phase, proposals.observations[sample], real[sample], proposals.actions[sample]
-                )
-            )
-    return comparisons
+    """Interleaved proposals from each ``(phase, real history)``, executed in the world
+    ``make_reference`` makes (one per worker), in the order of the starts.
+
+    Every start's seed is drawn from ``generator`` before any start runs, so the comparisons
+    are the same whatever the number of workers in ``parallelism``.
+    """
+    seeds = generator.integers(2**63, size=len(start_histories))
+    starts = [
+        (phase, history, int(seed))
+        for (phase, history), seed in zip(start_histories, seeds, strict=True)
+    ]
+    job = ProposalReplay(policy, world_model, make_reference, k, horizons)
+    return [c for replayed in run_in_order(job, starts, parallelism) for c in replayed]

@@ -36,6 +36,8 @@ from ups.policies.normalizer import MinMaxNormalizer
 
 WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
+KIND = "latent"
+"""Written into the config file, so a world-model directory says which class loads it."""
 
 
 @dataclass(frozen=True)
@@ -328,7 +330,7 @@ class LatentWorldModel:
         tensors |= self.obs_normalizer.tensors("obs_normalizer")
         tensors |= self.action_normalizer.tensors("action_normalizer")
         save_file(tensors, str(directory / WEIGHTS_FILE))
-        document = {"world_model": asdict(self.config), "metadata": metadata or {}}
+        document = {"kind": KIND, "world_model": asdict(self.config), "metadata": metadata or {}}
         (directory / CONFIG_FILE).write_text(json.dumps(document, indent=2, sort_keys=True) + "\n")
 
     @classmethod

@@ -20,9 +20,9 @@ TINY_POLICY = {
     "train": {"batch_size": 16, "warmup_steps": 2, "checkpoint_every": 5, "log_every": 5},
 }
 TINY_WORLD_MODEL = {
-    "world_model": {"embed_dim": 16, "deter_dim": 16, "stoch_dim": 4, "hidden_dim": 16},
+    "world_model": {"members": 2, "hidden_dim": 16, "layers": 1},
     "train": {"batch_size": 2, "warmup_steps": 1, "checkpoint_every": 2, "log_every": 1},
-    "sequence_length": 8,
+    "rollout_steps": 4,
 }
 
 runner = CliRunner()

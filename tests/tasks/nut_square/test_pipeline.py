@@ -11,20 +11,19 @@ import pytest
 from ups.policies.normalizer import MinMaxNormalizer
 from ups.tasks.nut_square.pipeline import SHIPPED, TaskRoot, load_world_model
 from ups.tasks.nut_square.presets import WORLD_MODEL
-from ups.world_models.latent import LatentWorldModel
+from ups.world_models.ensemble import EnsembleWorldModel, Scales
 
-TINY = replace(WORLD_MODEL, embed_dim=8, deter_dim=8, stoch_dim=2, hidden_dim=8)
+TINY = replace(WORLD_MODEL, members=2, hidden_dim=8, layers=1)
 
 
 def _save_tiny(directory: Path, seed: int) -> None:
     rng = np.random.default_rng(seed)
-    model = LatentWorldModel.create(
-        TINY,
+    scales = Scales(
         MinMaxNormalizer.fit(rng.normal(size=(10, TINY.obs_dim))),
         MinMaxNormalizer.fit(rng.normal(size=(10, TINY.action_dim))),
-        seed=seed,
+        np.ones(TINY.obs_dim, np.float32),
     )
-    model.save(directory)
+    EnsembleWorldModel.create(TINY, scales, seed=seed).save(directory)
 
 
 def test_the_newest_world_model_of_the_root_wins(tmp_path: Path) -> None:
@@ -40,5 +39,5 @@ def test_the_newest_world_model_of_the_root_wins(tmp_path: Path) -> None:
 
 
 def test_a_directory_without_weights_says_what_to_pass(tmp_path: Path) -> None:
-    with pytest.raises(FileNotFoundError, match="train-world-model command writes one"):
+    with pytest.raises(FileNotFoundError, match="train-world-model command"):
         load_world_model(str(tmp_path / "missing"), TaskRoot(tmp_path))

@@ -2,7 +2,8 @@
 
 Each command is one stage of :mod:`ups.tasks.nut_square.pipeline`: it writes into a run
 directory under ``--root`` (default ``runs/nut-square``) with a manifest, shows progress, and
-resumes when rerun with the same arguments.
+resumes when rerun with the same arguments. The commands that run episodes run ``--workers`` at
+once (:mod:`ups.parallel`), with the same results whatever their number.
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from ups.options import fail
+from ups.options import config_options, fail
+from ups.parallel import PARALLEL, Parallelism, from_options
 from ups.tasks.nut_square.demos import DART_ACTION_NOISE
 
 if TYPE_CHECKING:  # the commands import their stages lazily, to start fast
@@ -163,12 +165,14 @@ def train_policy(
 
 
 @app.command()
+@config_options(Parallelism, into=PARALLEL)
 def rollouts(
     root: Root = DEFAULT_ROOT,
     policy: PolicySpec = None,
     n: Annotated[int, typer.Option(help="Number of rollouts.")] = 480,
     seed_start: Annotated[int, typer.Option(help="Seed of the first rollout.")] = 100_000,
     out: Annotated[Path | None, typer.Option(help="Run directory (default ROOT/rollouts).")] = None,
+    parallel: dict[str, Any] | None = None,
 ) -> None:
     """Collect base-policy rollouts (robomimic HDF5) for world-model training.
 
@@ -178,12 +182,16 @@ def rollouts(
 
     at_least("--n", n, 1)
     _model_spec("--policy", policy)
-    summary, path = collect_policy_rollouts(TaskRoot(root), policy, n, seed_start, out)
+    parallelism = from_options(parallel or {})
+    summary, path = collect_policy_rollouts(
+        TaskRoot(root), policy, n, seed_start, out, parallelism=parallelism
+    )
     typer.echo(f"rollouts: {path}")
     _print_summary(summary)
 
 
 @app.command("interleaved-rollouts")
+@config_options(Parallelism, into=PARALLEL)
 def interleaved_rollouts(
     root: Root = DEFAULT_ROOT,
     policy: PolicySpec = None,
@@ -193,6 +201,7 @@ def interleaved_rollouts(
     out: Annotated[
         Path | None, typer.Option(help="Run directory (default ROOT/interleaved).")
     ] = None,
+    parallel: dict[str, Any] | None = None,
 ) -> None:
     """Rollouts that execute imagined plans: per phase, the policy plans on the world model's
     imagined observations and the plan runs open loop in the simulator (fine-tuning data).
@@ -204,8 +213,9 @@ def interleaved_rollouts(
     at_least("--n", n, 1)
     _model_spec("--policy", policy)
     _model_spec("--world-model", world_model)
+    parallelism = from_options(parallel or {})
     summary, path = collect_interleaved_rollouts(
-        TaskRoot(root), policy, world_model, n, seed_start, out
+        TaskRoot(root), policy, world_model, n, seed_start, out, parallelism=parallelism
     )
     typer.echo(f"interleaved rollouts: {path}")
     _print_summary(summary)
@@ -235,7 +245,7 @@ def train_world_model(
     seed: Annotated[int | None, typer.Option(help="Override the training seed.")] = None,
     config: ConfigFile = None,
 ) -> None:
-    """Train the latent world model on demonstrations and rollouts (resumes)."""
+    """Train the world-model ensemble on demonstrations and rollouts (resumes)."""
     from ups.policies.rollouts import ROLLOUTS_FILE
     from ups.tasks.nut_square import pipeline
 
@@ -276,6 +286,7 @@ def evaluate(
 
 
 @app.command()
+@config_options(Parallelism, into=PARALLEL)
 def fidelity(
     root: Root = DEFAULT_ROOT,
     world_model: WorldModelSpec = None,
@@ -290,8 +301,10 @@ def fidelity(
     out: Annotated[
         Path | None, typer.Option(help="Also write the measurement to this JSON file.")
     ] = None,
+    parallel: dict[str, Any] | None = None,
 ) -> None:
-    """Imagined vs real outcomes: open-loop replay and interleaved proposals, per phase."""
+    """Imagined vs real outcomes: open-loop replay and interleaved proposals, per phase (the
+    proposals' starts --workers at a time)."""
     from ups.tasks.nut_square.pipeline import TaskRoot, measure_fidelity
 
     at_least("--starts", starts, 1)
@@ -301,7 +314,10 @@ def fidelity(
     _existing("--held-out", [held_out] if held_out else [])
     if out is not None and not out.parent.is_dir():
         fail("--out", out, "its folder does not exist")
-    report = measure_fidelity(TaskRoot(root), world_model, policy, held_out, starts, k, seed)
+    parallelism = from_options(parallel or {})
+    report = measure_fidelity(
+        TaskRoot(root), world_model, policy, held_out, starts, k, seed, parallelism
+    )
     if out is not None:
         command = (
             f"ups task nut-square fidelity --root {root} --world-model {report.world_model} "

@@ -8,7 +8,7 @@ state is from the real one (the nut's position in metres and its yaw in degrees)
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ups.imagine.protocols import Observation, Policy, WorldModel
+from ups.parallel import SEQUENTIAL, Parallelism
 from ups.policies.dataset import load_trajectories
 from ups.tasks.base import FidelityMeasure
 from ups.tasks.nut_square.layout import OBS_LAYOUT, obs_field
@@ -54,18 +55,20 @@ def final_errors(
 def measure_fidelity(
     world_model: WorldModel[Any],
     policy: Policy,
-    reference: WorldModel[Any],
+    make_reference: Callable[[], WorldModel[Any]],
     held_out: Path,
     starts: int,
     k: int,
     seed: int,
     names: tuple[str, str] = ("", ""),
+    parallelism: Parallelism = SEQUENTIAL,
 ) -> FidelityMeasure:
     """Imagined vs real outcomes on held-out trajectories, per phase.
 
     Replay: every held-out trajectory's recorded actions. Proposals: ``k`` interleaved plans
-    from each phase start of the first ``starts`` trajectories, executed in ``reference`` (the
-    simulator). ``names`` (world model, policy) go into the result.
+    from each phase start of the first ``starts`` trajectories, executed in the world
+    ``make_reference`` makes (the simulator), the starts on the workers of ``parallelism``.
+    ``names`` (world model, policy) go into the result.
     """
     trajectories = load_trajectories(held_out, OBS_LAYOUT, with_states=True)
     narrator = NutSquareNarrator()
@@ -85,7 +88,7 @@ def measure_fidelity(
             ]
             histories.append((phase, history))
     comparisons = proposal_comparisons(
-        policy, world_model, reference, histories, k, PHASE_HORIZONS, generator
+        policy, world_model, make_reference, histories, k, PHASE_HORIZONS, generator, parallelism
     )
     return FidelityMeasure(
         names[0], names[1], str(held_out), replay, score(comparisons, narrator, final_errors)

@@ -1,7 +1,7 @@
 """The square-nut training pipeline, stage by stage, as library calls.
 
-Demonstrations -> diffusion policy -> policy evaluation -> base-policy rollouts -> latent world
-model -> interleaved rollouts (the policy planning on imagined observations) -> fine-tuned
+Demonstrations -> diffusion policy -> policy evaluation -> base-policy rollouts -> world-model
+ensemble -> interleaved rollouts (the policy planning on imagined observations) -> fine-tuned
 world model -> fidelity on held-out rollouts. ``ups task nut-square ...`` exposes each stage as
 a command and ``ups reproduce sim`` chains them (:func:`pipeline_steps`), so both share these
 functions.
@@ -18,15 +18,14 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from ups.config import with_overrides
+from ups.parallel import SEQUENTIAL, Parallelism
 from ups.policies.diffusion import DiffusionPolicy
 from ups.policies.runner import EvaluationSummary
 from ups.policies.training import TrainResult
 from ups.tasks.base import FidelityMeasure
 from ups.tasks.nut_square.demos import DART_ACTION_NOISE
-from ups.world_models.latent import LatentWorldModel
+from ups.world_models.loading import LearnedWorldModel
 
 if TYPE_CHECKING:
     from ups.runs import Step
@@ -127,13 +126,14 @@ def load_policy(spec: str | None, root: TaskRoot) -> tuple[DiffusionPolicy, str]
     return DiffusionPolicy.load(Path(spec)), spec
 
 
-def load_world_model(spec: str | None, root: TaskRoot) -> tuple[LatentWorldModel, str]:
+def load_world_model(spec: str | None, root: TaskRoot) -> tuple[LearnedWorldModel, str]:
     """A world model from a directory, ``shipped``, or (``None``) the root's newest one.
 
     The root's newest is its fine-tuned model if there is one, else its base model.
     """
     from ups.tasks.nut_square.shipped import shipped_world_model
-    from ups.world_models.latent import WEIGHTS_FILE
+    from ups.world_models.ensemble import WEIGHTS_FILE
+    from ups.world_models.loading import load_learned_world_model
 
     if spec is None:
         own = [
@@ -142,7 +142,7 @@ def load_world_model(spec: str | None, root: TaskRoot) -> tuple[LatentWorldModel
         spec = str(own[0]) if own else SHIPPED
     if spec == SHIPPED:
         return shipped_world_model(), SHIPPED
-    return LatentWorldModel.load(Path(spec)), spec
+    return load_learned_world_model(Path(spec)), spec
 
 
 def make_demos(
@@ -233,6 +233,7 @@ def collect_policy_rollouts(
     seed_start: int,
     out: Path | None = None,
     progress: bool = True,
+    parallelism: Parallelism = SEQUENTIAL,
 ) -> tuple[EvaluationSummary, Path]:
     """Closed-loop base-policy rollouts stored in the robomimic layout (world-model data)."""
     from ups.policies.rollouts import ROLLOUTS_FILE, collect_rollouts
@@ -248,7 +249,9 @@ def collect_policy_rollouts(
         seeds={"seed_start": seed_start},
     )
     seeds = range(seed_start, seed_start + n)
-    summary = collect_rollouts(make_env, loaded, OBS_LAYOUT, seeds, run.path, progress=progress)
+    summary = collect_rollouts(
+        make_env, loaded, OBS_LAYOUT, seeds, run.path, progress=progress, parallelism=parallelism
+    )
     run.record_output(ROLLOUTS_FILE, "policy rollouts in the robomimic layout")
     return summary, run.path / ROLLOUTS_FILE
 
@@ -261,6 +264,7 @@ def collect_interleaved_rollouts(
     seed_start: int,
     out: Path | None = None,
     progress: bool = True,
+    parallelism: Parallelism = SEQUENTIAL,
 ) -> tuple[EvaluationSummary, Path]:
     """Rollouts that execute imagined plans open loop, phase by phase (fine-tuning data).
 
@@ -268,7 +272,7 @@ def collect_interleaved_rollouts(
     closed-loop rollouts never visit.
     """
     from ups.policies.rollouts import ROLLOUTS_FILE, collect_rollouts
-    from ups.policies.runner import Episode, EpisodicEnv, run_interleaved_episode
+    from ups.policies.runner import InterleavedRunner
     from ups.runs import RunDir
     from ups.tasks.nut_square.layout import OBS_LAYOUT
     from ups.tasks.nut_square.outcomes import PHASE_HORIZONS
@@ -277,16 +281,13 @@ def collect_interleaved_rollouts(
     single_thread()
     loaded, policy_name = load_policy(policy, root)
     model, model_name = load_world_model(world_model, root)
-    horizons = [PHASE_HORIZONS[phase] for phase in PHASES]
+    horizons = tuple(PHASE_HORIZONS[phase] for phase in PHASES)
     run = RunDir.open(
         out or root.interleaved,
         kind="nut-square/interleaved-rollouts",
         config={"policy": policy_name, "world_model": model_name, "horizons": horizons},
         seeds={"seed_start": seed_start},
     )
-
-    def interleaved(env: EpisodicEnv, seed: int, generator: np.random.Generator) -> Episode:
-        return run_interleaved_episode(env, loaded, model, seed, generator, horizons)
 
     summary = collect_rollouts(
         make_env,
@@ -295,8 +296,9 @@ def collect_interleaved_rollouts(
         range(seed_start, seed_start + n),
         run.path,
         progress=progress,
-        runner=interleaved,
+        runner=InterleavedRunner(loaded, model, horizons),
         source="interleaved policy and world model",
+        parallelism=parallelism,
     )
     run.record_output(ROLLOUTS_FILE, "executed imagined plans in the robomimic layout")
     return summary, run.path / ROLLOUTS_FILE
@@ -310,25 +312,26 @@ def train_world_model(
     out: Path | None = None,
     progress: bool = True,
 ) -> TrainingReport:
-    """Train (or, from ``init``, fine-tune) the latent world model on executed actions.
+    """Train (or, from ``init``, fine-tune) the world-model ensemble on executed actions.
 
-    ``overrides`` holds ``{"world_model": {...}, "train": {...}, "sequence_length": n}``;
+    ``overrides`` holds ``{"world_model": {...}, "train": {...}, "rollout_steps": n}``;
     a fine-tune keeps the architecture of ``init`` and starts from the fine-tuning recipe.
     """
     from ups.policies.dataset import load_trajectories
     from ups.runs import RunDir
     from ups.tasks.nut_square.layout import OBS_LAYOUT
     from ups.tasks.nut_square.presets import (
-        SEQUENCE_LENGTH,
+        ROLLOUT_STEPS,
         WORLD_MODEL,
         WORLD_MODEL_FINETUNING,
         WORLD_MODEL_TRAINING,
     )
-    from ups.world_models.latent_training import train_latent_world_model
+    from ups.world_models.ensemble import EnsembleWorldModel
+    from ups.world_models.ensemble_training import train_ensemble_world_model
 
     single_thread()
     overrides = overrides or {}
-    initial = LatentWorldModel.load(init) if init is not None else None
+    initial = EnsembleWorldModel.load(init) if init is not None else None
     model_config = (
         initial.config
         if initial is not None
@@ -336,14 +339,14 @@ def train_world_model(
     )
     recipe = WORLD_MODEL_TRAINING if init is None else WORLD_MODEL_FINETUNING
     train_config = with_overrides(recipe, overrides.get("train", {}))
-    sequence_length = int(overrides.get("sequence_length", SEQUENCE_LENGTH))
+    rollout_steps = int(overrides.get("rollout_steps", ROLLOUT_STEPS))
     run = RunDir.open(
         out or (root.world_model if init is None else root.world_model_finetuned),
         kind="nut-square/world-model",
         config={
             "world_model": asdict(model_config),
             "train": asdict(train_config),
-            "sequence_length": sequence_length,
+            "rollout_steps": rollout_steps,
             "data": [str(p) for p in data],
             "init": str(init) if init else None,
         },
@@ -354,16 +357,16 @@ def train_world_model(
         t for path in data for t in load_trajectories(path, OBS_LAYOUT, executed_actions=True)
     ]
     started = time.perf_counter()
-    _, result = train_latent_world_model(
+    _, result = train_ensemble_world_model(
         trajectories,
         model_config,
         train_config,
-        sequence_length,
+        rollout_steps,
         run.path,
         initial=initial,
         progress=progress,
     )
-    run.record_output("model.safetensors", "world-model weights and normalizers")
+    run.record_output("model.safetensors", "world-model weights and scales")
     return TrainingReport.of(run.path, len(trajectories), result, started)
 
 
@@ -375,6 +378,7 @@ def measure_fidelity(
     starts: int,
     k: int,
     seed: int,
+    parallelism: Parallelism = SEQUENTIAL,
 ) -> FidelityMeasure:
     """Imagined vs real outcomes on held-out trajectories, per phase (models as in
     :func:`load_policy` / :func:`load_world_model`)."""
@@ -389,12 +393,13 @@ def measure_fidelity(
     return fidelity.measure_fidelity(
         model,
         loaded_policy,
-        SimulatorWorldModel(),
+        SimulatorWorldModel,
         path,
         starts,
         k,
         seed,
         names=(model_name, policy_name),
+        parallelism=parallelism,
     )
 
 
@@ -411,9 +416,9 @@ TINY_POLICY: dict[str, Any] = {
     "train": {"steps": 20, "batch_size": 16, "warmup_steps": 2, "checkpoint_every": 10},
 }
 TINY_WORLD_MODEL: dict[str, Any] = {
-    "world_model": {"embed_dim": 16, "deter_dim": 16, "stoch_dim": 4, "hidden_dim": 16},
+    "world_model": {"members": 2, "hidden_dim": 16, "layers": 1},
     "train": {"steps": 6, "batch_size": 2, "warmup_steps": 1, "checkpoint_every": 3},
-    "sequence_length": 8,
+    "rollout_steps": 4,
 }
 
 
@@ -550,7 +555,7 @@ def pipeline_steps(root: TaskRoot, config: PipelineConfig, progress: bool) -> li
         Step("policy", "diffusion policy trained on the demonstrations", train),
         Step("evaluation", "closed-loop success and mode rates of the policy", evaluate),
         Step("rollouts", "base-policy rollouts for the world model", collect),
-        Step("world_model", "latent world model on demos + rollouts", world_model),
+        Step("world_model", "world-model ensemble on demos + rollouts", world_model),
         Step("interleaved", "executed imagined plans (fine-tuning data)", interleaved),
         Step("finetune", "world model fine-tuned on interleaved rollouts", finetune),
         Step("held_out", "held-out rollouts for the fidelity benchmark", held_out),

@@ -12,7 +12,7 @@ from ups.policies.diffusion import DiffusionPolicyConfig
 from ups.policies.training import TrainConfig
 from ups.tasks.nut_square.env import ACTION_DIM
 from ups.tasks.nut_square.layout import OBS_DIM, OBS_LAYOUT
-from ups.world_models.latent import LatentWorldModelConfig
+from ups.world_models.ensemble import EnsembleWorldModelConfig
 
 POLICY = DiffusionPolicyConfig(
     obs_dim=OBS_DIM,
@@ -39,47 +39,44 @@ POLICY_TRAINING = TrainConfig(
     checkpoint_every=1_000,
 )
 
-WORLD_MODEL = LatentWorldModelConfig(
+WORLD_MODEL = EnsembleWorldModelConfig(
     obs_dim=OBS_DIM,
     action_dim=ACTION_DIM,
-    embed_dim=64,
-    deter_dim=128,
-    stoch_dim=16,
-    hidden_dim=128,
-    context=2,
+    members=5,
+    hidden_dim=256,
+    layers=3,
+    linear_path=True,
     obs_keys=tuple(key for key, _ in OBS_LAYOUT),
 )
 
 WORLD_MODEL_TRAINING = TrainConfig(
-    steps=1_200,
-    batch_size=32,
+    steps=3_000,
+    batch_size=64,
     learning_rate=1e-3,
     weight_decay=1e-6,
     warmup_steps=100,
-    grad_clip=100.0,
+    grad_clip=10.0,
     seed=0,
-    checkpoint_every=100,
+    checkpoint_every=500,
 )
-"""Measured on the 120 demos + 480 rollouts, as the narration agreement between imagined and
-real outcomes of proposals replayed closed loop (50 grasp / 40 place cases from held-out
-states): this recipe 42% / 25%; 4000 steps with batches of 128 and windows of 64 steps
-32% / 0%; 3000 steps with windows of 96 about 10% / 3%. Longer training made the imagined
-futures more confidently wrong: the policy, planning on them, drifts further."""
+"""Batches of 64 windows per member. The measured recipes (narration agreement of closed-loop
+replayed proposals, 50 grasp / 50 place cases from 5 held-out states) are in the README's
+world-model section."""
 
-SEQUENCE_LENGTH = 48
-"""Training windows of 2.4 s (sized for CPU training time; the phases are longer)."""
+ROLLOUT_STEPS = 16
+"""Steps each training window is imagined over without seeing a real observation."""
 
 WORLD_MODEL_FINETUNING = TrainConfig(
-    steps=300,
-    batch_size=32,
+    steps=1_000,
+    batch_size=64,
     learning_rate=3e-4,
     weight_decay=1e-6,
-    warmup_steps=20,
-    grad_clip=100.0,
+    warmup_steps=50,
+    grad_clip=10.0,
     seed=0,
-    checkpoint_every=100,
+    checkpoint_every=500,
 )
 """Fine-tuning with the interleaved rollouts added to the training data (the paper's last
 world-model stage); the earlier data stays in the mix so that the model is not trained on
-failures alone. Measured as above: 8% / 3%, worse than the base model, which is why
-``ups reproduce sim`` chooses between the two on held-out fidelity."""
+failures alone. ``ups reproduce sim`` keeps whichever of the two models is more faithful on
+held-out states."""

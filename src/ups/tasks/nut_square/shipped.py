@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ups.policies.diffusion import DiffusionPolicy
-from ups.world_models.latent import LatentWorldModel
+from ups.world_models.loading import LearnedWorldModel, load_learned_world_model
 
 ASSETS = "assets"
 POLICY_DIR = "policy"
@@ -33,8 +33,8 @@ def shipped_policy() -> DiffusionPolicy:
     return DiffusionPolicy.load(asset_path(POLICY_DIR))
 
 
-def shipped_world_model() -> LatentWorldModel:
-    return LatentWorldModel.load(asset_path(WORLD_MODEL_DIR))
+def shipped_world_model() -> LearnedWorldModel:
+    return load_learned_world_model(asset_path(WORLD_MODEL_DIR))
 
 
 def shipped_fidelity() -> dict[str, Any] | None:

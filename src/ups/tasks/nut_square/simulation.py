@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 
 
 class NutSquareSimulation(SimulatedTask):
-    """robosuite NutAssemblySquare with the shipped diffusion policy and latent world model."""
+    """robosuite NutAssemblySquare with the shipped diffusion policy and world-model ensemble."""
 
     @property
     def horizons(self) -> Mapping[str, int]:
@@ -54,9 +54,9 @@ class NutSquareSimulation(SimulatedTask):
 
             return SimulatorWorldModel()
         from ups.tasks.nut_square.shipped import shipped_world_model
-        from ups.world_models.latent import LatentWorldModel
+        from ups.world_models.loading import load_learned_world_model
 
-        return LatentWorldModel.load(Path(directory)) if directory else shipped_world_model()
+        return load_learned_world_model(Path(directory)) if directory else shipped_world_model()
 
     def renderer(self, size: int) -> Renderer:
         from ups.tasks.nut_square.render import OutcomeRenderer

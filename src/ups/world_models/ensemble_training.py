@@ -1,0 +1,136 @@
+"""Fit the dynamics ensemble to trajectories (demos and policy rollouts), resumably."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ups.policies.dataset import Trajectory
+from ups.policies.normalizer import MinMaxNormalizer
+from ups.policies.training import TrainConfig, TrainResult, train
+from ups.world_models.ensemble import (
+    EnsembleDynamics,
+    EnsembleWorldModel,
+    EnsembleWorldModelConfig,
+    Scales,
+    ensemble_step,
+)
+from ups.world_models.latent_training import CHECKPOINT_FILE, LOG_FILE, SequenceWindows
+
+MIN_DELTA_STD = 1e-5
+"""Floor of a dimension's change scale (a dimension that never moves in the data)."""
+
+
+def fit_scales(trajectories: Sequence[Trajectory]) -> Scales:
+    observations = np.concatenate([t.observations for t in trajectories])
+    deltas = np.concatenate([np.diff(t.observations, axis=0) for t in trajectories])
+    return Scales(
+        MinMaxNormalizer.fit(observations),
+        MinMaxNormalizer.fit(np.concatenate([t.actions for t in trajectories])),
+        np.maximum(deltas.std(axis=0), MIN_DELTA_STD).astype(np.float32),
+    )
+
+
+def rollout_loss(
+    network: EnsembleDynamics,
+    scales: Scales,
+    obs: torch.Tensor,
+    actions: torch.Tensor,
+    one_step_scale: float = 0.0,
+) -> torch.Tensor:
+    """Mean squared error of each member unrolled over its windows, in normalised units.
+
+    ``obs`` ``(members, B, L + 2, D)`` and ``actions`` ``(members, B, L + 2, A)`` in raw
+    units: ``obs[:, :, 0]`` is the observation before the first one the member starts from
+    (``obs[:, :, 1]``); ``actions[:, :, t]`` follows ``obs[:, :, t]``. The member never sees a
+    real observation after the start, so the loss is the error of imagining L steps.
+
+    ``one_step_scale`` adds the error of every step predicted from the real previous two
+    observations, in units of each dimension's typical change (:class:`Scales`): there a
+    0.05-degree rotation counts as much as a centimetre of travel, which the multi-step error
+    in observation units, dominated by large motions, does not ask for.
+    """
+    obs_scale = torch.from_numpy(scales.obs.scale)
+    one_step = torch.tensor(0.0)
+    if one_step_scale:
+        members = obs.shape[0]
+
+        def steps(x: torch.Tensor) -> torch.Tensor:
+            return x.reshape(members, -1, x.shape[-1])
+
+        previous, current = steps(obs[:, :, :-2]), steps(obs[:, :, 1:-1])
+        predicted = ensemble_step(network, scales, previous, current, steps(actions[:, :, 1:-1]))
+        delta_std = torch.from_numpy(scales.delta_std)
+        one_step = (((predicted - steps(obs[:, :, 2:])) / delta_std) ** 2).mean()
+    previous, current = obs[:, :, 0], obs[:, :, 1]
+    errors = []
+    for t in range(1, obs.shape[2] - 1):
+        predicted = ensemble_step(network, scales, previous, current, actions[:, :, t])
+        errors.append((((predicted - obs[:, :, t + 1]) * obs_scale) ** 2).sum(-1).mean())
+        previous, current = current, predicted
+    return torch.stack(errors).mean() + one_step_scale * one_step
+
+
+def train_ensemble_world_model(
+    trajectories: Sequence[Trajectory],
+    config: EnsembleWorldModelConfig,
+    train_config: TrainConfig,
+    rollout_steps: int,
+    out_dir: Path,
+    *,
+    one_step_scale: float = 0.0,
+    initial: EnsembleWorldModel | None = None,
+    progress: bool = False,
+) -> tuple[EnsembleWorldModel, TrainResult]:
+    """Train (or, from ``initial``, fine-tune) and save the ensemble to ``out_dir``; each member
+    draws its own minibatches. Fine-tuning keeps the initial model's scales, which its weights
+    were fitted in."""
+    if not trajectories:
+        raise ValueError("no trajectories to train on")
+    if rollout_steps < 1:
+        raise ValueError(f"rollout_steps must be at least 1, got {rollout_steps}")
+    if initial is None:
+        model = EnsembleWorldModel.create(config, fit_scales(trajectories), seed=train_config.seed)
+    elif initial.config != config:
+        raise ValueError("fine-tuning must keep the initial model's configuration")
+    else:
+        model = initial
+    windows = SequenceWindows.from_trajectories(trajectories, rollout_steps + 2, front_padding=1)
+    members, batch = config.members, train_config.batch_size
+
+    def loss_fn(rng: np.random.Generator, torch_rng: torch.Generator) -> torch.Tensor:
+        obs, actions = windows.gather(rng.integers(0, len(windows), size=members * batch))
+        return rollout_loss(
+            model.network,
+            model.scales,
+            torch.from_numpy(obs).reshape(members, batch, *obs.shape[1:]),
+            torch.from_numpy(actions).reshape(members, batch, *actions.shape[1:]),
+            one_step_scale,
+        )
+
+    result = train(
+        model.network,
+        loss_fn,
+        train_config,
+        checkpoint=out_dir / CHECKPOINT_FILE,
+        log=out_dir / LOG_FILE,
+        progress=progress,
+        description="world model",
+    )
+    model.network.eval()
+    model.save(
+        out_dir,
+        metadata={
+            "train": asdict(train_config),
+            "rollout_steps": rollout_steps,
+            "one_step_scale": one_step_scale,
+            "trajectories": len(trajectories),
+            "final_loss": result.final_loss,
+            "fine_tuned": initial is not None,
+        },
+    )
+    return model, result

@@ -1,0 +1,167 @@
+"""The dynamics ensemble: hand-computed imagination, forced disagreement, and real training."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ups.imagine.protocols import Observation
+from ups.policies.normalizer import MinMaxNormalizer
+from ups.policies.training import TrainConfig
+from ups.world_models.ensemble import (
+    CONFIG_FILE,
+    WEIGHTS_FILE,
+    EnsembleLinear,
+    EnsembleWorldModel,
+    EnsembleWorldModelConfig,
+    Scales,
+)
+from ups.world_models.ensemble_training import fit_scales, rollout_loss, train_ensemble_world_model
+from world_models.point_mass import point_mass
+
+SCALES = Scales(
+    obs=MinMaxNormalizer(np.array([2.0, 0.5, 1.0], np.float32), np.zeros(3, np.float32)),
+    action=MinMaxNormalizer(np.ones(2, np.float32), np.zeros(2, np.float32)),
+    delta_std=np.array([0.1, 0.2, 0.4], np.float32),
+)
+
+
+def _constant_model(biases: list[list[float]]) -> EnsembleWorldModel:
+    """Every weight zero; member m predicts the normalised change ``biases[m]`` everywhere."""
+    config = EnsembleWorldModelConfig(obs_dim=3, action_dim=2, members=len(biases), hidden_dim=4)
+    model = EnsembleWorldModel.create(config, SCALES, seed=0)
+    with torch.no_grad():
+        for parameter in model.network.parameters():
+            parameter.zero_()
+        model.network.out.bias.copy_(torch.tensor(biases, dtype=torch.float32)[:, None, :])
+    return model
+
+
+HISTORY = [Observation(np.array([0.0, 0.0, 0.0])), Observation(np.array([1.0, 2.0, 3.0]))]
+
+
+def test_ensemble_linear_applies_each_members_own_weights() -> None:
+    layer = EnsembleLinear(members=2, in_dim=3, out_dim=2)
+    x = torch.randn(2, 5, 3)
+    for member in range(2):
+        expected = x[member] @ layer.weight[member] + layer.bias[member]
+        torch.testing.assert_close(layer(x)[member], expected)
+
+
+def test_imagination_starts_at_the_last_observation_and_adds_the_predicted_change() -> None:
+    model = _constant_model([[1.0, 0.0, -1.0], [1.0, 0.0, -1.0]])
+    state = model.start(HISTORY, k=2)
+    _, imagined = model.imagine(state, np.zeros((2, 3, 2)), np.random.default_rng(0))
+    # change per step = bias x delta_std = (0.1, 0, -0.4) from (1, 2, 3)
+    expected = np.array([[1.1, 2.0, 2.6], [1.2, 2.0, 2.2], [1.3, 2.0, 1.8]])
+    np.testing.assert_allclose(imagined[0], expected, rtol=1e-6)
+    np.testing.assert_allclose(imagined[1], expected, rtol=1e-6)
+
+
+def test_members_forced_to_differ_cancel_in_the_mean_and_show_as_disagreement() -> None:
+    model = _constant_model([[1.0, 1.0, 0.0], [-1.0, -1.0, 0.0]])
+    state, imagined = model.imagine(
+        model.start(HISTORY, k=1), np.zeros((1, 4, 2)), np.random.default_rng(0)
+    )
+    np.testing.assert_allclose(imagined[0], np.tile([1.0, 2.0, 3.0], (4, 1)), rtol=1e-6)
+    # spread per step: (0.1, 0.2, 0) in raw units, (0.2, 0.1, 0) normalised -> sqrt(0.05)
+    assert state.disagreement.item() == pytest.approx(4 * np.sqrt(0.05), rel=1e-5)
+    agreeing = _constant_model([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0]])
+    state, _ = agreeing.imagine(
+        agreeing.start(HISTORY, k=1), np.zeros((1, 4, 2)), np.random.default_rng(0)
+    )
+    assert state.disagreement.item() == pytest.approx(0.0, abs=1e-7)
+
+
+def test_rollout_loss_is_zero_for_a_model_that_predicts_the_true_motion() -> None:
+    """A trajectory moving (0.1, 0.2, 0.4) a step; a model predicting exactly that change."""
+    model = _constant_model([[1.0, 1.0, 1.0]])
+    steps = np.arange(6, dtype=np.float32)[:, None] * np.array([0.1, 0.2, 0.4], np.float32)
+    obs = torch.from_numpy(steps)[None, None]
+    actions = torch.zeros(1, 1, 6, 2)
+    assert rollout_loss(model.network, SCALES, obs, actions, one_step_scale=1.0).item() == (
+        pytest.approx(0.0, abs=1e-10)
+    )
+    wrong = _constant_model([[0.0, 0.0, 0.0]])
+    # standing still: after t steps the error is t x (0.2, 0.1, 0.4) normalised -> t^2 x 0.21
+    expected = np.mean([t**2 * 0.21 for t in range(1, 5)])
+    assert rollout_loss(wrong.network, SCALES, obs, actions).item() == pytest.approx(expected)
+
+
+def test_scales_are_the_data_range_and_the_spread_of_per_step_changes() -> None:
+    trajectories = point_mass(4, 20, seed=0)
+    scales = fit_scales(trajectories)
+    deltas = np.concatenate([np.diff(t.observations, axis=0) for t in trajectories])
+    np.testing.assert_allclose(scales.delta_std, deltas.std(axis=0), rtol=1e-5)
+    normalised = scales.obs.normalize(np.concatenate([t.observations for t in trajectories]))
+    np.testing.assert_allclose(normalised.min(axis=0), -1.0, atol=1e-5)
+    np.testing.assert_allclose(normalised.max(axis=0), 1.0, atol=1e-5)
+
+
+def _train(out: Path, steps: int) -> EnsembleWorldModel:
+    config = EnsembleWorldModelConfig(obs_dim=4, action_dim=2, members=3, hidden_dim=32, layers=2)
+    train_config = TrainConfig(
+        steps=steps,
+        batch_size=16,
+        learning_rate=3e-3,
+        warmup_steps=10,
+        seed=0,
+        checkpoint_every=max(steps // 2, 1),
+        log_every=max(steps // 5, 1),
+    )
+    model, _ = train_ensemble_world_model(
+        point_mass(24, 30, seed=0), config, train_config, 8, out, one_step_scale=0.1
+    )
+    return model
+
+
+def test_trained_ensemble_imagines_ten_steps_far_better_than_standing_still(
+    tmp_path: Path,
+) -> None:
+    model = _train(tmp_path, 300)
+    model_error, still_error = [], []
+    for trajectory in point_mass(8, 30, seed=7):
+        start, horizon = 5, 10
+        history = [Observation(o) for o in trajectory.observations[start - 2 : start]]
+        actions = trajectory.actions[None, start - 1 : start - 1 + horizon]
+        _, imagined = model.imagine(model.start(history, 1), actions, np.random.default_rng(0))
+        truth = trajectory.observations[start - 1 + horizon, :2]
+        model_error.append(np.linalg.norm(imagined[0, -1, :2] - truth))
+        still_error.append(np.linalg.norm(trajectory.observations[start - 1, :2] - truth))
+    assert np.mean(model_error) < 0.2 * np.mean(still_error)
+
+
+def test_training_is_reproducible_and_save_load_round_trips(tmp_path: Path) -> None:
+    first = _train(tmp_path / "a", 6)
+    _train(tmp_path / "b", 6)
+    digest = [hashlib.sha256((tmp_path / d / WEIGHTS_FILE).read_bytes()).hexdigest() for d in "ab"]
+    assert digest[0] == digest[1]
+    loaded = EnsembleWorldModel.load(tmp_path / "a")
+    assert loaded.config == first.config
+    history = [Observation(np.zeros(4))] * 2
+    actions = np.ones((2, 3, 2))
+    np.testing.assert_array_equal(
+        loaded.imagine(loaded.start(history, 2), actions, np.random.default_rng(3))[1],
+        first.imagine(first.start(history, 2), actions, np.random.default_rng(3))[1],
+    )
+
+
+def test_loading_another_kind_of_world_model_says_which_it_is(tmp_path: Path) -> None:
+    _constant_model([[0.0, 0.0, 0.0]]).save(tmp_path)
+    document = json.loads((tmp_path / CONFIG_FILE).read_text())
+    (tmp_path / CONFIG_FILE).write_text(json.dumps({**document, "kind": "latent"}))
+    with pytest.raises(ValueError, match="holds a 'latent' world model"):
+        EnsembleWorldModel.load(tmp_path)
+
+
+def test_members_alone_follow_their_own_prediction() -> None:
+    model = _constant_model([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    rollouts = model.imagine_members(model.start(HISTORY, k=2), np.zeros((2, 3, 2)))
+    assert rollouts.shape == (2, 2, 3, 3)
+    np.testing.assert_allclose(rollouts[0, 1, :, 0], [1.1, 1.2, 1.3], rtol=1e-6)
+    np.testing.assert_allclose(rollouts[1, 1, :, 0], [0.9, 0.8, 0.7], rtol=1e-6)
