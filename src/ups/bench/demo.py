@@ -337,7 +337,7 @@ def fidelity_note(task: Task) -> str | None:
 
 def demo_notes(config: DemoConfig, task: Task) -> list[str]:
     notes = [
-        "Policy and world model: the diffusion policy and latent world model shipped with ups. "
+        "Policy and world model: the diffusion policy and world model shipped with ups. "
         "A chosen sample runs closed loop on its own diffusion noise; interventions are "
         "performed by the scripted expert of the user's intended mode acting as the "
         "teleoperator.",

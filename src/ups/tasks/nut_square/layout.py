@@ -1,6 +1,6 @@
 """The low-dimensional observation vector of the square-nut task: named fields, one flat vector.
 
-Policies and world models consume (and the latent world model decodes) a flat float vector; the
+Policies and world models consume (and learned world models predict) a flat float vector; the
 narrator, the outcome classifier and the scripted expert read named quantities out of it. The
 layout below is the single definition both sides share, so a decoded (imagined) vector can be
 interpreted exactly like a real one. All positions are in the world frame, in metres; the world
