@@ -165,3 +165,12 @@ def test_members_alone_follow_their_own_prediction() -> None:
     assert rollouts.shape == (2, 2, 3, 3)
     np.testing.assert_allclose(rollouts[0, 1, :, 0], [1.1, 1.2, 1.3], rtol=1e-6)
     np.testing.assert_allclose(rollouts[1, 1, :, 0], [0.9, 0.8, 0.7], rtol=1e-6)
+
+
+def test_plans_of_the_wrong_shape_are_refused_before_imagining() -> None:
+    model = _constant_model([[0.0, 0.0, 0.0]])
+    state = model.start(HISTORY, k=2)
+    with pytest.raises(ValueError, match=r"actions must have shape \(2, H, 2\), got \(2, 3, 5\)"):
+        model.imagine(state, np.zeros((2, 3, 5)), np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"got \(1, 3, 2\)"):
+        model.imagine_members(state, np.zeros((1, 3, 2)))

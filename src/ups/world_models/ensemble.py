@@ -224,12 +224,7 @@ class EnsembleWorldModel:
         generator: np.random.Generator,
     ) -> tuple[EnsembleState, npt.NDArray[np.float32]]:
         """The members' mean, step by step; the generator is unused (the model is deterministic)."""
-        actions = np.asarray(actions, dtype=np.float32)
-        if actions.ndim != 3 or actions.shape[0] != state.batch_size:
-            raise ValueError(
-                f"actions must have shape ({state.batch_size}, H, {self.config.action_dim}), "
-                f"got {actions.shape}"
-            )
+        actions = self._checked(state, actions)
         members = self.config.members
         inputs = torch.from_numpy(actions)
         obs_scale = torch.from_numpy(self.scales.obs.scale)
@@ -260,7 +255,7 @@ class EnsembleWorldModel:
         prediction, so a plan the members disagree about ends in different outcomes: the
         narrations of these rollouts are the model's uncertainty in the verifier's terms.
         """
-        actions = np.asarray(actions, dtype=np.float32)
+        actions = self._checked(state, actions)
         members = self.config.members
         inputs = torch.from_numpy(actions)
         previous = state.previous.expand(members, -1, -1)
@@ -273,6 +268,17 @@ class EnsembleWorldModel:
             previous, current = current, predicted
             decoded.append(current)
         return torch.stack(decoded, dim=2).numpy()
+
+    def _checked(
+        self, state: EnsembleState, actions: npt.NDArray[np.floating[Any]]
+    ) -> npt.NDArray[np.float32]:
+        checked = np.asarray(actions, dtype=np.float32)
+        expected = (state.batch_size, self.config.action_dim)
+        if checked.ndim != 3 or (checked.shape[0], checked.shape[2]) != expected:
+            raise ValueError(
+                f"actions must have shape ({expected[0]}, H, {expected[1]}), got {checked.shape}"
+            )
+        return checked
 
     def save(self, directory: Path | str, metadata: dict[str, Any] | None = None) -> None:
         directory = Path(directory)
