@@ -93,7 +93,7 @@ def _corrupt_cache(tmp_path: Path) -> Path:
         (["--n-test", "-2"], "error: --n-test -2: must be at least 1"),
         (["--methods", "base,magic"], "error: --methods base,magic: must be a non-empty list"),
         (["--scores", "logits,guess"], "error: --scores logits,guess: must be a non-empty list"),
-        (["--world-model", "dreamer"], "error: --world-model dreamer: must be one of latent"),
+        (["--world-model", "dreamer"], "error: --world-model dreamer: must be one of learned"),
         (["--horizons", "grasp=ten"], "error: --horizons grasp=ten: expected name=integer"),
         (["--task", "pnp_cup"], "error: --task pnp_cup: must be one of nut_square"),
         (["--clarify", "shout"], "error: --clarify shout: must be one of free_text"),
