@@ -24,15 +24,15 @@ from rich.progress import track
 from rich.table import Table
 
 from ups.imagine.interleave import propose, realise
-from ups.imagine.protocols import Observation
 from ups.policies.dataset import load_trajectories
-from ups.tasks.nut_square.fidelity import phase_windows
+from ups.tasks.nut_square.fidelity import phase_start_histories
 from ups.tasks.nut_square.layout import OBS_LAYOUT
-from ups.tasks.nut_square.narrator import NutSquareNarrator, outcome_key
+from ups.tasks.nut_square.narrator import NutSquareNarrator
 from ups.tasks.nut_square.outcomes import PHASE_HORIZONS
 from ups.tasks.nut_square.shipped import shipped_policy
 from ups.tasks.nut_square.simulator import SimulatorWorldModel
 from ups.world_models.ensemble import EnsembleWorldModel
+from ups.world_models.fidelity import narrated_key
 from ups.world_models.loading import load_learned_world_model
 from ups.world_models.uncertainty import UncertainCase, member_narrations, summarise
 
@@ -63,26 +63,22 @@ def main() -> None:
     trajectories = load_trajectories(args.held_out, OBS_LAYOUT, with_states=True)
     generator = np.random.default_rng(args.seed)
     cases: list[UncertainCase] = []
-    for trajectory in track(trajectories[: args.starts], description="held-out starts"):
-        assert trajectory.states is not None
-        for phase, (start, _) in phase_windows(trajectory.observations).items():
-            history = [
-                Observation(trajectory.observations[i], sim_state=trajectory.states[i])
-                for i in (max(start - 1, 0), start)
-            ]
-            proposals = propose(policy, model, history, args.k, PHASE_HORIZONS[phase], generator)
-            real = realise(policy, simulator, history, proposals, generator)
-            members, spread = member_narrations(model, history, proposals.actions, narrator, phase)
-            for plan in range(args.k):
-                cases.append(
-                    UncertainCase(
-                        phase,
-                        outcome_key(real[plan], phase),
-                        outcome_key(proposals.observations[plan], phase),
-                        members[plan],
-                        float(spread[plan]),
-                    )
+    starts = phase_start_histories(trajectories[: args.starts])
+    for phase, history in track(starts, description="held-out phase starts"):
+        proposals = propose(policy, model, history, args.k, PHASE_HORIZONS[phase], generator)
+        real = realise(policy, simulator, history, proposals, generator)
+        members, spread = member_narrations(model, history, proposals.actions, narrator, phase)
+        for plan in range(args.k):
+            actions = proposals.actions[plan]
+            cases.append(
+                UncertainCase(
+                    phase,
+                    narrated_key(narrator, real[plan], actions, phase),
+                    narrated_key(narrator, proposals.observations[plan], actions, phase),
+                    members[plan],
+                    float(spread[plan]),
                 )
+            )
     summaries = summarise(cases)
     table = Table(title=f"World-model uncertainty against real outcomes ({args.starts} starts)")
     columns = ("phase", "cases", "wrong", "AUROC spread", "AUROC split", "coverage", "split cov.")

@@ -22,7 +22,7 @@ from ups.world_models.ensemble import (
     Scales,
 )
 from ups.world_models.ensemble_training import fit_scales, rollout_loss, train_ensemble_world_model
-from world_models.point_mass import point_mass
+from world_models.point_mass import point_mass, ten_step_errors
 
 SCALES = Scales(
     obs=MinMaxNormalizer(np.array([2.0, 0.5, 1.0], np.float32), np.zeros(3, np.float32)),
@@ -123,17 +123,8 @@ def _train(out: Path, steps: int) -> EnsembleWorldModel:
 def test_trained_ensemble_imagines_ten_steps_far_better_than_standing_still(
     tmp_path: Path,
 ) -> None:
-    model = _train(tmp_path, 300)
-    model_error, still_error = [], []
-    for trajectory in point_mass(8, 30, seed=7):
-        start, horizon = 5, 10
-        history = [Observation(o) for o in trajectory.observations[start - 2 : start]]
-        actions = trajectory.actions[None, start - 1 : start - 1 + horizon]
-        _, imagined = model.imagine(model.start(history, 1), actions, np.random.default_rng(0))
-        truth = trajectory.observations[start - 1 + horizon, :2]
-        model_error.append(np.linalg.norm(imagined[0, -1, :2] - truth))
-        still_error.append(np.linalg.norm(trajectory.observations[start - 1, :2] - truth))
-    assert np.mean(model_error) < 0.2 * np.mean(still_error)
+    model_error, still_error = ten_step_errors(_train(tmp_path, 300))
+    assert model_error < 0.2 * still_error
 
 
 def test_training_is_reproducible_and_save_load_round_trips(tmp_path: Path) -> None:

@@ -12,8 +12,9 @@ from ups.imagine.protocols import Observation, WorldModel
 from ups.policies.dataset import Trajectory
 from ups.policies.training import TrainConfig
 from ups.world_models.latent import WEIGHTS_FILE, LatentWorldModel, LatentWorldModelConfig
-from ups.world_models.latent_training import SequenceWindows, train_latent_world_model
-from world_models.point_mass import point_mass
+from ups.world_models.latent_training import train_latent_world_model
+from ups.world_models.training import SequenceWindows
+from world_models.point_mass import point_mass, ten_step_errors
 
 CONFIG = LatentWorldModelConfig(
     obs_dim=4, action_dim=2, embed_dim=32, deter_dim=64, stoch_dim=8, hidden_dim=64
@@ -97,18 +98,8 @@ def test_posterior_reconstructs_far_better_than_chance(trained: LatentWorldModel
 
 def test_imagined_motion_follows_the_actions(trained: LatentWorldModel) -> None:
     """Open loop over 10 steps, the imagined position beats assuming the mass stands still."""
-    held_out = point_mass(8, 30, seed=7)
-    model_error, still_error = [], []
-    for trajectory in held_out:
-        start, horizon = 5, 10
-        history = [Observation(o) for o in trajectory.observations[start - 2 : start]]
-        state = trained.start(history, 1)
-        actions = trajectory.actions[None, start - 1 : start - 1 + horizon]
-        _, imagined = trained.imagine(state, actions, np.random.default_rng(0))
-        truth = trajectory.observations[start - 1 + horizon, :2]
-        model_error.append(np.linalg.norm(imagined[0, -1, :2] - truth))
-        still_error.append(np.linalg.norm(trajectory.observations[start - 1, :2] - truth))
-    assert np.mean(model_error) < 0.5 * np.mean(still_error)
+    model_error, still_error = ten_step_errors(trained)
+    assert model_error < 0.5 * still_error
 
 
 def test_training_is_reproducible_and_save_load_round_trips(tmp_path: Path) -> None:

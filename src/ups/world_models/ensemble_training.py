@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +10,7 @@ import torch
 
 from ups.policies.dataset import Trajectory
 from ups.policies.normalizer import MinMaxNormalizer
-from ups.policies.training import TrainConfig, TrainResult, train
+from ups.policies.training import TrainConfig, TrainResult
 from ups.world_models.ensemble import (
     EnsembleDynamics,
     EnsembleWorldModel,
@@ -19,7 +18,7 @@ from ups.world_models.ensemble import (
     Scales,
     ensemble_step,
 )
-from ups.world_models.latent_training import CHECKPOINT_FILE, LOG_FILE, SequenceWindows
+from ups.world_models.training import SequenceWindows, fit_and_save
 
 MIN_DELTA_STD = 1e-5
 """Floor of a dimension's change scale (a dimension that never moves in the data)."""
@@ -112,25 +111,14 @@ def train_ensemble_world_model(
             one_step_scale,
         )
 
-    result = train(
-        model.network,
+    result = fit_and_save(
+        model,
         loss_fn,
         train_config,
-        checkpoint=out_dir / CHECKPOINT_FILE,
-        log=out_dir / LOG_FILE,
-        progress=progress,
-        description="world model",
-    )
-    model.network.eval()
-    model.save(
         out_dir,
-        metadata={
-            "train": asdict(train_config),
-            "rollout_steps": rollout_steps,
-            "one_step_scale": one_step_scale,
-            "trajectories": len(trajectories),
-            "final_loss": result.final_loss,
-            "fine_tuned": initial is not None,
-        },
+        trajectories=len(trajectories),
+        fine_tuned=initial is not None,
+        recipe={"rollout_steps": rollout_steps, "one_step_scale": one_step_scale},
+        progress=progress,
     )
     return model, result

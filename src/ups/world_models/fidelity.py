@@ -102,12 +102,13 @@ class PhaseFidelity:
         return {"phase": self.phase, **self.narration.to_dict(), "errors": dict(self.errors)}
 
 
-def _key(
+def narrated_key(
     narrator: Narrator,
     observations: npt.NDArray[np.floating[Any]],
     actions: npt.NDArray[np.floating[Any]],
     phase: str,
 ) -> str:
+    """The outcome key the narrator gives an outcome; comparing outcomes needs keys."""
     narration = narrator.narrate(ImaginedOutcome(observations=observations, actions=actions), phase)
     if narration.key is None:
         raise ValueError("fidelity compares outcome keys: the narrator must report them")
@@ -127,8 +128,8 @@ def score(
         measured: dict[str, list[float]] = {}
         for case in cases:
             agreement.add(
-                _key(narrator, case.real, case.actions, phase),
-                _key(narrator, case.imagined, case.actions, phase),
+                narrated_key(narrator, case.real, case.actions, phase),
+                narrated_key(narrator, case.imagined, case.actions, phase),
             )
             for name, value in (errors(case.imagined[-1], case.real[-1]) if errors else {}).items():
                 measured.setdefault(name, []).append(float(value))

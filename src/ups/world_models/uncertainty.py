@@ -19,8 +19,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ups.imagine.protocols import ImaginedOutcome, Narrator, Observation
+from ups.imagine.protocols import Narrator, Observation
 from ups.world_models.ensemble import EnsembleWorldModel
+from ups.world_models.fidelity import narrated_key
 
 
 def auroc(scores: Sequence[float], positives: Sequence[bool]) -> float:
@@ -71,17 +72,10 @@ def member_narrations(
     state = model.start(history, len(actions))
     final, _ = model.imagine(state, actions, np.random.default_rng(0))
     rollouts = model.imagine_members(state, actions)
-    keys = []
-    for plan in range(len(actions)):
-        narrated = []
-        for member in rollouts[:, plan]:
-            narration = narrator.narrate(ImaginedOutcome(member, actions[plan]), phase)
-            if narration.key is None:
-                raise ValueError(
-                    "member narrations compare outcome keys: the narrator must report them"
-                )
-            narrated.append(narration.key)
-        keys.append(tuple(narrated))
+    keys = [
+        tuple(narrated_key(narrator, member, actions[plan], phase) for member in rollouts[:, plan])
+        for plan in range(len(actions))
+    ]
     return keys, final.disagreement.numpy()
 
 

@@ -8,7 +8,7 @@ state is from the real one (the nut's position in metres and its yaw in degrees)
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from ups.imagine.protocols import Observation, Policy, WorldModel
 from ups.parallel import SEQUENTIAL, Parallelism
-from ups.policies.dataset import load_trajectories
+from ups.policies.dataset import Trajectory, load_trajectories
 from ups.tasks.base import FidelityMeasure
 from ups.tasks.nut_square.layout import OBS_LAYOUT, obs_field
 from ups.tasks.nut_square.narrator import NutSquareNarrator
@@ -52,6 +52,25 @@ def final_errors(
     return {"nut_position_m": float(position), "nut_yaw_deg": float(yaw)}
 
 
+def phase_start_histories(
+    trajectories: Sequence[Trajectory],
+) -> list[tuple[str, list[Observation]]]:
+    """``(phase, history)`` at every phase start of real trajectories loaded with their states:
+    the two real observations before the phase's first action, each with its simulator state,
+    so that proposals from there can be executed in the simulator."""
+    histories = []
+    for trajectory in trajectories:
+        if trajectory.states is None:
+            raise ValueError(f"{trajectory.name} has no simulator states: load with with_states")
+        for phase, (start, _) in phase_windows(trajectory.observations).items():
+            history = [
+                Observation(trajectory.observations[i], sim_state=trajectory.states[i])
+                for i in (max(start - 1, 0), start)
+            ]
+            histories.append((phase, history))
+    return histories
+
+
 def measure_fidelity(
     world_model: WorldModel[Any],
     policy: Policy,
@@ -78,15 +97,7 @@ def measure_fidelity(
         narrator,
         final_errors,
     )
-    histories: list[tuple[str, list[Observation]]] = []
-    for trajectory in trajectories[:starts]:
-        assert trajectory.states is not None
-        for phase, (start, _) in phase_windows(trajectory.observations).items():
-            history = [
-                Observation(trajectory.observations[i], sim_state=trajectory.states[i])
-                for i in (max(start - 1, 0), start)
-            ]
-            histories.append((phase, history))
+    histories = phase_start_histories(trajectories[:starts])
     comparisons = proposal_comparisons(
         policy, world_model, make_reference, histories, k, PHASE_HORIZONS, generator, parallelism
     )

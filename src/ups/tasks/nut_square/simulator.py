@@ -33,6 +33,17 @@ class SimulatorState:
         return int(self.states.shape[0])
 
 
+def checked_plans(
+    state: SimulatorState, actions: npt.NDArray[np.floating[Any]]
+) -> npt.NDArray[np.float64]:
+    """``actions`` as float64 if they are one plan ``(H, 7)`` per imagined sample, else why not."""
+    plans = np.asarray(actions, dtype=np.float64)
+    k = state.batch_size
+    if plans.ndim != 3 or plans.shape[0] != k or plans.shape[2] != ACTION_DIM:
+        raise ValueError(f"actions must have shape (K={k}, H, {ACTION_DIM}), got {plans.shape}")
+    return plans
+
+
 class SimulatorWorldModel:
     """:class:`~ups.imagine.protocols.WorldModel` backed by the nut_square simulator."""
 
@@ -70,12 +81,8 @@ class SimulatorWorldModel:
         generator: np.random.Generator,
     ) -> tuple[SimulatorState, npt.NDArray[np.float64]]:
         """Run each sample's actions ``(K, H, 7)`` from its state -> observations ``(K, H, D)``."""
-        actions = np.asarray(actions, dtype=np.float64)
+        actions = checked_plans(state, actions)
         k = state.batch_size
-        if actions.ndim != 3 or actions.shape[0] != k or actions.shape[2] != ACTION_DIM:
-            raise ValueError(
-                f"actions must have shape (K={k}, H, {ACTION_DIM}), got {actions.shape}"
-            )
         horizon = actions.shape[1]
         env = self._env
         observations = np.empty((k, horizon, env.obs_dim))

@@ -19,7 +19,7 @@ import numpy.typing as npt
 
 from ups.imagine.protocols import Observation
 from ups.parallel import Parallelism, Workers
-from ups.tasks.nut_square.simulator import SimulatorState, SimulatorWorldModel
+from ups.tasks.nut_square.simulator import SimulatorState, SimulatorWorldModel, checked_plans
 
 Samples = tuple[npt.NDArray[np.float64], npt.NDArray[np.floating[Any]]]
 """Some samples' exact states ``(k, S)`` and their actions ``(k, H, 7)``."""
@@ -67,11 +67,7 @@ class SplitSimulatorWorldModel:
     ) -> tuple[SimulatorState, npt.NDArray[np.float64]]:
         """Each sample's actions ``(K, H, 7)`` run from its state, the samples split over the
         workers -> observations ``(K, H, D)``, exactly as :class:`SimulatorWorldModel`'s."""
-        actions = np.asarray(actions)
-        if actions.ndim != 3 or actions.shape[0] != state.batch_size:
-            raise ValueError(
-                f"actions must have shape (K={state.batch_size}, H, A), got {actions.shape}"
-            )
+        actions = checked_plans(state, actions)
         parts = np.array_split(np.arange(state.batch_size), self._workers.parallelism.workers)
         samples = [(state.states[p], actions[p]) for p in parts if len(p)]
         imagined = list(self._workers.run_in_order(self._job, samples))
