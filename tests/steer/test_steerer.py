@@ -375,3 +375,66 @@ def test_a_verifier_without_scores_asks_for_help_and_says_why() -> None:
         assert phase.decision.kind is DecisionKind.INTERVENE and phase.decision.empty
         assert "none of the candidates" in phase.verifier_error
     assert parts.env.teleoperated == [("grasp", "left"), ("place", "left")]  # type: ignore[attr-defined]
+
+
+class OffsetSeededPolicy:
+    """A seeded fake whose chunk is its noise plus ``offset``: who drew a plan shows in it."""
+
+    obs_horizon = 1
+    action_horizon = 2
+    noise_shape = (2, 1)
+
+    def __init__(self, offset: float) -> None:
+        self.offset = offset
+
+    def sample(self, obs_history: np.ndarray, k: int, generator: np.random.Generator) -> np.ndarray:
+        noise = generator.standard_normal((obs_history.shape[0] * k, *self.noise_shape))
+        return self.sample_from_noise(np.repeat(obs_history, k, axis=0), noise).reshape(
+            obs_history.shape[0], k, 2, 1
+        )
+
+    def sample_from_noise(self, obs_history: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        return np.asarray(noise) + self.offset
+
+
+@dataclass
+class ActionRecordingEnv(RecordingEnv):
+    actions: list[np.ndarray] = field(default_factory=list)
+
+    def execute(self, actions: np.ndarray) -> list[Observation]:
+        self.actions.append(np.asarray(actions))
+        return super().execute(actions)
+
+
+def test_mixed_proposals_record_their_source_and_run_on_the_policy_that_drew_them() -> None:
+    from ups.imagine.mixture import PolicyMix
+
+    env = ActionRecordingEnv()
+    script = {"grasp": ["grasp"] * K, "place": ["left"] * K}
+    mix = PolicyMix((("combined", OffsetSeededPolicy(100.0)), ("base", OffsetSeededPolicy(0.0))))
+    steerer = Steerer(
+        env=env,
+        policy=OffsetSeededPolicy(0.0),
+        world_model=FakeWorldModel(),
+        narrator=ScriptedNarrator(script),
+        outcomes=OUTCOMES,
+        verifier=None,
+        method=Method.BASE,
+        k=K,
+        mix=mix,
+    )
+    result = steerer.run(SPEC, _user(), np.random.default_rng(3))
+    executed = iter(env.actions)
+    for phase in result.trace.phases:
+        assert phase.sample_sources == ("combined", "combined", "base", "base")
+        assert phase.executed_sample is not None
+        ran = np.concatenate([next(executed) for _ in range(2)])  # 4 steps in chunks of 2
+        from_combined = phase.sample_sources[phase.executed_sample] == "combined"
+        assert bool(np.all(ran > 50)) is from_combined
+    # the robot's own phases are kept for the gate, flag clear, executed action as both
+    assert result.interventions == []
+    assert [r.phase for r in result.autonomous] == ["grasp", "place"]
+    for record, phase in zip(result.autonomous, result.trace.phases, strict=True):
+        assert not record.flags.any() and record.observations.shape == (4, 1)
+        np.testing.assert_array_equal(record.base_actions, np.asarray(phase.actions))
+        np.testing.assert_array_equal(record.human_actions, record.base_actions)

@@ -4,7 +4,17 @@ from __future__ import annotations
 
 import typer
 
-from ups.cli import bench, cache, demo, llm_server, reproduce, task, train_verifier, verify
+from ups.cli import (
+    bench,
+    cache,
+    demo,
+    learn,
+    llm_server,
+    reproduce,
+    task,
+    train_verifier,
+    verify,
+)
 
 app = typer.Typer(
     name="ups",
@@ -18,6 +28,7 @@ app.add_typer(cache.app, name="cache")
 app.add_typer(bench.app, name="bench")
 app.add_typer(task.app, name="task")
 app.add_typer(reproduce.app, name="reproduce")
+app.add_typer(learn.app, name="learn")
 app.command("demo")(demo.demo)
 app.command("train-verifier")(train_verifier.train)
 

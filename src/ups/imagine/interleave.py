@@ -34,6 +34,9 @@ class Proposals:
     noises: npt.NDArray[np.float64] | None = None
     """Per sample and chunk, the policy's noise, ``(K, chunks, *noise_shape)`` (seeded
     policies only): replaying it with :func:`realise` reproduces the plan with feedback."""
+    sources: tuple[str, ...] | None = None
+    """Per sample, the name of the policy that drew it, when several did
+    (:mod:`ups.imagine.mixture`)."""
 
     @property
     def k(self) -> int:

@@ -6,6 +6,11 @@ the minibatch indices and a torch one for tensors. Their states go into every ch
 the weights, the optimiser, the learning-rate schedule and the EMA, so a run interrupted and
 resumed produces the same bytes as one that never stopped, and two runs with the same seed,
 versions and thread count (1) produce the same weights.
+
+Models trained on little data (a residual policy on a few hundred intervention steps) overfit
+long before their step budget: with a :class:`Validation`, the loop evaluates a held-out loss,
+keeps the best weights and stops once the loss has not improved for ``patience`` evaluations.
+That state is checkpointed too, so early stopping resumes exactly as well.
 """
 
 from __future__ import annotations
@@ -44,12 +49,63 @@ class TrainConfig:
 
 
 @dataclass(frozen=True)
+class Validation:
+    """A held-out loss to stop on: evaluated every ``every`` steps (and at the last one) with the
+    model in eval mode and without gradients."""
+
+    loss: Callable[[], float]
+    every: int
+    patience: int
+    """Evaluations without improvement after which training stops."""
+
+    def __post_init__(self) -> None:
+        if self.every < 1 or self.patience < 1:
+            raise ValueError(
+                f"validation every and patience must be at least 1, got {self.every}, "
+                f"{self.patience}"
+            )
+
+
+@dataclass
+class _Best:
+    """Early-stopping state: the best validation loss so far, its step and weights."""
+
+    loss: float = float("inf")
+    step: int = 0
+    weights: dict[str, torch.Tensor] | None = None
+    stale: int = 0
+    """Evaluations since the last improvement."""
+    stopped: bool = False
+
+    def update(self, step: int, loss: float, model: nn.Module, patience: int) -> None:
+        if loss < self.loss:
+            self.loss, self.step, self.stale = loss, step, 0
+            self.weights = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        else:
+            self.stale += 1
+            self.stopped = self.stale >= patience
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "loss": self.loss,
+            "step": self.step,
+            "weights": self.weights,
+            "stale": self.stale,
+            "stopped": self.stopped,
+        }
+
+
+@dataclass(frozen=True)
 class TrainResult:
     steps: int
+    """Steps trained (fewer than configured when validation stopped the run early)."""
     final_loss: float
     """Mean loss over the last logging interval."""
     resumed_from: int
     """Step the run resumed from (0 for a fresh run)."""
+    best_step: int | None = None
+    """With validation: the step whose weights the model holds at the end."""
+    best_validation_loss: float | None = None
 
 
 def make_progress() -> Progress:
@@ -73,11 +129,13 @@ def train(
     ema: Ema | None = None,
     progress: bool = False,
     description: str = "training",
+    validation: Validation | None = None,
 ) -> TrainResult:
     """Optimise ``model`` for ``config.steps`` steps, resuming from ``checkpoint`` if it exists.
 
     ``checkpoint`` is rewritten every ``checkpoint_every`` steps and at the end; ``log`` gets one
-    JSON line per ``log_every`` steps with the mean loss.
+    JSON line per ``log_every`` steps with the mean loss (and one per validation with
+    ``validation_loss``). With ``validation`` the model ends with its best validated weights.
     """
     optimizer = torch.optim.AdamW(
         model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay
@@ -88,8 +146,9 @@ def train(
     rng = np.random.default_rng(config.seed)
     torch_rng = torch.Generator().manual_seed(config.seed)
     start = 0
+    best = _Best()
     if checkpoint.exists():
-        start = _restore(checkpoint, model, optimizer, schedule, rng, torch_rng, ema)
+        start = _restore(checkpoint, model, optimizer, schedule, rng, torch_rng, ema, best)
         if start > config.steps:
             raise ValueError(
                 f"{checkpoint} is at step {start}, beyond the {config.steps} steps asked for"
@@ -105,8 +164,11 @@ def train(
     )
     if bar:
         bar.start()
+    done = start
     try:
         for step in range(start, config.steps):
+            if best.stopped:
+                break
             loss = loss_fn(rng, torch_rng)
             if not torch.isfinite(loss):
                 raise FloatingPointError(
@@ -129,15 +191,40 @@ def train(
                     append_record(log, {"step": done, "loss": last_mean})
                 if bar is not None and task is not None:
                     bar.update(task, status=f"loss {last_mean:.4f}")
-            if done % config.checkpoint_every == 0 or done == config.steps:
-                _save(checkpoint, done, model, optimizer, schedule, rng, torch_rng, ema)
+            if validation is not None and (done % validation.every == 0 or done == config.steps):
+                held_out = _validate(model, validation)
+                best.update(done, held_out, model, validation.patience)
+                if log is not None:
+                    append_record(log, {"step": done, "validation_loss": held_out})
+            if done % config.checkpoint_every == 0 or done == config.steps or best.stopped:
+                _save(checkpoint, done, model, optimizer, schedule, rng, torch_rng, ema, best)
             if bar is not None and task is not None:
                 bar.update(task, completed=done)
     finally:
         if bar is not None:
             bar.stop()
     model.eval()
-    return TrainResult(steps=config.steps, final_loss=last_mean, resumed_from=start)
+    if validation is None:
+        return TrainResult(steps=done, final_loss=last_mean, resumed_from=start)
+    if best.weights is not None:
+        model.load_state_dict(best.weights)
+    return TrainResult(
+        steps=done,
+        final_loss=last_mean,
+        resumed_from=start,
+        best_step=best.step,
+        best_validation_loss=best.loss,
+    )
+
+
+def _validate(model: nn.Module, validation: Validation) -> float:
+    model.eval()
+    with torch.no_grad():
+        loss = float(validation.loss())
+    model.train()
+    if not np.isfinite(loss):
+        raise FloatingPointError(f"the validation loss became {loss}; check the held-out data")
+    return loss
 
 
 def _save(
@@ -149,6 +236,7 @@ def _save(
     rng: np.random.Generator,
     torch_rng: torch.Generator,
     ema: Ema | None,
+    best: _Best,
 ) -> None:
     state: dict[str, Any] = {
         "step": step,
@@ -158,6 +246,7 @@ def _save(
         "numpy_rng": rng.bit_generator.state,
         "torch_rng": torch_rng.get_state(),
         "ema": ema.state_dict() if ema is not None else None,
+        "best": best.state_dict(),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(path.name + ".partial")
@@ -173,6 +262,7 @@ def _restore(
     rng: np.random.Generator,
     torch_rng: torch.Generator,
     ema: Ema | None,
+    best: _Best,
 ) -> int:
     state = torch.load(path, weights_only=False)
     model.load_state_dict(state["model"])
@@ -184,5 +274,7 @@ def _restore(
         if state["ema"] is None:
             raise ValueError(f"{path} was written without EMA weights; delete it to retrain")
         ema.load_state_dict(state["ema"])
+    for name, value in state.get("best", {}).items():
+        setattr(best, name, value)
     step: int = state["step"]
     return step

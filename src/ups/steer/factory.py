@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from ups.conformal.predictors import ForewarnPredictor, SequenceConformalPredictor
+from ups.imagine.mixture import PolicyMix
 from ups.imagine.protocols import Narrator, Policy, WorldModel
 from ups.outcomes import TaskOutcomes
 from ups.steer.clarifiers import Clarifier, FreeTextClarifier, StructuredClarifier
@@ -108,6 +109,7 @@ def make_steerer(
     backend: Backend | None = None,
     score: ScoreFunction | None = None,
     observer: Callable[[SteeringEvent], None] | None = None,
+    mix: PolicyMix | None = None,
 ) -> Steerer:
     """The steerer of ``config.method`` on ``task``.
 
@@ -115,7 +117,8 @@ def make_steerer(
     verifier, from which q-hat is computed. ``parts`` reuses already built components;
     ``backend`` an already opened verifier backend (default: ``config.verifier.llm`` through
     the default response cache); ``score`` a score function of the user's own in place of
-    ``config.verifier.score`` (free-text questions still come from ``backend``).
+    ``config.verifier.score`` (free-text questions still come from ``backend``); ``mix`` draws
+    the proposals from several policies (after learning), see :class:`Steerer`.
     """
     parts = parts or make_parts(config.proposer, task)
     verifier = None
@@ -150,4 +153,5 @@ def make_steerer(
         max_rounds=config.resolution.max_rounds,
         oracle=parts.oracle,
         observer=observer,
+        mix=mix,
     )

@@ -33,6 +33,7 @@ import numpy.typing as npt
 
 from ups.conformal.predictors import SetPredictor
 from ups.imagine.interleave import propose, realise
+from ups.imagine.mixture import PolicyMix, propose_mixed, realise_mixed
 from ups.imagine.options import query_from_narrations
 from ups.imagine.protocols import (
     ImaginedOutcome,
@@ -102,6 +103,8 @@ class PhaseProposal:
     """Outcome key of each plan's real outcome, when an oracle (simulator) replayed them."""
     noises: npt.NDArray[np.float64] | None = None
     """Each sample's policy noise (seeded policies): executing a sample replays it."""
+    sources: tuple[str, ...] | None = None
+    """Which policy of the mix drew each sample (None: the base policy drew them all)."""
 
 
 @dataclass(frozen=True)
@@ -119,6 +122,9 @@ class ExecutionResult:
     phase_ends: list[npt.NDArray[np.floating[Any]]] = field(default_factory=list)
     """The real observation at the end of each phase: what the imagined outcomes of that
     phase are to be compared with."""
+    autonomous: list[InterventionRecord] = field(default_factory=list)
+    """The phases the robot executed itself, as records with the flag clear (the executed
+    action as both base and human action): the negatives a gate learns from."""
 
 
 @dataclass(frozen=True)
@@ -156,6 +162,7 @@ class Acted:
     executed_sample: int | None
     """The sample whose plan ran, or None when the human took over."""
     intervention: InterventionRecord | None = None
+    """The record of the phase: intervened (flags set) or executed by the robot (clear)."""
     outcome: Narration | None = None
     """The narration of the real end of the phase."""
 
@@ -197,7 +204,11 @@ class Steerer:
         max_rounds: int = 2,
         oracle: WorldModel[Any] | None = None,
         observer: Callable[[SteeringEvent], None] | None = None,
+        mix: PolicyMix | None = None,
     ) -> None:
+        """``mix``: draw the proposals in shares from several policies (after learning, the
+        combined and the base policy) instead of from ``policy`` alone; ``policy`` stays the
+        base policy the human's interventions are shadowed with."""
         if tuple(env.phases) != outcomes.names:
             raise ValueError(
                 f"the environment's phases {list(env.phases)} are not the outcome table's "
@@ -213,6 +224,7 @@ class Steerer:
         self.k = k
         self.max_rounds = max_rounds
         self.oracle = oracle
+        self.mix = mix
         self._observer = observer
 
     def _emit(self, kind: EventKind, phase: str, **data: Any) -> None:
@@ -224,7 +236,10 @@ class Steerer:
         self, phase: str, instruction: str, history: list[Observation], rng: np.random.Generator
     ) -> PhaseProposal:
         horizon = self.env.horizon(phase)
-        proposals = propose(self.policy, self.world_model, history, self.k, horizon, rng)
+        if self.mix is None:
+            proposals = propose(self.policy, self.world_model, history, self.k, horizon, rng)
+        else:
+            proposals = propose_mixed(self.mix, self.world_model, history, self.k, horizon, rng)
         narrations = tuple(
             self.narrator.narrate(ImaginedOutcome(obs, act), phase)
             for obs, act in zip(proposals.observations, proposals.actions, strict=True)
@@ -232,7 +247,11 @@ class Steerer:
         query = query_from_narrations(instruction, narrations, rng, phase=phase)
         outcomes = None
         if self.oracle is not None:
-            real = realise(self.policy, self.oracle, history, proposals, rng)
+            real = (
+                realise(self.policy, self.oracle, history, proposals, rng)
+                if self.mix is None
+                else realise_mixed(self.mix, self.oracle, history, proposals, rng)
+            )
             outcomes = tuple(
                 _key(self.narrator.narrate(ImaginedOutcome(obs, act), phase))
                 for obs, act in zip(real, proposals.actions, strict=True)
@@ -245,6 +264,7 @@ class Steerer:
             narrations,
             outcomes,
             proposals.noises,
+            proposals.sources,
         )
         self._emit(EventKind.PROPOSAL, phase, proposal=proposal)
         return proposal
@@ -346,15 +366,31 @@ class Steerer:
             assert decision.option is not None
             sample = int(rng.choice(proposal.query.options[decision.option].samples))
             plan = self.execute(proposal, sample, run.history)
-            return Acted(plan.observations, plan.actions, sample)
+            executed = None
+            if record and len(plan.actions):
+                before = [run.history[-1], *plan.observations[:-1]][: len(plan.actions)]
+                executed = InterventionRecord(
+                    execution_id=run.spec.execution_id,
+                    phase=proposal.phase,
+                    observations=np.stack([o.low_dim for o in before]),
+                    base_actions=np.asarray(plan.actions),
+                    human_actions=np.asarray(plan.actions),
+                    flags=np.zeros(len(plan.actions), dtype=bool),
+                )
+            return Acted(plan.observations, plan.actions, sample, executed)
         return self.intervene(proposal.phase, run, rng, record=record)
 
     def execute(
         self, proposal: PhaseProposal, sample: int, history: list[Observation]
     ) -> ExecutedPlan:
-        """Run plan ``sample`` on the real environment (closed loop when it has noise)."""
+        """Run plan ``sample`` on the real environment (closed loop when it has noise), with
+        the policy that drew it."""
         noises = None if proposal.noises is None else proposal.noises[sample]
-        return execute_plan(self.env, self.policy, history, proposal.actions[sample], noises)
+        policy = self.policy
+        if proposal.sources is not None:
+            assert self.mix is not None
+            policy = self.mix.policy(proposal.sources[sample])
+        return execute_plan(self.env, policy, history, proposal.actions[sample], noises)
 
     def intervene(self, phase: str, run: _Run, rng: np.random.Generator, *, record: bool) -> Acted:
         """The human completes the phase as the user intends; with ``record``, the base
@@ -433,8 +469,14 @@ class Steerer:
             final_outcome=final,
             metadata={"seed": spec.seed, **spec.metadata},
         )
-        interventions = [a.intervention for a in run.acts if a.intervention is not None]
-        return ExecutionResult(trace, interventions, run.proposals, run.phase_ends)
+        records = [a.intervention for a in run.acts if a.intervention is not None]
+        return ExecutionResult(
+            trace,
+            [r for r in records if r.flags.any()],
+            run.proposals,
+            run.phase_ends,
+            [r for r in records if not r.flags.any()],
+        )
 
     def collect(
         self, spec: ExecutionSpec, plausible_intents: Sequence[str], rng: np.random.Generator
@@ -515,6 +557,7 @@ def _phase_trace(proposal: PhaseProposal, resolution: Resolution, acted: Acted) 
         intervention_steps=acted.human_steps,
         real_outcome=acted.outcome,
         sample_outcomes=proposal.sample_outcomes,
+        sample_sources=proposal.sources,
         usage=resolution.usage,
         verifier_error=resolution.initial.error or resolution.final.error,
     )

@@ -78,6 +78,9 @@ class PhaseTrace:
     sample_outcomes: tuple[str, ...] | None = None
     """Outcome key of the real outcome of every sample's plan, when a simulator can replay
     them (evaluation only)."""
+    sample_sources: tuple[str, ...] | None = None
+    """Which policy drew each sample, when the proposals mixed several (after learning: the
+    combined and the base policy)."""
     usage: Usage = field(default_factory=Usage, hash=False)
     """Verifier calls and tokens spent on this phase (scoring and clarification)."""
     verifier_error: str = ""
@@ -101,6 +104,7 @@ class PhaseTrace:
             "intervention_steps": self.intervention_steps,
             "real_outcome": None if self.real_outcome is None else self.real_outcome.to_dict(),
             "sample_outcomes": None if self.sample_outcomes is None else list(self.sample_outcomes),
+            "sample_sources": None if self.sample_sources is None else list(self.sample_sources),
             "usage": self.usage.to_dict(),
             "verifier_error": self.verifier_error,
         }
@@ -108,6 +112,7 @@ class PhaseTrace:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> PhaseTrace:
         outcomes = data.get("sample_outcomes")
+        sources = data.get("sample_sources")
         real = data.get("real_outcome")
         return cls(
             phase=data["phase"],
@@ -122,6 +127,7 @@ class PhaseTrace:
             intervention_steps=int(data.get("intervention_steps", 0)),
             real_outcome=None if real is None else Narration.from_dict(real),
             sample_outcomes=None if outcomes is None else tuple(outcomes),
+            sample_sources=None if sources is None else tuple(sources),
             usage=Usage.from_dict(data.get("usage", {})),
             verifier_error=data.get("verifier_error", ""),
         )
