@@ -55,6 +55,11 @@ class CorrectionModel(ABC):
     @abstractmethod
     def out_dim(action_dim: int) -> int: ...
 
+    @staticmethod
+    @abstractmethod
+    def head(config: CorrectionNetworkConfig) -> tuple[int, ...]:
+        """Hidden widths between the joint features and the output."""
+
     @classmethod
     def build(
         cls,
@@ -72,6 +77,7 @@ class CorrectionModel(ABC):
                 action_normalizer.dim,
                 cls.out_dim(action_normalizer.dim),
                 config,
+                cls.head(config),
             )
         return cls(network, config, obs_normalizer, action_normalizer, **extra)
 
@@ -142,6 +148,7 @@ class CorrectionModel(ABC):
             obs_encoder=tuple(network["obs_encoder"]),
             action_encoder=network["action_encoder"],
             predictor=tuple(network["predictor"]),
+            gate_predictor=tuple(network["gate_predictor"]),
             dropout=network["dropout"],
         )
         tensors = load_file(str(directory / WEIGHTS_FILE))
@@ -190,6 +197,10 @@ class ResidualPolicy(CorrectionModel):
     @staticmethod
     def out_dim(action_dim: int) -> int:
         return action_dim
+
+    @staticmethod
+    def head(config: CorrectionNetworkConfig) -> tuple[int, ...]:
+        return config.predictor
 
     def normalised_prediction(
         self, obs: torch.Tensor, action: torch.Tensor, generator: torch.Generator | None = None
@@ -247,6 +258,10 @@ class GatingClassifier(CorrectionModel):
     @staticmethod
     def out_dim(action_dim: int) -> int:
         return 1
+
+    @staticmethod
+    def head(config: CorrectionNetworkConfig) -> tuple[int, ...]:
+        return config.gate_predictor
 
     def loss(
         self,

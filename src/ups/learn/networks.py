@@ -23,20 +23,27 @@ from ups.config import at_least
 
 @dataclass(frozen=True)
 class CorrectionNetworkConfig:
-    """The paper's sizes: base-action encoder 128, predictor 2 x 256, dropout 0.2."""
+    """The paper's sizes (Appendix D): a 2 x 512 observation MLP, a linear base-action encoder
+    of 128, dropout 0.2; the residual's action predictor has 2 hidden layers of 256, the gate
+    is one linear layer on the joint features."""
 
     obs_encoder: tuple[int, ...] = field(
-        default=(256, 256), metadata={"help": "hidden widths of the observation encoder"}
+        default=(512, 512), metadata={"help": "hidden widths of the observation encoder"}
     )
-    action_encoder: int = field(default=128, metadata={"help": "width of the base-action encoder"})
+    action_encoder: int = field(
+        default=128, metadata={"help": "output width of the (linear) base-action encoder"}
+    )
     predictor: tuple[int, ...] = field(
-        default=(256, 256), metadata={"help": "hidden widths of the predictor"}
+        default=(256, 256), metadata={"help": "hidden widths of the residual's action predictor"}
     )
-    dropout: float = field(default=0.2, metadata={"help": "dropout of the predictor's layers"})
+    gate_predictor: tuple[int, ...] = field(
+        default=(), metadata={"help": "hidden widths of the gate's head (none: linear)"}
+    )
+    dropout: float = field(default=0.2, metadata={"help": "dropout on the joint features"})
 
     def __post_init__(self) -> None:
         at_least("action_encoder", self.action_encoder, 1)
-        for width in (*self.obs_encoder, *self.predictor):
+        for width in (*self.obs_encoder, *self.predictor, *self.gate_predictor):
             at_least("layer width", width, 1)
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
@@ -50,31 +57,39 @@ def _mlp(sizes: list[int]) -> nn.Sequential:
 
 
 class CorrectionNetwork(nn.Module):
-    """(normalised observation, normalised base action) -> ``out_dim`` raw outputs."""
+    """(normalised observation, normalised base action) -> ``out_dim`` raw outputs, through
+    ``head`` hidden layers."""
 
     def __init__(
-        self, obs_dim: int, action_dim: int, out_dim: int, config: CorrectionNetworkConfig
+        self,
+        obs_dim: int,
+        action_dim: int,
+        out_dim: int,
+        config: CorrectionNetworkConfig,
+        head: tuple[int, ...],
     ) -> None:
         super().__init__()
         self.dropout = config.dropout
         self.obs_encoder = _mlp([obs_dim, *config.obs_encoder])
-        self.action_encoder = _mlp([action_dim, config.action_encoder])
-        widths = [config.obs_encoder[-1] if config.obs_encoder else obs_dim]
-        widths[0] += config.action_encoder
-        self.hidden = nn.ModuleList(
-            nn.Linear(a, b) for a, b in itertools.pairwise([*widths, *config.predictor])
-        )
-        self.head = nn.Linear(config.predictor[-1] if config.predictor else widths[0], out_dim)
+        self.action_encoder = nn.Linear(action_dim, config.action_encoder)
+        joint = (config.obs_encoder[-1] if config.obs_encoder else obs_dim) + config.action_encoder
+        self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise([joint, *head]))
+        self.head = nn.Linear(head[-1] if head else joint, out_dim)
 
     def forward(
         self, obs: torch.Tensor, action: torch.Tensor, generator: torch.Generator | None = None
     ) -> torch.Tensor:
         """With ``generator`` (training), dropout is applied with masks drawn from it."""
-        x = torch.cat([self.obs_encoder(obs), self.action_encoder(action)], dim=-1)
+        x = self._drop(
+            torch.cat([self.obs_encoder(obs), self.action_encoder(action)], -1), generator
+        )
         for layer in self.hidden:
-            x = torch.relu(layer(x))
-            if generator is not None and self.dropout > 0.0:
-                keep = torch.rand(x.shape, generator=generator) >= self.dropout
-                x = x * keep / (1.0 - self.dropout)
+            x = self._drop(torch.relu(layer(x)), generator)
         output: torch.Tensor = self.head(x)
         return output
+
+    def _drop(self, x: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+        if generator is None or self.dropout == 0.0:
+            return x
+        keep = torch.rand(x.shape, generator=generator) >= self.dropout
+        return x * keep / (1.0 - self.dropout)
