@@ -60,14 +60,25 @@ def classify(trace: ExecutionTrace, outcomes: TaskOutcomes) -> Verdict:
     return "TP" if trace.success else "FP"
 
 
+def effort_rate(intervention_steps: int, questions: int, steps: int) -> float:
+    """Human effort of one trajectory (Section V-B): intervention steps over its length; a
+    trajectory with questions but no intervention counts one step (answering is cheaper
+    than teleoperating)."""
+    if steps < 1:
+        raise ValueError(f"a trajectory of {steps} steps has no effort rate")
+    if not 0 <= intervention_steps <= steps or questions < 0:
+        raise ValueError(
+            f"{intervention_steps} intervention steps / {questions} questions do not fit a "
+            f"trajectory of {steps} steps"
+        )
+    return (intervention_steps or min(questions, 1)) / steps
+
+
 def human_effort(trace: ExecutionTrace) -> float:
     """Normalised human intervention of one execution (Section V-B)."""
     if trace.total_steps == 0:
         raise ValueError(f"execution {trace.execution_id} has no steps; cannot normalise effort")
-    steps = trace.intervention_steps
-    if steps == 0 and trace.questions > 0:
-        steps = 1
-    return steps / trace.total_steps
+    return effort_rate(trace.intervention_steps, trace.questions, trace.total_steps)
 
 
 @dataclass(frozen=True)
