@@ -75,7 +75,7 @@ def test_training_is_deterministic_given_the_seed(tmp_path: Path) -> None:
     reference = digest(tmp_path / "a")
     assert digest(tmp_path / "b") == reference
     assert digest(tmp_path / "a") == reference  # a rerun loads what is there
-    other = train_corrections(data, replace(short, seed=1), tmp_path / "c")
+    other = train_corrections(data, replace(short, training_seed=1), tmp_path / "c")
     assert isinstance(other.residual, ResidualPolicy)
     assert (
         hashlib.sha256((tmp_path / "c" / RESIDUAL_DIR / WEIGHTS_FILE).read_bytes()).hexdigest()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -126,3 +127,32 @@ def plot_steering(
         axis.set_title(category)
     np.atleast_1d(axes)[0].legend(fontsize=8, loc="upper left")
     return save_figure(figure, path, title)
+
+
+def plot_effort(effort: Mapping[str, Mapping[str, Any]], path: Path) -> Path:
+    """Human-effort rate of every collection method (the paper's Section V-B)."""
+    figure, axis = plt.subplots(figsize=(4.2, 3.2))
+    methods = list(effort)
+    axis.bar(methods, [effort[m]["effort_rate"] for m in methods], color="#4c72b0")
+    axis.set_ylabel("intervention steps / trajectory length")
+    return save_figure(figure, path, "human effort during collection")
+
+
+def plot_success(
+    steering: Mapping[str, Mapping[str, Mapping[str, Any]]],
+    path: Path,
+    labels: Mapping[str, str],
+) -> Path:
+    """Success (TP) of every re-deployed method, one panel per condition and category."""
+    panels = [(c, cat) for c in steering for cat in ("straightforward", "ambiguous")]
+    figure, axes = plt.subplots(1, len(panels), figsize=(3.8 * len(panels), 3.6), squeeze=False)
+    for axis, (condition, category) in zip(axes[0], panels, strict=True):
+        deployments = list(steering[condition])
+        values = [steering[condition][d].get(category, {}).get("tp", 0.0) for d in deployments]
+        axis.bar(range(len(deployments)), values, color="#55a868")
+        axis.set_xticks(range(len(deployments)), [labels[d] for d in deployments], rotation=60,
+                        ha="right", fontsize=7)  # fmt: skip
+        axis.set_ylim(0, 1)
+        axis.set_title(f"{condition}, {category}", fontsize=9)
+    axes[0][0].set_ylabel("success (TP)")
+    return save_figure(figure, path, "re-deployment success")

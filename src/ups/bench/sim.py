@@ -38,6 +38,7 @@ from ups.bench.scorers import LanguageModelScorer
 from ups.bench.tables import steering_markdown
 from ups.bench.uq import UQEvaluation, UQSettings, evaluate_uq, write_uq
 from ups.config import all_of, at_least, one_of
+from ups.learn.deploy import LearnedProposal
 from ups.parallel import SEQUENTIAL, Parallelism, Workers
 from ups.records import append_record, read_records
 from ups.runs import RunDir, file_sha256
@@ -105,6 +106,8 @@ class SimBenchConfig:
     steering: SteeringConfig = field(default_factory=SteeringConfig)
     """Proposer, verifier (its score is UPS's in closed loop), calibration, resolution; the
     method is set per closed-loop run from ``methods``."""
+    learned: LearnedProposal = field(default_factory=LearnedProposal)
+    """A residual policy and gate in the proposer (after learning from interventions)."""
 
     def __post_init__(self) -> None:
         if not self.task:
@@ -114,8 +117,9 @@ class SimBenchConfig:
         at_least("n_test", self.n_test, 1)
         all_of("scores", self.scores, SCORE_FUNCTIONS)
         all_of("methods", self.methods, METHODS)
-        kinds = tasks.get(self.task).simulated().world_model_kinds
-        one_of("world_model", self.steering.proposer.world_model, kinds)
+        simulated = tasks.get(self.task).simulated()
+        one_of("world_model", self.steering.proposer.world_model, simulated.world_model_kinds)
+        one_of("condition", self.steering.proposer.condition, simulated.conditions)
 
     @classmethod
     def quick(cls) -> SimBenchConfig:
@@ -191,7 +195,7 @@ class EpisodeCollection:
 
     def start(self) -> Callable[[SimScenario], Episode]:
         steering = replace(self.config.steering, method=Method.BASE)
-        parts = steering_parts(steering.proposer, self.config.task)
+        parts = self.config.learned.apply(steering_parts(steering.proposer, self.config.task))
         annotator = make_steerer(steering, tasks.get(self.config.task), parts=parts)
         seed = self.config.seed
 
@@ -204,6 +208,7 @@ class EpisodeCollection:
 
 
 Executed = tuple[ExecutionTrace, list[InterventionRecord]]
+"""A trace and the record of each of its phases (intervened, or executed by the robot)."""
 
 
 @dataclass(frozen=True)
@@ -218,6 +223,7 @@ class ClosedLoop:
     """With the method to steer with."""
     calibration: tuple[ScoredEpisode, ...] = ()
     cache_path: Path | None = None
+    learned: LearnedProposal = field(default_factory=LearnedProposal)
 
     def start(self) -> Callable[[SimScenario], Executed]:
         task = tasks.get(self.task)
@@ -226,7 +232,7 @@ class ClosedLoop:
             if self.steering.method is Method.BASE
             else open_verifier_backend(self.steering.verifier.llm, self.cache_path)
         )
-        parts = steering_parts(self.steering.proposer, self.task)
+        parts = self.learned.apply(steering_parts(self.steering.proposer, self.task))
         steerer = make_steerer(
             self.steering, task, calibration=self.calibration, parts=parts, backend=backend
         )
@@ -238,7 +244,7 @@ class ClosedLoop:
                 task.outcomes, scenario.spec.user_intent, np.random.default_rng(seeds.user)
             )
             result = steerer.run(scenario.spec, user, np.random.default_rng(seeds.steering))
-            return result.trace, result.interventions
+            return result.trace, [*result.interventions, *result.autonomous]
 
         return execute
 
@@ -300,7 +306,12 @@ class SimBenchmark:
                 )
                 return None
         return ClosedLoop(
-            self.config.task, self.config.seed, config, tuple(calibration), self.cache_path
+            self.config.task,
+            self.config.seed,
+            config,
+            tuple(calibration),
+            self.cache_path,
+            self.config.learned,
         )
 
     @contextmanager
@@ -490,7 +501,8 @@ class SimBenchmark:
                 "episodes/": "labelled calibration and test episodes collected in the simulator",
                 "scored/": "scored episodes per score function",
                 "traces/": "closed-loop execution traces per method",
-                "interventions/": "intervention data (obs, base action, human action, flag)",
+                "interventions/": "per phase: obs, base action, human action, intervention "
+                "flag (`ups learn train --interventions` reads them)",
                 "results.json": "all metrics",
                 "results.md": "the report",
             }

@@ -16,6 +16,7 @@ from ups.bench.audit import AuditGrid, audit_table, load_scored_pool, run_audit_
 from ups.bench.clarification import ClarificationConfig, run_clarification
 from ups.bench.compare import ComparisonError, find_runs, format_value, write_comparison
 from ups.bench.figures import CATEGORIES
+from ups.bench.learn import LearnBenchConfig, LearnBenchmark
 from ups.bench.narration import NarrationConfig, NarrationResult, run_narration_benchmark
 from ups.bench.scorers import LLM_PREFIX, build_episode_scorer
 from ups.bench.sim import SimBenchConfig, SimBenchmark
@@ -198,6 +199,36 @@ def sim(
         command = " ".join(["ups", *sys.argv[1:]])
         manifest = benchmark.export_episodes(export_episodes, command)
         console.print(f"labelled episodes and their manifest: [bold]{manifest.parent}[/bold]")
+
+
+@app.command("learn")
+@config_options(LearnBenchConfig, exclude=("method", "condition"))
+@config_options(Parallelism, into=PARALLEL)
+def learn(
+    quick: Annotated[bool, typer.Option(help="a reduced run of every step")] = False,
+    cache: Cache = None,
+    run_dir: Annotated[Path | None, typer.Option(help="output directory")] = None,
+    progress: Progress = True,
+    overrides: dict[str, Any] | None = None,
+    parallel: dict[str, Any] | None = None,
+) -> None:
+    """Collect interventions with UPS, HG-DAgger and EnsembleDAgger, learn a residual policy
+    from each, and re-deploy (paper, Sections V-B and V-C); resumes in the same --run-dir."""
+    base = LearnBenchConfig.quick() if quick else LearnBenchConfig()
+    config = with_overrides(base, overrides or {})
+    parallelism = from_options(parallel or {})
+    check_cache(cache, "rw")
+    directory = run_dir or Path("runs") / "bench-learn" / (
+        f"{config.task}-{config.collection_condition}-{_slug(config.steering.verifier.llm)}"
+        f"-seed{config.seed}" + ("-quick" if quick else "")
+    )
+    with setting_errors():
+        benchmark = LearnBenchmark(
+            config, directory, progress=progress, cache_path=cache, parallelism=parallelism
+        )
+    benchmark.run_all()
+    console.print(Markdown((directory / "results.md").read_text()))
+    console.print(f"results, figures, records and models in [bold]{directory}[/bold]")
 
 
 @app.command("clarification")

@@ -60,7 +60,7 @@ def train(
     try:
         data = CorrectionData.from_records(records)
         check_learnable(data)
-        data.split(config.validation_fraction, config.seed)
+        data.split(config.validation_fraction, config.training_seed)
     except ValueError as error:
         fail("--interventions", interventions, str(error))
     torch.set_num_threads(1)  # deterministic, and these machines are shared

@@ -58,7 +58,9 @@ class LearnConfig:
     gate_threshold: float = field(
         default=0.5, metadata={"help": "gate probability above which the residual applies"}
     )
-    seed: int = field(default=0, metadata={"help": "seed of the split, weights and batches"})
+    training_seed: int = field(
+        default=0, metadata={"help": "seed of the validation split, weights and batches"}
+    )
     network: CorrectionNetworkConfig = field(default_factory=CorrectionNetworkConfig)
 
     def __post_init__(self) -> None:
@@ -141,7 +143,7 @@ def train_corrections(
     check_learnable(data)
     fingerprint = data.sha256()
     _check_same_data(out_dir, fingerprint)
-    training, validation = data.split(config.validation_fraction, config.seed)
+    training, validation = data.split(config.validation_fraction, config.training_seed)
     obs_norm = obs_normalizer or MinMaxNormalizer.fit(data.observations)
     action_norm = action_normalizer or MinMaxNormalizer.fit(data.base_actions)
     if obs_norm.dim != data.obs_dim or action_norm.dim != data.action_dim:
@@ -153,7 +155,7 @@ def train_corrections(
     common = {
         "data": describe(data),
         "split": {
-            "seed": config.seed,
+            "seed": config.training_seed,
             "training_records": training.n_records,
             "validation_records": validation.n_records,
         },
@@ -163,11 +165,15 @@ def train_corrections(
         config.network,
         obs_norm,
         action_norm,
-        seed=config.seed,
+        seed=config.training_seed,
         delta_normalizer=MinMaxNormalizer.fit(training.deltas[training.flags]),
     )
     gate = GatingClassifier.build(
-        config.network, obs_norm, action_norm, seed=config.seed + 1, threshold=config.gate_threshold
+        config.network,
+        obs_norm,
+        action_norm,
+        seed=config.training_seed + 1,
+        threshold=config.gate_threshold,
     )
     _fit(
         residual,

@@ -61,6 +61,10 @@ class ProposerConfig:
         default=True,
         metadata={"help": "replay every sample in the simulator to know its real outcome"},
     )
+    condition: str = field(
+        default="nominal",
+        metadata={"help": "deployment condition of the simulated environment (the task's)"},
+    )
 
     def __post_init__(self) -> None:
         at_least("k", self.k, 1)

@@ -31,7 +31,12 @@ class TaskWorld(Protocol):
     @property
     def world_model_kinds(self) -> tuple[str, ...]: ...
 
-    def steering_env(self, horizons: Mapping[str, int] | None = None) -> SteeringEnv: ...
+    @property
+    def conditions(self) -> tuple[str, ...]: ...
+
+    def steering_env(
+        self, horizons: Mapping[str, int] | None = None, condition: str = "nominal"
+    ) -> SteeringEnv: ...
 
     def narrator(self) -> Narrator: ...
 
@@ -63,6 +68,9 @@ class SteeringParts:
     outcomes: TaskOutcomes
     oracle: WorldModel[Any] | None
     """The simulator replaying every sample's plan (real outcomes), if asked for."""
+    mix: PolicyMix | None = None
+    """Draw the proposals from several policies (after learning); ``policy`` stays the base
+    policy interventions are shadowed with."""
 
 
 def make_parts(proposer: ProposerConfig, task: SteerableTask) -> SteeringParts:
@@ -72,10 +80,15 @@ def make_parts(proposer: ProposerConfig, task: SteerableTask) -> SteeringParts:
             f"task {task.name} has no world model '{proposer.world_model}' "
             f"(it has {', '.join(world.world_model_kinds)})"
         )
+    if proposer.condition not in world.conditions:
+        raise ValueError(
+            f"task {task.name} has no deployment condition '{proposer.condition}' "
+            f"(it has {', '.join(world.conditions)})"
+        )
     # The simulator world model already imagines the real outcome: no replay needed.
     replay = proposer.oracle and proposer.world_model != SIMULATOR
     return SteeringParts(
-        env=world.steering_env(dict(proposer.horizons) or None),
+        env=world.steering_env(dict(proposer.horizons) or None, proposer.condition),
         policy=world.policy(proposer.policy_dir),
         world_model=world.world_model(proposer.world_model, proposer.world_model_dir),
         narrator=world.narrator(),
@@ -109,7 +122,6 @@ def make_steerer(
     backend: Backend | None = None,
     score: ScoreFunction | None = None,
     observer: Callable[[SteeringEvent], None] | None = None,
-    mix: PolicyMix | None = None,
 ) -> Steerer:
     """The steerer of ``config.method`` on ``task``.
 
@@ -117,8 +129,7 @@ def make_steerer(
     verifier, from which q-hat is computed. ``parts`` reuses already built components;
     ``backend`` an already opened verifier backend (default: ``config.verifier.llm`` through
     the default response cache); ``score`` a score function of the user's own in place of
-    ``config.verifier.score`` (free-text questions still come from ``backend``); ``mix`` draws
-    the proposals from several policies (after learning), see :class:`Steerer`.
+    ``config.verifier.score`` (free-text questions still come from ``backend``).
     """
     parts = parts or make_parts(config.proposer, task)
     verifier = None
@@ -153,5 +164,5 @@ def make_steerer(
         max_rounds=config.resolution.max_rounds,
         oracle=parts.oracle,
         observer=observer,
-        mix=mix,
+        mix=parts.mix,
     )

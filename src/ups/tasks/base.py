@@ -12,7 +12,7 @@ packages never import it, and benchmarks reach it through the registry (:func:`u
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -28,6 +28,7 @@ if TYPE_CHECKING:
     import typer
 
     from ups.imagine.protocols import Narrator, Policy, WorldModel
+    from ups.learn.dagger import DeviationMonitor, Expert, InteractiveEnv
     from ups.runs import Step
     from ups.steer.environment import SteeringEnv
     from ups.world_models.fidelity import PhaseFidelity
@@ -95,17 +96,54 @@ class SimulatedTask(ABC):
     """World models ``world_model`` can open: ``learned`` (a trained model, whatever its
     class), ``simulator`` (imagines by executing)."""
 
+    conditions: tuple[str, ...] = ("nominal",)
+    """Deployment conditions ``steering_env`` can run: ``nominal`` is the training
+    distribution; a task may add regimes its base policy was not trained for (where learning
+    from interventions is needed)."""
+
     @property
     @abstractmethod
     def horizons(self) -> Mapping[str, int]:
         """Default steps of the plans proposed per phase."""
 
     @abstractmethod
-    def steering_env(self, horizons: Mapping[str, int] | None = None) -> SteeringEnv:
-        """A fresh environment for the steering loop (``None``: the default horizons)."""
+    def steering_env(
+        self, horizons: Mapping[str, int] | None = None, condition: str = "nominal"
+    ) -> SteeringEnv:
+        """A fresh environment for the steering loop (``None``: the default horizons), in one
+        of :attr:`conditions`."""
 
     @abstractmethod
     def narrator(self) -> Narrator: ...
+
+    # ------------------------------------------------------------------ DAgger baselines
+    trajectory_steps: int = 400
+    """Step limit of one trajectory collected step by step (the DAgger baselines)."""
+
+    @abstractmethod
+    def interactive_env(self, condition: str = "nominal") -> InteractiveEnv:
+        """The simulator stepped one action at a time, for the DAgger collection loop."""
+
+    @abstractmethod
+    def human_expert(self, intent: str) -> Expert:
+        """The simulated human's controller for ``intent`` (takes over from any state)."""
+
+    @abstractmethod
+    def deviation_monitor(self, intent: str) -> DeviationMonitor:
+        """HG-DAgger's simulated human: when the robot deviates from ``intent``, from
+        privileged simulator state, and when that is resolved."""
+
+    @abstractmethod
+    def shipped_ensemble(self) -> tuple[tuple[Path, ...], float]:
+        """EnsembleDAgger's shipped members besides the shipped policy, and the threshold
+        calibrated for that ensemble on the task's default demonstrations."""
+
+    @abstractmethod
+    def ensemble_threshold(
+        self, members: Sequence[Policy], demos: Path, alpha: float, seed: int
+    ) -> float:
+        """EnsembleDAgger's threshold: the (1 - alpha) conformal quantile of the members'
+        disagreement on the demonstration states in ``demos``."""
 
     @abstractmethod
     def policy(self, directory: str = "") -> Policy:

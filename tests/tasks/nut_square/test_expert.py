@@ -85,3 +85,27 @@ def test_teleoperator_regrasps_a_dropped_nut(env: NutSquareEnv) -> None:
     regrasp = complete_phase(env, "right")
     assert regrasp.phase == "grasp" and regrasp.completed
     assert grasp_phase_done(regrasp.observations[-1].low_dim)
+
+
+def test_a_takeover_while_the_nut_is_lowered_the_right_way_keeps_lowering(
+    env: NutSquareEnv,
+) -> None:
+    """Taking over mid-lowering must not lift the nut back to carry height (a supervisor
+    handing back and taking over again would then loop forever)."""
+    obs, _ = env.reset(seed=0)
+    expert = ScriptedExpert("left")
+    for _ in range(400):
+        obs, *_ = env.step(expert.act(obs))
+        if expert.stage == "lower" and expert._counter > 10:
+            break
+    assert expert.stage == "lower"
+    height = obs_field(obs.low_dim, "nut_pos")[2]
+    fresh = ScriptedExpert("left")
+    for _ in range(5):
+        obs, *_ = env.step(fresh.act(obs))
+    assert fresh.stage == "lower"
+    assert obs_field(obs.low_dim, "nut_pos")[2] <= height + 0.002
+    # a fresh expert of the other mode sees a wrong handle and carries it up to turn it
+    other = ScriptedExpert("right")
+    other.act(obs)
+    assert other.stage == "carry"

@@ -9,10 +9,13 @@ from ups import tasks
 from ups.records import read_records
 from ups.tasks.nut_square.shipped import (
     BENCHMARK_DIR,
+    ENSEMBLE_DIR,
     FIDELITY_FILE,
     POLICY_DIR,
+    THRESHOLD_FILE,
     WORLD_MODEL_DIR,
     asset_path,
+    shipped_ensemble,
     shipped_fidelity,
 )
 from ups.types import Episode
@@ -47,3 +50,18 @@ def test_the_shipped_fidelity_was_measured_on_the_shipped_models() -> None:
     assert measured["command"].startswith("ups task nut-square fidelity")
     assert {p["phase"] for p in measured["proposals"]} == set(tasks.get("nut_square").phases)
     assert (asset_path(WORLD_MODEL_DIR) / FIDELITY_FILE).is_file()
+
+
+def test_the_shipped_ensemble_threshold_holds_for_the_shipped_members() -> None:
+    folders, threshold = shipped_ensemble()
+    record = json.loads((asset_path(ENSEMBLE_DIR) / THRESHOLD_FILE).read_text())
+    assert record["base"] == "shipped" and threshold == record["threshold"] > 0
+    assert record["command"].startswith("ups task nut-square export-ensemble")
+    assert len(folders) >= 2  # with the base policy, an ensemble of at least three
+    for folder in folders:
+        weights = hashlib.sha256((folder / "model.safetensors").read_bytes()).hexdigest()
+        assert record["weights_sha256"][folder.name] == weights
+        # a member differs from the shipped policy by its training seed only
+        member = json.loads((folder / "config.json").read_text())["policy"]
+        base = json.loads((asset_path(POLICY_DIR) / "config.json").read_text())["policy"]
+        assert member == base and weights != _sha(POLICY_DIR)

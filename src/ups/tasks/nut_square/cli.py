@@ -164,6 +164,69 @@ def train_policy(
     _print_training("policy", report)
 
 
+@app.command("train-policy-ensemble")
+def train_policy_ensemble(
+    root: Root = DEFAULT_ROOT,
+    demos: Annotated[Path | None, typer.Option(help="Dataset (default ROOT/demos.hdf5).")] = None,
+    seed: Annotated[
+        list[int] | None,
+        typer.Option(help="Seed of a member, repeatable (default 1 and 2; seed 0 is the base)."),
+    ] = None,
+    steps: Annotated[int | None, typer.Option(help="Override the training steps.")] = None,
+    config: ConfigFile = None,
+) -> None:
+    """Train EnsembleDAgger's extra policies into ROOT/policy_ensemble/seed-N, one at a time:
+    the base policy's recipe and data with another seed (each resumes)."""
+    from ups.tasks.nut_square import pipeline
+
+    _existing("--demos", [demos] if demos else [])
+    seeds = tuple(seed) if seed else pipeline.ENSEMBLE_SEEDS
+    reports = pipeline.train_policy_ensemble(
+        pipeline.TaskRoot(root), seeds, _overrides(config, steps), demos=demos
+    )
+    for member, report in zip(seeds, reports, strict=True):
+        _print_training(f"member seed {member}", report)
+
+
+@app.command("export-ensemble")
+def export_ensemble(
+    out: Annotated[Path, typer.Option(help="Folder to write the members and threshold.json to.")],
+    root: Root = DEFAULT_ROOT,
+    demos: Annotated[Path | None, typer.Option(help="Dataset (default ROOT/demos.hdf5).")] = None,
+    policy: PolicySpec = None,
+    alpha: Annotated[
+        float, typer.Option(help="False-alarm rate of the gate on demonstration states.")
+    ] = 0.05,
+) -> None:
+    """Calibrate EnsembleDAgger's threshold for the base policy and the trained members
+    (ROOT/policy_ensemble) on the demonstrations, and write members + threshold to --out."""
+    import sys
+
+    from ups.tasks.nut_square import pipeline
+
+    _existing("--demos", [demos] if demos else [])
+    _model_spec("--policy", policy)
+    if not 0.0 < alpha < 1.0:
+        fail("--alpha", alpha, "must be strictly between 0 and 1")
+    root_dir = pipeline.TaskRoot(root)
+    missing = [s for s in pipeline.ENSEMBLE_SEEDS if not root_dir.ensemble_member(s).is_dir()]
+    if missing:
+        fail("--root", root, f"has no trained members {missing}: run train-policy-ensemble")
+    pipeline.single_thread()
+    record = pipeline.export_policy_ensemble(
+        root_dir,
+        out,
+        base=policy,
+        demos=demos,
+        alpha=alpha,
+        command=" ".join(["ups", *sys.argv[1:]]),
+    )
+    typer.echo(
+        f"threshold {record['threshold']:.4f} (alpha {alpha}, {record['demo_states']} demo "
+        f"states) for {record['base']} + {', '.join(record['members'])}: {out}"
+    )
+
+
 @app.command()
 @config_options(Parallelism, into=PARALLEL)
 def rollouts(
@@ -269,19 +332,30 @@ def evaluate(
     policy: PolicySpec = None,
     episodes: Annotated[int, typer.Option(help="Evaluation episodes.")] = 50,
     seed_start: Annotated[int, typer.Option(help="Seed of the first episode.")] = 10_000,
-    out: Annotated[Path | None, typer.Option(help="Run directory (default ROOT/eval).")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(help="Run directory (default ROOT/eval, or ROOT/eval-CONDITION)."),
+    ] = None,
+    condition: Annotated[
+        str, typer.Option(help="Deployment condition: where the nut starts (nominal, shifted).")
+    ] = "nominal",
 ) -> None:
     """Run the policy on fresh seeds and print its success and mode rates.
 
     Episode i uses seed SEED_START + i; a rerun with a larger --episodes extends the run and
     the rates printed are those of the first --episodes episodes.
     """
+    from ups.tasks.nut_square.conditions import CONDITIONS
     from ups.tasks.nut_square.pipeline import TaskRoot, evaluate_policy
 
     at_least("--episodes", episodes, 1)
     _model_spec("--policy", policy)
-    summary, name = evaluate_policy(TaskRoot(root), policy, episodes, seed_start, out)
-    typer.echo(f"policy: {name}")
+    if condition not in CONDITIONS:
+        fail("--condition", condition, f"must be one of {', '.join(CONDITIONS)}")
+    summary, name = evaluate_policy(
+        TaskRoot(root), policy, episodes, seed_start, out, condition=condition
+    )
+    typer.echo(f"policy: {name}" + ("" if condition == "nominal" else f"; condition: {condition}"))
     _print_summary(summary)
 
 

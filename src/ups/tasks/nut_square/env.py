@@ -35,6 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ups.imagine.protocols import Observation
+from ups.tasks.nut_square.conditions import DeploymentCondition, get_condition
 from ups.tasks.nut_square.layout import OBS_DIM, OBS_LAYOUT, join_obs
 from ups.tasks.nut_square.outcomes import grasp_succeeded, place_outcome
 
@@ -118,6 +119,8 @@ class NutSquareEnv:
 
     ``reset(seed=...)`` reseeds robosuite's own generator (robot joint noise and nut placement),
     so an episode is a function of its seed whatever ran before it in this process.
+    ``condition`` (:mod:`~ups.tasks.nut_square.conditions`) says where the nut may start; the
+    default ``nominal`` is robosuite's own placement, untouched.
     """
 
     def __init__(
@@ -127,9 +130,11 @@ class NutSquareEnv:
         image_size: int = IMAGE_SIZE,
         max_steps: int = DEFAULT_MAX_STEPS,
         seed: int = 0,
+        condition: str | DeploymentCondition = "nominal",
     ) -> None:
         import robosuite
 
+        self.condition = get_condition(condition)
         if max_steps <= 0:
             raise ValueError(f"max_steps must be positive, got {max_steps}")
         if image_size <= 0:
@@ -192,6 +197,7 @@ class NutSquareEnv:
         if seed is not None:
             # Reseed in place: robosuite's placement sampler holds a reference to this generator.
             self._rs.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+        self.condition.apply(self._rs)
         self._rs.reset()
         self._elapsed = 0
         obs = self.observation()

@@ -78,6 +78,8 @@ ROTATE_WITHIN = 0.15
 """The nut is turned to its placement yaw only within this distance of the peg: close to the
 robot base the OSC turns the gripper with joint 5 instead of joint 7, which drags the arm
 backwards until joint 4 hits its limit."""
+TAKEOVER_LOWER_XY = 0.01
+"""A held nut taken over within this of the peg axis (m), aligned, goes straight to lowering."""
 CLOSE_STEPS = 8
 RELEASE_STEPS = 6
 WRIST_STATE_INDEX = 1 + 6
@@ -247,7 +249,13 @@ class ScriptedExpert:
 
     def _initial_stage(self, obs: npt.NDArray[np.float64], q7: float) -> None:
         closed = _finger_gap(obs) < 0.045
-        if nut_held(obs) and closed and grasp_phase_done(obs):
+        if nut_held(obs) and closed and self._over_peg_aligned(obs):
+            # Taking over a nut that is being lowered the right way: carry would lift it back
+            # to carry height first, and a supervisor who hands back then sees the same state
+            # again (the loop EnsembleDAgger fell into).
+            self._plan_place_from_grasp(obs, q7)
+            self._enter("lower")
+        elif nut_held(obs) and closed and grasp_phase_done(obs):
             self._plan_place_from_grasp(obs, q7)
             self._enter("carry")
         elif nut_held(obs) and closed:
@@ -259,6 +267,14 @@ class ScriptedExpert:
         else:
             self._plan(obs, q7)
             self._enter("approach")
+
+    def _over_peg_aligned(self, obs: npt.NDArray[np.float64]) -> bool:
+        """The nut is centred over (or around) the peg, below carry height, its handle on
+        this mode's side: what the lower stage starts from."""
+        nut = obs_field(obs, "nut_pos")
+        off_axis = float(np.hypot(*obs_field(obs, "nut_to_peg")[:2]))
+        yaw_err = abs(_wrap(MODE_YAW[self.mode] - float(nut_yaw(obs))))
+        return off_axis < TAKEOVER_LOWER_XY and yaw_err < 0.1 and nut[2] < CARRY_Z - 0.01
 
     def _regrasp(self, obs: npt.NDArray[np.float64], q7: float) -> None:
         self._plan(obs, q7)

@@ -68,6 +68,13 @@ percentile), 75 (95th), 94 (max); the place phase lasts 133 / 181 / 222 / 302 st
 """
 
 
+def check_mode(intent: str) -> Mode:
+    """``intent`` as a mode, or a ValueError naming the modes (for intents from outside)."""
+    if intent not in MODES:
+        raise ValueError(f"nut_square intents are {MODES}, got {intent!r}")
+    return intent
+
+
 def nut_yaw(obs: npt.NDArray[np.floating[Any]]) -> npt.NDArray[np.floating[Any]]:
     """Handle direction ``psi`` in radians, in (-pi, pi], of one vector or a batch."""
     sin_cos = obs_field(obs, "nut_yaw")

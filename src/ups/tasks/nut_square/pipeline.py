@@ -13,12 +13,15 @@ what makes a rerun reproduce the shipped weights byte for byte.
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ups.config import with_overrides
+from ups.learn.dagger import DEFAULT_ALPHA
 from ups.parallel import SEQUENTIAL, Parallelism
 from ups.policies.diffusion import DiffusionPolicy
 from ups.policies.runner import EvaluationSummary
@@ -52,6 +55,10 @@ class TaskRoot:
     def evaluation(self) -> Path:
         return self.path / "eval"
 
+    def evaluation_under(self, condition: str) -> Path:
+        """Evaluation run of a deployment condition (the nominal one is :attr:`evaluation`)."""
+        return self.evaluation if condition == "nominal" else self.path / f"eval-{condition}"
+
     @property
     def rollouts(self) -> Path:
         return self.path / "rollouts"
@@ -73,6 +80,14 @@ class TaskRoot:
     @property
     def held_out(self) -> Path:
         return self.path / "held_out"
+
+    @property
+    def policy_ensemble(self) -> Path:
+        """The extra policies of EnsembleDAgger's ensemble, one ``seed-N`` folder each."""
+        return self.path / "policy_ensemble"
+
+    def ensemble_member(self, seed: int) -> Path:
+        return self.policy_ensemble / f"seed-{seed}"
 
 
 @dataclass(frozen=True)
@@ -108,10 +123,12 @@ def single_thread() -> None:
     torch.set_num_threads(1)
 
 
-def make_env() -> Any:
+def make_env(condition: str = "nominal") -> Any:
+    """The task's environment; module-level (with ``functools.partial`` for a condition) so
+    that episode workers can unpickle it."""
     from ups.tasks.nut_square.env import NutSquareEnv
 
-    return NutSquareEnv()
+    return NutSquareEnv(condition=condition)
 
 
 def load_policy(spec: str | None, root: TaskRoot) -> tuple[DiffusionPolicy, str]:
@@ -194,6 +211,86 @@ def train_policy(
     return TrainingReport.of(run.path, len(trajectories), result, started)
 
 
+ENSEMBLE_SEEDS: tuple[int, ...] = (1, 2)
+"""Training seeds of EnsembleDAgger's extra members. The base policy (seed 0, the shipped one)
+is the first member, so the ensemble has three: the fewest whose spread means anything."""
+
+
+def train_policy_ensemble(
+    root: TaskRoot,
+    seeds: tuple[int, ...] = ENSEMBLE_SEEDS,
+    overrides: dict[str, Any] | None = None,
+    demos: Path | None = None,
+    progress: bool = True,
+) -> list[TrainingReport]:
+    """Train one policy per seed on the base policy's data and recipe, one after the other.
+
+    Only the seed differs (weights initialisation and minibatch order), so the members disagree
+    where the demonstrations leave the policy undetermined, which is what EnsembleDAgger's gate
+    measures. Each member resumes like :func:`train_policy`.
+    """
+    overrides = overrides or {}
+    return [
+        train_policy(
+            root,
+            {**overrides, "train": {**overrides.get("train", {}), "seed": seed}},
+            demos=demos,
+            out=root.ensemble_member(seed),
+            progress=progress,
+        )
+        for seed in seeds
+    ]
+
+
+def load_policy_ensemble(
+    root: TaskRoot, base: str | None = None, seeds: tuple[int, ...] = ENSEMBLE_SEEDS
+) -> list[DiffusionPolicy]:
+    """The base policy (as :func:`load_policy` finds it) followed by the trained members."""
+    first, _ = load_policy(base, root)
+    return [first, *(DiffusionPolicy.load(root.ensemble_member(seed)) for seed in seeds)]
+
+
+def export_policy_ensemble(
+    root: TaskRoot,
+    out: Path,
+    *,
+    base: str | None = None,
+    demos: Path | None = None,
+    seeds: tuple[int, ...] = ENSEMBLE_SEEDS,
+    alpha: float = DEFAULT_ALPHA,
+    command: str = "",
+) -> dict[str, Any]:
+    """Copy the trained members to ``out`` (``seed-N``: weights + config) with a
+    ``threshold.json`` holding EnsembleDAgger's threshold for them and the base policy,
+    calibrated on the demonstrations, and the sha256 of every model it holds for."""
+    import shutil
+
+    from ups.runs import file_sha256
+    from ups.tasks.nut_square.takeover import calibrated_gate
+
+    demos = demos or root.demos
+    members = load_policy_ensemble(root, base, seeds)
+    gate, scores = calibrated_gate(members, demos, alpha)
+    names = [f"seed-{seed}" for seed in seeds]
+    for seed, name in zip(seeds, names, strict=True):
+        (out / name).mkdir(parents=True, exist_ok=True)
+        for file in ("model.safetensors", "config.json"):
+            shutil.copyfile(root.ensemble_member(seed) / file, out / name / file)
+    _, base_name = load_policy(base, root)
+    record = {
+        "threshold": gate.threshold,
+        "alpha": alpha,
+        "demo_states": len(scores),
+        "demos_sha256": file_sha256(demos),
+        "base": base_name,
+        "members": names,
+        "weights_sha256": {n: file_sha256(out / n / "model.safetensors") for n in names},
+        "command": command,
+    }
+    (out / "threshold.json").write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+    return record
+
+
 def evaluate_policy(
     root: TaskRoot,
     policy: str | None,
@@ -201,21 +298,32 @@ def evaluate_policy(
     seed_start: int,
     out: Path | None = None,
     progress: bool = True,
+    condition: str = "nominal",
 ) -> tuple[EvaluationSummary, str]:
-    """Closed-loop episodes on seeds ``seed_start ...``; the summary covers exactly those."""
+    """Closed-loop episodes on seeds ``seed_start ...``; the summary covers exactly those.
+
+    ``condition`` names a deployment regime (:mod:`~ups.tasks.nut_square.conditions`); it is
+    checked before anything is loaded, and recorded in the run's configuration unless nominal
+    (so nominal evaluation runs made before conditions existed still resume).
+    """
     from ups.policies.runner import run_episodes
     from ups.runs import RunDir
+    from ups.tasks.nut_square.conditions import get_condition
 
+    get_condition(condition)
     single_thread()
     loaded, name = load_policy(policy, root)
+    config: dict[str, Any] = {"policy": name}
+    if condition != "nominal":
+        config["condition"] = condition
     run = RunDir.open(
-        out or root.evaluation,
+        out or root.evaluation_under(condition),
         kind="nut-square/evaluation",
-        config={"policy": name},
+        config=config,
         seeds={"seed_start": seed_start},
     )
     summary = run_episodes(
-        make_env,
+        partial(make_env, condition),
         loaded,
         range(seed_start, seed_start + episodes),
         run.path / "episodes.jsonl",

@@ -21,6 +21,10 @@ WORLD_MODEL_DIR = "world_model"
 BENCHMARK_DIR = "benchmark"
 FIDELITY_FILE = "fidelity.json"
 """Inside the world-model folder: the fidelity of the shipped world model, as measured."""
+ENSEMBLE_DIR = "policy_ensemble"
+"""EnsembleDAgger's members besides the base policy (``seed-N`` folders) and their
+``threshold.json``."""
+THRESHOLD_FILE = "threshold.json"
 
 
 def asset_path(*parts: str) -> Path:
@@ -35,6 +39,14 @@ def shipped_policy() -> DiffusionPolicy:
 
 def shipped_world_model() -> LearnedWorldModel:
     return load_learned_world_model(asset_path(WORLD_MODEL_DIR))
+
+
+def shipped_ensemble() -> tuple[tuple[Path, ...], float]:
+    """The shipped ensemble members' folders and the threshold calibrated for them with the
+    shipped policy (``ups task nut-square ensemble-threshold`` wrote it)."""
+    folder = asset_path(ENSEMBLE_DIR)
+    record = json.loads((folder / THRESHOLD_FILE).read_text())
+    return tuple(folder / name for name in record["members"]), float(record["threshold"])
 
 
 def shipped_fidelity() -> dict[str, Any] | None:

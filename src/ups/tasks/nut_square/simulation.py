@@ -6,17 +6,21 @@ Every method imports what it needs when it is called: registering the task (impo
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ups.tasks.base import Renderer, SimulatedTask
-from ups.tasks.nut_square.outcomes import PHASE_HORIZONS
+from ups.tasks.nut_square.conditions import CONDITIONS
+from ups.tasks.nut_square.outcomes import PHASE_HORIZONS, check_mode
+
+CONDITION_NAMES = tuple(CONDITIONS)
 
 if TYPE_CHECKING:
     import typer
 
     from ups.imagine.protocols import Narrator, Policy, WorldModel
+    from ups.learn.dagger import DeviationMonitor, Expert, InteractiveEnv
     from ups.runs import Step
     from ups.steer.environment import SteeringEnv
 
@@ -24,14 +28,51 @@ if TYPE_CHECKING:
 class NutSquareSimulation(SimulatedTask):
     """robosuite NutAssemblySquare with the shipped diffusion policy and world-model ensemble."""
 
+    conditions = CONDITION_NAMES
+
     @property
     def horizons(self) -> Mapping[str, int]:
         return PHASE_HORIZONS
 
-    def steering_env(self, horizons: Mapping[str, int] | None = None) -> SteeringEnv:
+    def steering_env(
+        self, horizons: Mapping[str, int] | None = None, condition: str = "nominal"
+    ) -> SteeringEnv:
         from ups.tasks.nut_square.steering import NutSquareSteeringEnv
 
-        return NutSquareSteeringEnv(horizons=horizons)
+        return NutSquareSteeringEnv(horizons=horizons, condition=condition)
+
+    def interactive_env(self, condition: str = "nominal") -> InteractiveEnv:
+        from ups.tasks.nut_square.env import NutSquareEnv
+        from ups.tasks.nut_square.takeover import DaggerEnv
+
+        return DaggerEnv(NutSquareEnv(condition=condition))
+
+    def human_expert(self, intent: str) -> Expert:
+        from ups.tasks.nut_square.takeover import human_expert
+
+        return human_expert(check_mode(intent))
+
+    def deviation_monitor(self, intent: str) -> DeviationMonitor:
+        from ups.tasks.nut_square.takeover import TakeoverMonitor
+
+        return TakeoverMonitor(check_mode(intent))
+
+    def shipped_ensemble(self) -> tuple[tuple[Path, ...], float]:
+        from ups.tasks.nut_square.shipped import shipped_ensemble
+
+        return shipped_ensemble()
+
+    def ensemble_threshold(
+        self, members: Sequence[Policy], demos: Path, alpha: float, seed: int
+    ) -> float:
+        from ups.imagine.protocols import SeededPolicy
+        from ups.tasks.nut_square.takeover import calibrated_gate
+
+        seeded = [m for m in members if isinstance(m, SeededPolicy)]
+        if len(seeded) != len(members):
+            raise ValueError("EnsembleDAgger's members must sample from explicit noise")
+        gate, _ = calibrated_gate(seeded, demos, alpha, seed)
+        return gate.threshold
 
     def narrator(self) -> Narrator:
         from ups.tasks.nut_square.narrator import NutSquareNarrator

@@ -18,6 +18,7 @@ import numpy.typing as npt
 
 from ups.imagine.protocols import Observation
 from ups.steer.environment import TeleoperatedPhase
+from ups.tasks.nut_square.conditions import DeploymentCondition, get_condition
 from ups.tasks.nut_square.env import NutSquareEnv
 from ups.tasks.nut_square.expert import complete_phase
 from ups.tasks.nut_square.outcomes import MODES, PHASE_HORIZONS, place_outcome
@@ -39,9 +40,18 @@ class NutSquareSteeringEnv:
         *,
         horizons: Mapping[str, int] | None = None,
         teleop_max_steps: int = 300,
+        condition: str | DeploymentCondition = "nominal",
     ) -> None:
+        """``condition`` is the deployment regime of the environment built here; an ``env``
+        handed in keeps its own, which must then be the same."""
+        resolved = get_condition(condition)
+        if env is not None and env.condition != resolved:
+            raise ValueError(
+                f"the env handed in runs condition {env.condition.name!r}, not {resolved.name!r}: "
+                "pass the condition to its NutSquareEnv instead"
+            )
         # Executions chain two phases and possibly a teleoperated one: no time limit of its own.
-        self.env = env if env is not None else NutSquareEnv(max_steps=10_000)
+        self.env = env if env is not None else NutSquareEnv(max_steps=10_000, condition=resolved)
         self._horizons = dict(horizons or PHASE_HORIZONS)
         missing = set(PHASES) - set(self._horizons)
         if missing:

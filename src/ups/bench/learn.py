@@ -1,0 +1,659 @@
+"""``ups bench learn``: learning from interventions, then re-deployment (paper, Sections V-B/C).
+
+1. **Collect.** On one stream of scenarios in the collection condition (a regime where the
+   base policy often cannot do what the user wants), each method gathers intervention data:
+   UPS steering with clarification (the human takes over a phase only when the prediction set
+   is {none}), HG-DAgger (a simulated human who watches every step and takes over on a
+   deviation from the intent) and EnsembleDAgger (the robot asks when an ensemble of policies
+   disagrees). Every method gets the same budget: it runs the stream in order until it has
+   ``budget`` trajectories with an intervention. Human effort is measured per trajectory.
+2. **Learn.** A residual policy and a gate per method, trained the same way on its records.
+3. **Re-deploy** on the test scenarios of every condition (nominal, so that forgetting shows,
+   and the collection condition): the base policy, each DAgger method's combined policy, Forewarn,
+   UPS with clarification, and UPS with clarification and its residual, whose proposals are K/2
+   combined + K/2 base and whose q-hat is recalibrated on calibration episodes collected again
+   with that proposer (both q-hats are kept).
+
+Each re-deployment is a simulated benchmark run (:class:`~ups.bench.sim.SimBenchmark`) in its
+own folder, so its records resume and its traces are the ones ``ups bench sim`` writes.
+Collection appends one line per trajectory and resumes where it stopped; the report is
+recomputed from the records.
+
+Data: the collection stream uses the calibration split's instructions on fresh initial states
+(seeds from :data:`STREAM_SEED_BASE`), the re-deployment the test split's instructions on the
+benchmark's test states; calibration episodes use their own states. No test scenario is
+collected on or trained on.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.progress import Progress
+
+from ups import tasks
+from ups.bench.figures import plot_effort, plot_success
+from ups.bench.sim import ClosedLoop, SimBenchConfig, SimBenchmark, SimScenario, scenarios
+from ups.config import SettingError, all_of, at_least, one_of, open_unit
+from ups.conformal.audit import coverage_audit
+from ups.conformal.predictors import SequenceConformalPredictor
+from ups.learn.dagger import EnsembleGate, HumanGate, TrajectorySummary, collect_trajectory
+from ups.learn.data import load_records
+from ups.learn.deploy import LearnedProposal
+from ups.learn.effort import mean_effort, record_effort
+from ups.learn.recalibration import Recalibration
+from ups.learn.training import CURVES_FILE, LearnConfig, train_corrections
+from ups.outcomes import TaskOutcomes
+from ups.parallel import SEQUENTIAL, Job, Parallelism, Workers
+from ups.policies.diffusion import DiffusionPolicy
+from ups.records import append_record, read_records
+from ups.runs import RunDir
+from ups.steer.config import Method, SteeringConfig
+from ups.steer.evaluation import SteeringSummary, human_effort, summarize
+from ups.steer.interventions import InterventionRecord
+from ups.steer.trace import ExecutionTrace
+
+UPS, HG_DAGGER, ENSEMBLE_DAGGER = "ups", "hg_dagger", "ensemble_dagger"
+COLLECTORS: tuple[str, ...] = (UPS, HG_DAGGER, ENSEMBLE_DAGGER)
+RESIDUAL = "+residual"
+DEPLOYMENTS: tuple[str, ...] = (
+    "base",
+    ENSEMBLE_DAGGER + RESIDUAL,
+    HG_DAGGER + RESIDUAL,
+    "forewarn",
+    UPS,
+    UPS + RESIDUAL,
+)
+"""The rows of the paper's simulation table, in its order."""
+LABELS = {
+    "base": "Base policy",
+    ENSEMBLE_DAGGER + RESIDUAL: "EnsembleDAgger + Residual",
+    HG_DAGGER + RESIDUAL: "HG-DAgger + Residual",
+    "forewarn": "Forewarn",
+    UPS: "UPS w/ clarification",
+    UPS + RESIDUAL: "UPS w/ clarification + Residual",
+}
+STREAM_SEED_BASE = 6_000_000
+"""Initial states of the collection stream: apart from every other seed range of the project
+(demos, rollouts, held-out states, the benchmark's calibration and test scenarios)."""
+STREAM_INDEX = 100_000
+"""Offset of the stream's scenario indices, so its user and steering seeds are its own."""
+
+
+@dataclass(frozen=True)
+class LearnBenchConfig:
+    task: str = field(default="", metadata={"help": "simulated task (empty: the first registered)"})
+    seed: int = field(default=0, metadata={"help": "seed of the scenarios"})
+    collection_condition: str = field(
+        default="shifted", metadata={"help": "deployment condition interventions are collected in"}
+    )
+    conditions: tuple[str, ...] = field(
+        default=("nominal", "shifted"), metadata={"help": "conditions re-deployed in"}
+    )
+    stream: int = field(default=40, metadata={"help": "scenarios in the collection stream"})
+    budget: int = field(
+        default=10, metadata={"help": "intervention trajectories each method may collect"}
+    )
+    n_calibration: int = field(default=40, metadata={"help": "calibration pairs per category"})
+    n_test: int = field(default=20, metadata={"help": "test pairs per category"})
+    collectors: tuple[str, ...] = field(
+        default=COLLECTORS, metadata={"help": "collection methods, comma-separated"}
+    )
+    deployments: tuple[str, ...] = field(
+        default=DEPLOYMENTS, metadata={"help": "re-deployed methods, comma-separated"}
+    )
+    ensemble: tuple[str, ...] = field(
+        default=(),
+        metadata={
+            "help": "policy folders of the EnsembleDAgger members besides the base policy "
+            "(empty: the task's shipped ones)"
+        },
+    )
+    ensemble_alpha: float = field(
+        default=0.05,
+        metadata={"help": "EnsembleDAgger's false-alarm rate on demonstration states"},
+    )
+    demos: str = field(
+        default="",
+        metadata={
+            "help": "demonstrations to calibrate the ensemble threshold on (empty: the threshold "
+            "shipped for the shipped ensemble)"
+        },
+    )
+    steering: SteeringConfig = field(default_factory=SteeringConfig)
+    learn: LearnConfig = field(default_factory=LearnConfig)
+
+    def __post_init__(self) -> None:
+        if not self.task:
+            object.__setattr__(self, "task", tasks.default_simulated())
+        one_of("task", self.task, tasks.simulated_names())
+        conditions = tasks.get(self.task).simulated().conditions
+        one_of("collection_condition", self.collection_condition, conditions)
+        all_of("conditions", self.conditions, conditions)
+        for name, value in (("stream", self.stream), ("budget", self.budget)):
+            at_least(name, value, 1)
+        at_least("n_calibration", self.n_calibration, 1)
+        at_least("n_test", self.n_test, 1)
+        all_of("collectors", self.collectors, COLLECTORS)
+        all_of("deployments", self.deployments, DEPLOYMENTS)
+        open_unit("ensemble_alpha", self.ensemble_alpha)
+        for deployment in self.deployments:
+            source = deployment.removesuffix(RESIDUAL)
+            if deployment.endswith(RESIDUAL) and source not in self.collectors:
+                raise SettingError(
+                    "deployments", deployment, f"needs {source} among the collectors"
+                )
+
+    def check_ensemble(self) -> None:
+        """EnsembleDAgger's inputs exist (checked before any work, not at construction: the
+        default configuration names no files)."""
+        if ENSEMBLE_DAGGER not in self.collectors:
+            return
+        if self.ensemble and len(self.ensemble) < 2:
+            raise SettingError(
+                "ensemble",
+                ",".join(self.ensemble),
+                "EnsembleDAgger needs at least 2 more policy folders (an ensemble of >= 3)",
+            )
+        for folder in self.ensemble:
+            if not (Path(folder) / "config.json").is_file():
+                raise SettingError("ensemble", folder, "is not a policy folder (config.json)")
+        if self.demos and not Path(self.demos).is_file():
+            raise SettingError("demos", self.demos, "is not a file")
+        custom = self.ensemble or self.steering.proposer.policy_dir
+        if custom and not self.demos:
+            raise SettingError(
+                "demos",
+                self.demos,
+                "the shipped threshold holds for the shipped policies only: give the "
+                "demonstrations to calibrate it for these",
+            )
+
+    @classmethod
+    def quick(cls) -> LearnBenchConfig:
+        """Every step at a toy size (a few trajectories, tiny residual training)."""
+        sim = SimBenchConfig.quick()
+        return cls(
+            stream=6,
+            budget=2,
+            n_calibration=sim.n_calibration,
+            n_test=sim.n_test,
+            steering=sim.steering,
+            learn=LearnConfig(iterations=200, validate_every=50, patience=2),
+        )
+
+    def sim(
+        self,
+        condition: str,
+        methods: tuple[str, ...],
+        learned: LearnedProposal | None = None,
+    ) -> SimBenchConfig:
+        """The simulated benchmark of one re-deployment (or of the collection's calibration)."""
+        proposer = replace(self.steering.proposer, condition=condition)
+        return SimBenchConfig(
+            task=self.task,
+            seed=self.seed,
+            n_calibration=self.n_calibration,
+            n_test=self.n_test,
+            scores=(self.steering.verifier.score,),
+            methods=methods,
+            steering=replace(self.steering, proposer=proposer),
+            learned=learned or LearnedProposal(),
+        )
+
+
+def collection_stream(config: LearnBenchConfig) -> list[SimScenario]:
+    """The scenarios every method collects on, in order: the calibration split's
+    (instruction, intent) pairs, alternating straightforward and ambiguous, on fresh states."""
+    pairs = scenarios(config.sim(config.collection_condition, (UPS,)), "calibration")
+    by_category: dict[str, list[SimScenario]] = {}
+    for scenario in pairs:
+        by_category.setdefault(scenario.spec.category, []).append(scenario)
+    alternating = [s for group in zip(*by_category.values(), strict=False) for s in group]
+    stream = []
+    for i in range(config.stream):
+        source = alternating[i % len(alternating)]
+        spec = replace(
+            source.spec,
+            execution_id=f"collect/{i:03d}",
+            seed=STREAM_SEED_BASE + config.seed * 10_000 + i,
+            metadata={**source.spec.metadata, "split": "collection", "scenario": i},
+        )
+        stream.append(replace(source, spec=spec, index=STREAM_INDEX + i))
+    return stream
+
+
+@dataclass(frozen=True)
+class DaggerCollection:
+    """DAgger-style trajectories of one baseline, as a :class:`~ups.parallel.Job`."""
+
+    task: str
+    seed: int
+    condition: str
+    method: str
+    policy_dir: str = ""
+    ensemble: tuple[str, ...] = ()
+    threshold: float = 0.0
+
+    def start(self) -> Callable[[SimScenario], tuple[InterventionRecord, TrajectorySummary]]:
+        world = tasks.get(self.task).simulated()
+        env = world.interactive_env(self.condition)
+        policy = world.policy(self.policy_dir)
+        members = [policy, *(world.policy(d) for d in self.ensemble)]
+
+        def run(scenario: SimScenario) -> tuple[InterventionRecord, TrajectorySummary]:
+            intent = scenario.spec.user_intent
+            supervisor = (
+                HumanGate(world.deviation_monitor(intent))
+                if self.method == HG_DAGGER
+                else EnsembleGate(members, self.threshold, policy.action_horizon)  # type: ignore[arg-type]
+            )
+            return collect_trajectory(
+                env,
+                policy,
+                supervisor,
+                world.human_expert(intent),
+                seed=scenario.spec.seed,
+                intent=intent,
+                generator=np.random.default_rng(scenario.seeds(self.seed).steering),
+                max_steps=world.trajectory_steps,
+                execution_id=scenario.spec.execution_id,
+            )
+
+        return run
+
+
+@dataclass
+class LearnBenchmark:
+    config: LearnBenchConfig
+    run_dir: Path
+    progress: bool = True
+    cache_path: Path | None = None
+    parallelism: Parallelism = SEQUENTIAL
+
+    def __post_init__(self) -> None:
+        self.config.check_ensemble()
+        self.task = tasks.get(self.config.task)
+        self.run = RunDir.open(
+            self.run_dir,
+            kind="bench-learn",
+            config=asdict(self.config),
+            seeds={"seed": self.config.seed},
+        )
+        self._benchmarks: dict[tuple[str, str], SimBenchmark] = {}
+
+    # ------------------------------------------------------------------ re-deployment runs
+    def benchmark(self, condition: str, variant: str) -> SimBenchmark:
+        """The simulated benchmark behind one re-deployment: ``before`` (base, Forewarn, UPS),
+        or a collector's name (its residual in the proposer)."""
+        key = (condition, variant)
+        if key not in self._benchmarks:
+            if variant == "before":
+                methods = tuple(
+                    m for m in ("base", "forewarn", UPS) if m in self.config.deployments
+                )
+                config = self.config.sim(condition, methods or ("base",))
+            else:
+                learned = LearnedProposal(str(self.residual_dir(variant)), variant == UPS)
+                config = self.config.sim(condition, (UPS if variant == UPS else "base",), learned)
+            self._benchmarks[key] = SimBenchmark(
+                config,
+                self.run.file(f"deploy/{condition}/{variant}"),
+                progress=self.progress,
+                cache_path=self.cache_path,
+                parallelism=self.parallelism,
+            )
+        return self._benchmarks[key]
+
+    def residual_dir(self, collector: str) -> Path:
+        return self.run.file(f"residual/{collector}")
+
+    # ------------------------------------------------------------------ 1. collection
+    def collect(self, collector: str) -> list[dict[str, Any]]:
+        """Run the stream until the budget of intervention trajectories is spent; one line per
+        trajectory (its effort, success, whether the human stepped in) and its records."""
+        path = self.run.file(f"collect/{collector}/trajectories.jsonl")
+        stored = {r["execution_id"]: r for r in read_records(path)}
+        stream = collection_stream(self.config)
+        job, summarise = self._collection_job(collector)
+        lines: list[dict[str, Any]] = []
+        batch = max(1, self.parallelism.workers)
+        with (
+            Workers(self.parallelism) as workers,
+            Progress(disable=not self.progress, transient=True) as bar,
+        ):
+            task = bar.add_task(f"collecting with {collector}", total=self.config.budget)
+            for start in range(0, len(stream), batch):
+                if self._spent(lines):
+                    break
+                chunk = stream[start : start + batch]
+                todo = [s for s in chunk if s.spec.execution_id not in stored]
+                results = iter(list(workers.run_in_order(job, todo)))
+                for scenario in chunk:
+                    if self._spent(lines):
+                        break
+                    line = stored.get(scenario.spec.execution_id)
+                    if line is None:
+                        line = summarise(scenario, next(results), collector)
+                        append_record(path, line)
+                    lines.append(line)
+                    bar.update(task, completed=sum(1 for r in lines if r["intervened"]))
+        return lines
+
+    def _spent(self, lines: list[dict[str, Any]]) -> bool:
+        return sum(1 for r in lines if r["intervened"]) >= self.config.budget
+
+    def _collection_job(
+        self, collector: str
+    ) -> tuple[Job[SimScenario, Any], Callable[[SimScenario, Any, str], dict[str, Any]]]:
+        config = self.config
+        if collector == UPS:
+            before = self.benchmark(config.collection_condition, "before")
+            calibration, _ = before.scored(config.steering.verifier.score, "calibration")
+            steering = replace(before.config.steering, method=Method.UPS)
+            job: Job[SimScenario, Any] = ClosedLoop(
+                config.task, config.seed, steering, tuple(calibration), self.cache_path
+            )
+            return job, self._ups_line
+        threshold = self.ensemble_threshold() if collector == ENSEMBLE_DAGGER else 0.0
+        job = DaggerCollection(
+            config.task,
+            config.seed,
+            config.collection_condition,
+            collector,
+            config.steering.proposer.policy_dir,
+            self.ensemble_members(),
+            threshold,
+        )
+        return job, self._dagger_line
+
+    def _ups_line(
+        self,
+        scenario: SimScenario,
+        result: tuple[ExecutionTrace, list[InterventionRecord]],
+        name: str,
+    ) -> dict[str, Any]:
+        trace, records = result
+        self._save(name, records)
+        return {
+            "execution_id": trace.execution_id,
+            "seed": scenario.spec.seed,
+            "category": trace.category,
+            "user_intent": trace.user_intent,
+            "steps": trace.total_steps,
+            "intervention_steps": trace.intervention_steps,
+            "questions": trace.questions,
+            "effort": human_effort(trace),
+            "intervened": trace.intervention_steps > 0,
+            "success": trace.success,
+            "trace": trace.to_dict(),
+        }
+
+    def _dagger_line(
+        self,
+        scenario: SimScenario,
+        result: tuple[InterventionRecord, TrajectorySummary],
+        name: str,
+    ) -> dict[str, Any]:
+        record, summary = result
+        self._save(name, [record])
+        return {
+            "execution_id": scenario.spec.execution_id,
+            "seed": scenario.spec.seed,
+            "category": scenario.spec.category,
+            "user_intent": scenario.spec.user_intent,
+            "steps": summary.steps,
+            "intervention_steps": summary.intervention_steps,
+            "takeovers": summary.interventions,
+            "questions": 0,
+            "effort": record_effort(record),
+            "intervened": summary.intervention_steps > 0,
+            "success": summary.success,
+        }
+
+    def _save(self, collector: str, records: list[InterventionRecord]) -> None:
+        for record in records:
+            name = f"{record.execution_id.replace('/', '-')}-{record.phase}.npz"
+            record.save(self.run.file(f"collect/{collector}/records/{name}"))
+
+    def ensemble_members(self) -> tuple[str, ...]:
+        """EnsembleDAgger's members besides the base policy: given, or the task's shipped."""
+        if self.config.ensemble:
+            return self.config.ensemble
+        return tuple(str(p) for p in self.task.simulated().shipped_ensemble()[0])
+
+    def ensemble_threshold(self) -> float:
+        """EnsembleDAgger's threshold: the conformal (1 - alpha) quantile of the ensemble's
+        disagreement on demonstration states (computed once and kept in the run, or shipped
+        with the shipped ensemble)."""
+        path = self.run.file(f"collect/{ENSEMBLE_DAGGER}/threshold.json")
+        if path.is_file():
+            return float(json.loads(path.read_text())["threshold"])
+        world = self.task.simulated()
+        if not self.config.demos:
+            value = world.shipped_ensemble()[1]
+        else:
+            policy_dir = self.config.steering.proposer.policy_dir
+            members = [world.policy(d) for d in (policy_dir, *self.ensemble_members())]
+            value = world.ensemble_threshold(
+                members, Path(self.config.demos), self.config.ensemble_alpha, self.config.seed
+            )
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(
+            json.dumps(
+                {
+                    "threshold": value,
+                    "alpha": self.config.ensemble_alpha,
+                    "demos": self.config.demos,
+                }
+            )
+            + "\n"
+        )
+        return value
+
+    # ------------------------------------------------------------------ 2. learning
+    def train(self, collector: str) -> Path:
+        """The residual and gate of one collector's records (resumes; reruns load them)."""
+        self.collect(collector)
+        records = load_records(self.run.file(f"collect/{collector}/records"))
+        policy = self.task.simulated().policy(self.config.steering.proposer.policy_dir)
+        normalisers = (
+            (policy.obs_normalizer, policy.action_normalizer)
+            if isinstance(policy, DiffusionPolicy)
+            else (None, None)
+        )
+        out = self.residual_dir(collector)
+        train_corrections(
+            records,
+            self.config.learn,
+            out,
+            obs_normalizer=normalisers[0],
+            action_normalizer=normalisers[1],
+            progress=self.progress,
+        )
+        return out
+
+    # ------------------------------------------------------------------ 3. re-deployment
+    def traces(self, condition: str, deployment: str) -> list[ExecutionTrace]:
+        if deployment.endswith(RESIDUAL):
+            collector = deployment.removesuffix(RESIDUAL)
+            self.train(collector)
+            benchmark = self.benchmark(condition, collector)
+            return benchmark.traces(Method(UPS if collector == UPS else "base"))
+        return self.benchmark(condition, "before").traces(Method(deployment))
+
+    def recalibration(self, condition: str) -> Recalibration:
+        score = self.config.steering.verifier.score
+        before, _ = self.benchmark(condition, "before").scored(score, "calibration")
+        after, _ = self.benchmark(condition, UPS).scored(score, "calibration")
+        calibration = self.config.steering.calibration
+        return Recalibration(calibration.epsilon, calibration.rule, tuple(before), tuple(after))
+
+    # ------------------------------------------------------------------ everything + report
+    def run_all(self) -> dict[str, Any]:
+        collected = {c: self.collect(c) for c in self.config.collectors}
+        for collector in self.config.collectors:
+            self.train(collector)
+        deployed = {
+            condition: {d: self.traces(condition, d) for d in self.config.deployments}
+            for condition in self.config.conditions
+        }
+        recalibrated = (
+            {c: self.recalibration(c) for c in self.config.conditions}
+            if UPS + RESIDUAL in self.config.deployments
+            else {}
+        )
+        return self.report(collected, deployed, recalibrated)
+
+    def report(
+        self,
+        collected: dict[str, list[dict[str, Any]]],
+        deployed: dict[str, dict[str, list[ExecutionTrace]]],
+        recalibrated: dict[str, Recalibration],
+    ) -> dict[str, Any]:
+        config = self.config
+        effort = {c: effort_summary(lines, config.budget) for c, lines in collected.items()}
+        steering = {
+            condition: {
+                d: {c: s.to_dict() for c, s in by_category(traces, self.task.outcomes).items()}
+                for d, traces in by_deployment.items()
+            }
+            for condition, by_deployment in deployed.items()
+        }
+        modes = {
+            condition: {d: mode_balance(traces) for d, traces in by_deployment.items()}
+            for condition, by_deployment in deployed.items()
+        }
+        calibration = {}
+        for condition, recal in recalibrated.items():
+            predictor = functools.partial(SequenceConformalPredictor, recal.epsilon, recal.rule)
+            audit = coverage_audit(
+                list(recal.after),
+                predictor,
+                max(1, len(recal.after) // 2),
+                np.random.default_rng(config.seed),
+            )
+            calibration[condition] = {**recal.to_dict(), "audit_after": audit.to_dict()}
+        training = {
+            c: json.loads((self.residual_dir(c) / "residual" / "manifest.json").read_text())[
+                "validation_metrics"
+            ]
+            | {
+                "gate_" + k: v
+                for k, v in json.loads(
+                    (self.residual_dir(c) / "gate" / "manifest.json").read_text()
+                )["validation_metrics"].items()
+            }
+            for c in config.collectors
+        }
+        payload = {
+            "config": asdict(config),
+            "effort": effort,
+            "training": training,
+            "steering": steering,
+            "mode_balance": modes,
+            "recalibration": calibration,
+        }
+        self.run.file("results.json").write_text(json.dumps(payload, indent=2) + "\n")
+        self.run.file("results.md").write_text(render_markdown(payload) + "\n")
+        plot_effort(effort, self.run.file("effort.png"))
+        plot_success(steering, self.run.file("success.png"), LABELS)
+        for name, description in {
+            "results.md": "effort, re-deployment table, mode balance, recalibration",
+            "results.json": "every number of the report",
+            "effort.png": "human-effort rate per collection method",
+            "success.png": "success (TP) per re-deployed method, condition and category",
+            "collect/": "per method: trajectories.jsonl and the intervention records",
+            "residual/": f"per method: residual + gate, manifests, {CURVES_FILE}",
+            "deploy/": "per condition and method: the simulated-benchmark run (traces)",
+        }.items():
+            self.run.record_output(name, description)
+        return payload
+
+
+def by_category(traces: list[ExecutionTrace], outcomes: TaskOutcomes) -> dict[str, SteeringSummary]:
+    table = {"overall": summarize(traces, outcomes)} if traces else {}
+    for category in dict.fromkeys(t.category for t in traces):
+        table[category] = summarize([t for t in traces if t.category == category], outcomes)
+    return table
+
+
+def effort_summary(lines: list[dict[str, Any]], budget: int) -> dict[str, Any]:
+    return {
+        "trajectories": len(lines),
+        "intervention_trajectories": sum(1 for r in lines if r["intervened"]),
+        "budget": budget,
+        "effort_rate": mean_effort([r["effort"] for r in lines]),
+        "success": float(np.mean([r["success"] for r in lines])) if lines else float("nan"),
+        "steps": int(sum(r["steps"] for r in lines)),
+        "intervention_steps": int(sum(r["intervention_steps"] for r in lines)),
+    }
+
+
+def mode_balance(traces: list[ExecutionTrace]) -> dict[str, int]:
+    """Successes per intent achieved (a success achieves the user's intent): the paper reports
+    the DAgger baselines collapsing onto one mode."""
+    reached = Counter(t.user_intent for t in traces if t.success)
+    return dict(sorted(reached.items()))
+
+
+def render_markdown(payload: dict[str, Any]) -> str:
+    config = payload["config"]
+    lines = [
+        f"# Learning from interventions ({config['task']}, collected in "
+        f"`{config['collection_condition']}`, verifier {config['steering']['verifier']['llm']})",
+        "",
+        "## Human effort during collection",
+        "",
+        "| method | trajectories | with intervention (budget) | effort rate | collection success |",
+        "|---|---|---|---|---|",
+    ]
+    for method, e in payload["effort"].items():
+        lines.append(
+            f"| {method} | {e['trajectories']} | {e['intervention_trajectories']} "
+            f"({e['budget']}) | {e['effort_rate']:.3f} | {e['success']:.2f} |"
+        )
+    lines += ["", "## Residual and gate on held-out records", ""]
+    for method, m in payload["training"].items():
+        lines.append(
+            f"- {method}: residual explains {m.get('explained', float('nan')):.2f} of the "
+            f"correction's variance; gate precision {m['gate_precision']:.2f}, recall "
+            f"{m['gate_recall']:.2f}, AUROC {m['gate_auroc']:.2f}"
+        )
+    for condition, by_deployment in payload["steering"].items():
+        lines += [
+            "",
+            f"## Re-deployment, `{condition}` condition",
+            "",
+            "| method | category | n | TP | TN | FP | FN | questions | effort |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for deployment, table in by_deployment.items():
+            for category, s in table.items():
+                if category != "overall":
+                    lines.append(
+                        f"| {LABELS[deployment]} | {category} | {s['n']} | {s['tp']:.2f} | "
+                        f"{s['tn']:.2f} | {s['fp']:.2f} | {s['fn']:.2f} | "
+                        f"{s['questions_per_execution']:.2f} | {s['human_effort']:.3f} |"
+                    )
+        lines += ["", "Successes per intent (mode balance):", ""]
+        for deployment, modes in payload["mode_balance"][condition].items():
+            counts = ", ".join(f"{k} {v}" for k, v in modes.items()) or "none"
+            lines.append(f"- {LABELS[deployment]}: {counts}")
+    for condition, recal in payload["recalibration"].items():
+        audit = recal["audit_after"]
+        lines += [
+            "",
+            f"- recalibration in `{condition}`: q-hat {recal['q_hat_before']:.3f} "
+            f"({recal['n_before']} episodes, base proposer) -> {recal['q_hat_after']:.3f} "
+            f"({recal['n_after']} episodes, K/2 combined + K/2 base); coverage audit on the new "
+            f"set: {audit['mean']:.3f} (1-eps = {1 - recal['epsilon']:.2f})",
+        ]
+    return "\n".join(lines)

@@ -1,0 +1,127 @@
+"""``ups bench learn``: the collection stream, the shared budget, the report's arithmetic, and
+(slow) a tiny end-to-end run on the simulator."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from ups.bench.learn import (
+    STREAM_SEED_BASE,
+    LearnBenchConfig,
+    LearnBenchmark,
+    collection_stream,
+    effort_summary,
+    mode_balance,
+)
+from ups.bench.sim import SimScenario, scenarios
+from ups.config import SettingError
+from ups.imagine.protocols import Narration
+from ups.records import read_records
+from ups.steer.trace import ExecutionTrace
+
+NO_ENSEMBLE = replace(LearnBenchConfig(), collectors=("ups", "hg_dagger"), deployments=("base",))
+
+
+def test_the_stream_alternates_categories_on_fresh_states_and_calibration_instructions() -> None:
+    config = replace(NO_ENSEMBLE, stream=12)
+    stream = collection_stream(config)
+    assert len(stream) == 12
+    assert [s.spec.category for s in stream[:4]] == [
+        "straightforward", "ambiguous", "straightforward", "ambiguous",
+    ]  # fmt: skip
+    assert [s.spec.seed for s in stream] == [STREAM_SEED_BASE + i for i in range(12)]
+    test = scenarios(config.sim("nominal", ("base",)), "test")
+    calibration = scenarios(config.sim("nominal", ("base",)), "calibration")
+    assert not {s.spec.instruction for s in stream} & {s.spec.instruction for s in test}
+    assert {s.spec.instruction for s in stream} <= {s.spec.instruction for s in calibration}
+    every_seed = {s.spec.seed for s in [*test, *calibration]}
+    assert not {s.spec.seed for s in stream} & every_seed
+    assert len(
+        {s.seeds(0).steering for s in stream} | {s.seeds(0).steering for s in test}
+    ) == 12 + len(test)
+
+
+def test_settings_are_checked_before_anything_runs(tmp_path: Path) -> None:
+    with pytest.raises(SettingError, match="needs hg_dagger among the collectors"):
+        replace(NO_ENSEMBLE, collectors=("ups",), deployments=("hg_dagger+residual",))
+    with pytest.raises(SettingError, match="collection_condition = 'moon'"):
+        replace(NO_ENSEMBLE, collection_condition="moon")
+    with pytest.raises(SettingError, match="an ensemble of >= 3"):
+        LearnBenchmark(LearnBenchConfig(), tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()
+
+
+@dataclass(frozen=True)
+class FakeCollection:
+    """A collection job whose trajectory ``i`` had an intervention when ``i`` is in ``hits``."""
+
+    hits: frozenset[int]
+
+    def start(self) -> Callable[[SimScenario], dict[str, Any]]:
+        def run(scenario: SimScenario) -> dict[str, Any]:
+            ran.append(scenario.spec.execution_id)
+            index = int(scenario.spec.execution_id.split("/")[1])
+            return {"execution_id": scenario.spec.execution_id, "intervened": index in self.hits}
+
+        return run
+
+
+ran: list[str] = []
+
+
+def test_collection_stops_at_the_budget_and_resumes_without_rerunning(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    config = replace(NO_ENSEMBLE, stream=10, budget=2)
+    job = FakeCollection(frozenset({1, 4, 6}))
+    monkeypatch.setattr(
+        LearnBenchmark,
+        "_collection_job",
+        lambda self, collector: (job, lambda scenario, result, name: {**result, "steps": 5}),
+    )
+    ran.clear()
+    lines = LearnBenchmark(config, tmp_path, progress=False).collect("ups")
+    # trajectories 0..4 ran: the second intervention (4) spends the budget of 2
+    assert [r["execution_id"] for r in lines] == [f"collect/{i:03d}" for i in range(5)]
+    assert ran == [f"collect/{i:03d}" for i in range(5)]
+    stored = list(read_records(tmp_path / "collect" / "ups" / "trajectories.jsonl"))
+    assert stored == lines
+    # an interrupted run (the last two lines lost) runs only what is missing
+    path = tmp_path / "collect" / "ups" / "trajectories.jsonl"
+    path.write_text("".join(line + "\n" for line in path.read_text().splitlines()[:3]))
+    ran.clear()
+    again = LearnBenchmark(config, tmp_path, progress=False).collect("ups")
+    assert ran == ["collect/003", "collect/004"] and again == lines
+
+
+def _trace(success: bool, intent: str) -> ExecutionTrace:
+    return ExecutionTrace(
+        execution_id="x",
+        task="nut_square",
+        method="base",
+        instruction="i",
+        category="straightforward",
+        user_intent=intent,
+        phases=(),
+        success=success,
+        final_outcome=Narration("the nut is on the peg", "left"),
+    )
+
+
+def test_effort_and_mode_balance_arithmetic() -> None:
+    first = {"intervened": True, "effort": 0.5, "success": True, "intervention_steps": 50}
+    second = {"intervened": False, "effort": 0.01, "success": False, "intervention_steps": 0}
+    summary = effort_summary([{**first, "steps": 100}, {**second, "steps": 100}], budget=1)
+    assert summary["effort_rate"] == pytest.approx(0.255)
+    assert summary["intervention_trajectories"] == 1
+    assert (summary["steps"], summary["success"]) == (200, 0.5)
+    traces = [_trace(True, "left"), _trace(True, "left"), _trace(True, "right")]
+    traces.append(_trace(False, "right"))
+    assert mode_balance(traces) == {"left": 2, "right": 1}
+    assert np.isnan(effort_summary([], 1)["effort_rate"])
