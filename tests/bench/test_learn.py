@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from ups import tasks
 from ups.bench.learn import (
     STREAM_SEED_BASE,
     LearnBenchConfig,
@@ -52,9 +53,15 @@ def test_settings_are_checked_before_anything_runs(tmp_path: Path) -> None:
         replace(NO_ENSEMBLE, collectors=("ups",), deployments=("hg_dagger+residual",))
     with pytest.raises(SettingError, match="collection_condition = 'moon'"):
         replace(NO_ENSEMBLE, collection_condition="moon")
+    policy = str(tasks.get("nut_square").simulated().shipped_models()["policy"])
     with pytest.raises(SettingError, match="an ensemble of >= 3"):
-        LearnBenchmark(LearnBenchConfig(), tmp_path / "run", progress=False)
+        LearnBenchmark(replace(LearnBenchConfig(), ensemble=(policy,)), tmp_path / "run")
+    with pytest.raises(SettingError, match="give the demonstrations to calibrate it"):
+        LearnBenchmark(replace(LearnBenchConfig(), ensemble=(policy, policy)), tmp_path / "run")
     assert not (tmp_path / "run").exists()
+    # the defaults need nothing: the shipped members come with their threshold
+    members = LearnBenchmark(LearnBenchConfig(), tmp_path / "ok", progress=False).ensemble_members()
+    assert [Path(m).name for m in members] == ["seed-1", "seed-2"]
 
 
 @dataclass(frozen=True)

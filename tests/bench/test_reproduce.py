@@ -26,6 +26,7 @@ STEPS = (
     "demos",
     "policy",
     "evaluation",
+    "policy_ensemble",
     "rollouts",
     "world_model",
     "interleaved",
@@ -34,6 +35,7 @@ STEPS = (
     "fidelity",
     "bench_learned",
     "bench_simulator",
+    "bench_learn",
 )
 
 
@@ -88,6 +90,10 @@ def test_benchmarks_use_the_reproduced_models(root: Path) -> None:
         assert proposer["policy_dir"] == str(root / "policy")
         assert proposer["world_model_dir"] == fidelity["selected"]
         assert (root / f"bench-{world_model}" / "results.md").exists()
+    learn = json.loads((root / "bench-learn" / "manifest.json").read_text())["config"]
+    assert learn["ensemble"] == [str(root / "policy_ensemble" / f"seed-{s}") for s in (1, 2)]
+    assert learn["steering"]["proposer"]["policy_dir"] == str(root / "policy")
+    assert (root / "bench-learn" / "results.md").exists()
     fine_tune = json.loads((root / "world_model_finetuned" / "manifest.json").read_text())
     assert fine_tune["config"]["init"] == str(root / "world_model")
 

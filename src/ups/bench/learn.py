@@ -44,6 +44,7 @@ from ups.bench.sim import ClosedLoop, SimBenchConfig, SimBenchmark, SimScenario,
 from ups.config import SettingError, all_of, at_least, one_of, open_unit
 from ups.conformal.audit import coverage_audit
 from ups.conformal.predictors import SequenceConformalPredictor
+from ups.imagine.protocols import SeededPolicy
 from ups.learn.dagger import EnsembleGate, HumanGate, TrajectorySummary, collect_trajectory
 from ups.learn.data import load_records
 from ups.learn.deploy import LearnedProposal
@@ -247,13 +248,16 @@ class DaggerCollection:
         env = world.interactive_env(self.condition)
         policy = world.policy(self.policy_dir)
         members = [policy, *(world.policy(d) for d in self.ensemble)]
+        seeded = [m for m in members if isinstance(m, SeededPolicy)]
+        if len(seeded) != len(members):
+            raise ValueError("EnsembleDAgger compares members on one noise: seeded policies only")
 
         def run(scenario: SimScenario) -> tuple[InterventionRecord, TrajectorySummary]:
             intent = scenario.spec.user_intent
             supervisor = (
                 HumanGate(world.deviation_monitor(intent))
                 if self.method == HG_DAGGER
-                else EnsembleGate(members, self.threshold, policy.action_horizon)  # type: ignore[arg-type]
+                else EnsembleGate(seeded, self.threshold, policy.action_horizon)
             )
             return collect_trajectory(
                 env,

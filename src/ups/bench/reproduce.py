@@ -19,6 +19,7 @@ from typing import Any
 from rich.console import Console
 
 from ups import tasks
+from ups.bench.learn import LearnBenchConfig, LearnBenchmark
 from ups.bench.sim import SimBenchConfig, SimBenchmark
 from ups.records import append_record, read_records
 from ups.runs import RunDir, Step
@@ -36,18 +37,27 @@ class ReproduceConfig:
     toy: bool = False
     """Run the task's pipeline at its toy scale instead of the paper's."""
     bench: SimBenchConfig = field(default_factory=SimBenchConfig)
+    learn: LearnBenchConfig = field(default_factory=LearnBenchConfig)
+    """Learning from interventions and re-deployment (its models are the reproduced ones)."""
 
     @classmethod
     def quick(cls) -> ReproduceConfig:
         """Every step on a toy scale (a few minutes): what the tests run."""
         quick = SimBenchConfig.quick()
         steering = quick.steering
+        learn = LearnBenchConfig.quick()
         return cls(
             toy=True,
             bench=replace(
                 quick,
                 n_calibration=1,
                 methods=("base", "ups"),
+                steering=replace(steering, proposer=replace(steering.proposer, k=2)),
+            ),
+            learn=replace(
+                learn,
+                n_calibration=1,
+                conditions=(learn.collection_condition,),
                 steering=replace(steering, proposer=replace(steering.proposer, k=2)),
             ),
         )
@@ -81,6 +91,33 @@ class Reproduction:
         )
         return replace(bench, steering=replace(bench.steering, proposer=proposer))
 
+    def learn_config(self) -> LearnBenchConfig:
+        """Learning on the reproduced policy, world model and policy ensemble."""
+        learned = self.bench_config(LEARNED).steering.proposer
+        members, demos = self.simulation.trained_ensemble(self.root)
+        learn = self.config.learn
+        proposer = replace(
+            learn.steering.proposer,
+            policy_dir=learned.policy_dir,
+            world_model_dir=learned.world_model_dir,
+        )
+        return replace(
+            learn,
+            ensemble=members,
+            demos=demos,
+            steering=replace(learn.steering, proposer=proposer),
+        )
+
+    def learn(self) -> dict[str, Any]:
+        directory = self.root / "bench-learn"
+        LearnBenchmark(
+            self.learn_config(),
+            directory,
+            progress=self.progress,
+            cache_path=self.root / "responses.sqlite3",
+        ).run_all()
+        return {"report": str(directory / "results.md")}
+
     def steps(self) -> list[Step]:
         def bench(world_model: str) -> Callable[[], dict[str, Any]]:
             def run() -> dict[str, Any]:
@@ -105,6 +142,11 @@ class Reproduction:
                 "bench_simulator",
                 "the same with the simulator as world model (no model error)",
                 bench(SIMULATOR),
+            ),
+            Step(
+                "bench_learn",
+                "interventions by UPS, HG-DAgger and EnsembleDAgger, residuals, re-deployment",
+                self.learn,
             ),
         ]
 

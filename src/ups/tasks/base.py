@@ -181,6 +181,11 @@ class SimulatedTask(ABC):
         (``ups reproduce sim``); ``quick``: a toy scale that runs in minutes."""
 
     @abstractmethod
+    def trained_ensemble(self, root: Path) -> tuple[tuple[str, ...], str]:
+        """EnsembleDAgger's members the pipeline trained under ``root`` (besides the policy),
+        and the demonstrations their threshold is calibrated on."""
+
+    @abstractmethod
     def trained_models(
         self, root: Path, finished: Mapping[str, Mapping[str, Any]]
     ) -> tuple[str, str]:

@@ -599,6 +599,10 @@ def pipeline_steps(root: TaskRoot, config: PipelineConfig, progress: bool) -> li
     def train() -> dict[str, Any]:
         return _training_record(train_policy(root, config.policy, progress=progress))
 
+    def ensemble() -> dict[str, Any]:
+        train_policy_ensemble(root, ENSEMBLE_SEEDS, config.policy, progress=progress)
+        return {"path": str(root.policy_ensemble)}
+
     def evaluate() -> dict[str, Any]:
         summary, _ = evaluate_policy(
             root, policy, config.evaluation_episodes, EVALUATION_SEED, progress=progress
@@ -662,6 +666,11 @@ def pipeline_steps(root: TaskRoot, config: PipelineConfig, progress: bool) -> li
         Step("demos", "scripted-expert demonstrations, half per mode", demos),
         Step("policy", "diffusion policy trained on the demonstrations", train),
         Step("evaluation", "closed-loop success and mode rates of the policy", evaluate),
+        Step(
+            "policy_ensemble",
+            "EnsembleDAgger's extra policies: the policy's recipe with other seeds",
+            ensemble,
+        ),
         Step("rollouts", "base-policy rollouts for the world model", collect),
         Step("world_model", "world-model ensemble on demos + rollouts", world_model),
         Step("interleaved", "executed imagined plans (fine-tuning data)", interleaved),

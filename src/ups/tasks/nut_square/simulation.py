@@ -130,6 +130,13 @@ class NutSquareSimulation(SimulatedTask):
         config = PipelineConfig.quick() if quick else PipelineConfig()
         return pipeline_steps(TaskRoot(root), config, progress)
 
+    def trained_ensemble(self, root: Path) -> tuple[tuple[str, ...], str]:
+        from ups.tasks.nut_square.pipeline import ENSEMBLE_SEEDS, TaskRoot
+
+        task_root = TaskRoot(root)
+        members = tuple(str(task_root.ensemble_member(seed)) for seed in ENSEMBLE_SEEDS)
+        return members, str(task_root.demos)
+
     def trained_models(
         self, root: Path, finished: Mapping[str, Mapping[str, Any]]
     ) -> tuple[str, str]:
