@@ -130,5 +130,6 @@ def test_effort_and_mode_balance_arithmetic() -> None:
     assert (summary["steps"], summary["success"]) == (200, 0.5)
     traces = [_trace(True, "left"), _trace(True, "left"), _trace(True, "right")]
     traces.append(_trace(False, "right"))
-    assert mode_balance(traces) == {"left": 2, "right": 1}
+    outcomes = tasks.get("nut_square").outcomes
+    assert mode_balance(traces, outcomes) == {"left": 2, "right": 1}
     assert np.isnan(effort_summary([], 1)["effort_rate"])

@@ -57,7 +57,7 @@ from ups.policies.diffusion import DiffusionPolicy
 from ups.records import append_record, read_records
 from ups.runs import RunDir
 from ups.steer.config import Method, SteeringConfig
-from ups.steer.evaluation import SteeringSummary, human_effort, summarize
+from ups.steer.evaluation import SteeringSummary, classify, human_effort, summarize
 from ups.steer.interventions import InterventionRecord
 from ups.steer.trace import ExecutionTrace
 
@@ -532,7 +532,9 @@ class LearnBenchmark:
             for condition, by_deployment in deployed.items()
         }
         modes = {
-            condition: {d: mode_balance(traces) for d, traces in by_deployment.items()}
+            condition: {
+                d: mode_balance(traces, self.task.outcomes) for d, traces in by_deployment.items()
+            }
             for condition, by_deployment in deployed.items()
         }
         calibration = {}
@@ -601,10 +603,10 @@ def effort_summary(lines: list[dict[str, Any]], budget: int) -> dict[str, Any]:
     }
 
 
-def mode_balance(traces: list[ExecutionTrace]) -> dict[str, int]:
-    """Successes per intent achieved (a success achieves the user's intent): the paper reports
-    the DAgger baselines collapsing onto one mode."""
-    reached = Counter(t.user_intent for t in traces if t.success)
+def mode_balance(traces: list[ExecutionTrace], outcomes: TaskOutcomes) -> dict[str, int]:
+    """The robot's own successes (TP: achieved without the human taking over) per intent:
+    the paper reports the DAgger baselines collapsing onto one mode."""
+    reached = Counter(t.user_intent for t in traces if classify(t, outcomes) == "TP")
     return dict(sorted(reached.items()))
 
 
@@ -647,7 +649,7 @@ def render_markdown(payload: dict[str, Any]) -> str:
                         f"{s['tn']:.2f} | {s['fp']:.2f} | {s['fn']:.2f} | "
                         f"{s['questions_per_execution']:.2f} | {s['human_effort']:.3f} |"
                     )
-        lines += ["", "Successes per intent (mode balance):", ""]
+        lines += ["", "The robot's own successes (TP) per intent (mode balance):", ""]
         for deployment, modes in payload["mode_balance"][condition].items():
             counts = ", ".join(f"{k} {v}" for k, v in modes.items()) or "none"
             lines.append(f"- {LABELS[deployment]}: {counts}")
