@@ -133,3 +133,23 @@ def test_effort_and_mode_balance_arithmetic() -> None:
     outcomes = tasks.get("nut_square").outcomes
     assert mode_balance(traces, outcomes) == {"left": 2, "right": 1}
     assert np.isnan(effort_summary([], 1)["effort_rate"])
+
+
+def test_a_method_whose_records_cannot_teach_a_gate_is_reported_not_trained(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A toy policy that always fails makes every recorded step an intervention: no gate can
+    be learned, so that method's residual row is skipped and the report says why."""
+    from learn.synthetic import records
+
+    for record in records(3, 10, seed=0):
+        flagged = replace(record, flags=np.ones_like(record.flags))
+        flagged.save(
+            tmp_path / "collect" / "hg_dagger" / "records" / f"{record.execution_id[-3:]}.npz"
+        )
+    monkeypatch.setattr(LearnBenchmark, "collect", lambda self, collector: [])
+    benchmark = LearnBenchmark(NO_ENSEMBLE, tmp_path, progress=False)
+    assert benchmark.train("hg_dagger") is None
+    assert benchmark.traces("shifted", "hg_dagger+residual") == []
+    assert "the gate needs steps where the robot acted" in benchmark._unavailable["hg_dagger"]
+    assert not (tmp_path / "residual" / "hg_dagger").exists()

@@ -147,7 +147,7 @@ def plot_success(
     panels = [(c, cat) for c in steering for cat in ("straightforward", "ambiguous")]
     figure, axes = plt.subplots(1, len(panels), figsize=(3.8 * len(panels), 3.6), squeeze=False)
     for axis, (condition, category) in zip(axes[0], panels, strict=True):
-        deployments = list(steering[condition])
+        deployments = [d for d, table in steering[condition].items() if table]  # those run
         values = [steering[condition][d].get(category, {}).get("tp", 0.0) for d in deployments]
         axis.bar(range(len(deployments)), values, color="#55a868")
         axis.set_xticks(range(len(deployments)), [labels[d] for d in deployments], rotation=60,

@@ -46,11 +46,11 @@ from ups.conformal.audit import coverage_audit
 from ups.conformal.predictors import SequenceConformalPredictor
 from ups.imagine.protocols import SeededPolicy
 from ups.learn.dagger import EnsembleGate, HumanGate, TrajectorySummary, collect_trajectory
-from ups.learn.data import load_records
+from ups.learn.data import CorrectionData, load_records
 from ups.learn.deploy import LearnedProposal
 from ups.learn.effort import mean_effort, record_effort
 from ups.learn.recalibration import Recalibration
-from ups.learn.training import CURVES_FILE, LearnConfig, train_corrections
+from ups.learn.training import CURVES_FILE, LearnConfig, check_learnable, train_corrections
 from ups.outcomes import TaskOutcomes
 from ups.parallel import SEQUENTIAL, Job, Parallelism, Workers
 from ups.policies.diffusion import DiffusionPolicy
@@ -292,6 +292,8 @@ class LearnBenchmark:
             seeds={"seed": self.config.seed},
         )
         self._benchmarks: dict[tuple[str, str], SimBenchmark] = {}
+        self._unavailable: dict[str, str] = {}
+        """Collectors whose records could not teach a residual and gate, and why."""
 
     # ------------------------------------------------------------------ re-deployment runs
     def benchmark(self, condition: str, variant: str) -> SimBenchmark:
@@ -463,10 +465,18 @@ class LearnBenchmark:
         return value
 
     # ------------------------------------------------------------------ 2. learning
-    def train(self, collector: str) -> Path:
-        """The residual and gate of one collector's records (resumes; reruns load them)."""
+    def train(self, collector: str) -> Path | None:
+        """The residual and gate of one collector's records (resumes; reruns load them), or
+        None when its records cannot teach them (the reason goes into the report)."""
         self.collect(collector)
         records = load_records(self.run.file(f"collect/{collector}/records"))
+        try:
+            data = CorrectionData.from_records(records)
+            check_learnable(data)
+            data.split(self.config.learn.validation_fraction, self.config.learn.training_seed)
+        except ValueError as error:
+            self._unavailable[collector] = str(error)
+            return None
         policy = self.task.simulated().policy(self.config.steering.proposer.policy_dir)
         normalisers = (
             (policy.obs_normalizer, policy.action_normalizer)
@@ -486,9 +496,11 @@ class LearnBenchmark:
 
     # ------------------------------------------------------------------ 3. re-deployment
     def traces(self, condition: str, deployment: str) -> list[ExecutionTrace]:
+        """The re-deployment's traces ([] when its residual could not be trained)."""
         if deployment.endswith(RESIDUAL):
             collector = deployment.removesuffix(RESIDUAL)
-            self.train(collector)
+            if self.train(collector) is None:
+                return []
             benchmark = self.benchmark(condition, collector)
             return benchmark.traces(Method(UPS if collector == UPS else "base"))
         return self.benchmark(condition, "before").traces(Method(deployment))
@@ -511,7 +523,7 @@ class LearnBenchmark:
         }
         recalibrated = (
             {c: self.recalibration(c) for c in self.config.conditions}
-            if UPS + RESIDUAL in self.config.deployments
+            if UPS + RESIDUAL in self.config.deployments and UPS not in self._unavailable
             else {}
         )
         return self.report(collected, deployed, recalibrated)
@@ -547,6 +559,7 @@ class LearnBenchmark:
                 np.random.default_rng(config.seed),
             )
             calibration[condition] = {**recal.to_dict(), "audit_after": audit.to_dict()}
+        trained = [c for c in config.collectors if c not in self._unavailable]
         training = {
             c: json.loads((self.residual_dir(c) / "residual" / "manifest.json").read_text())[
                 "validation_metrics"
@@ -557,7 +570,7 @@ class LearnBenchmark:
                     (self.residual_dir(c) / "gate" / "manifest.json").read_text()
                 )["validation_metrics"].items()
             }
-            for c in config.collectors
+            for c in trained
         }
         payload = {
             "config": asdict(config),
@@ -566,6 +579,7 @@ class LearnBenchmark:
             "steering": steering,
             "mode_balance": modes,
             "recalibration": calibration,
+            "not_trained": dict(self._unavailable),
         }
         self.run.file("results.json").write_text(json.dumps(payload, indent=2) + "\n")
         self.run.file("results.md").write_text(render_markdown(payload) + "\n")
@@ -627,6 +641,8 @@ def render_markdown(payload: dict[str, Any]) -> str:
             f"({e['budget']}) | {e['effort_rate']:.3f} | {e['success']:.2f} |"
         )
     lines += ["", "## Residual and gate on held-out records", ""]
+    for method, reason in payload["not_trained"].items():
+        lines.append(f"- {method}: **not trained** ({reason}); its re-deployment did not run")
     for method, m in payload["training"].items():
         lines.append(
             f"- {method}: residual explains {m.get('explained', float('nan')):.2f} of the "
