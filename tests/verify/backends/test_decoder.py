@@ -52,6 +52,13 @@ about 1.6x headroom. For comparison, a bfloat16 residual stream gave up to 0.14 
 output head up to 0.125 with reordered top fives, which is why both stay in float32."""
 
 
+RANK_TIE = 0.2
+"""Reference log-probabilities closer than this count as a tie for the ranking check: twice
+the largest bfloat16 error measured on PROMPTS (0.091), since two tokens may err in opposite
+directions. (Prompt 1's 5th and 6th tokens are 0.047 apart in float32 and swap in bfloat16
+with transformers 5.27.1.)"""
+
+
 def reference_logprobs(network: Any, ids: list[int]) -> torch.Tensor:
     """Next-token log-probabilities from a plain transformers forward pass."""
     with torch.inference_mode():
@@ -95,8 +102,13 @@ def test_bfloat16_ranks_like_float32_transformers(
     top20 = expected.topk(20).indices
     prefilled = bfloat16_model.next_token_logprobs(prompt)[0].double()
     stepped = stepped_logprobs(bfloat16_model._decoder, ids)
+    reference = expected[top20]
+    clearly_ahead = (reference[:, None] - reference[None, :]) > RANK_TIE
     for logprobs in (prefilled, stepped):
-        assert logprobs.topk(5).indices.tolist() == expected.topk(5).indices.tolist()
+        # the order of every two likely tokens the reference separates by more than a tie
+        ahead = logprobs[top20][:, None] > logprobs[top20][None, :]
+        assert bool(ahead[clearly_ahead].all())
+        assert logprobs.topk(1).indices.tolist() == expected.topk(1).indices.tolist()
         assert float((logprobs[top20] - expected[top20]).abs().max()) < BFLOAT16_TOLERANCE
 
 
