@@ -46,11 +46,11 @@ from ups.conformal.audit import coverage_audit
 from ups.conformal.predictors import SequenceConformalPredictor
 from ups.imagine.protocols import SeededPolicy
 from ups.learn.dagger import EnsembleGate, HumanGate, TrajectorySummary, collect_trajectory
-from ups.learn.data import CorrectionData, load_records
+from ups.learn.data import load_records
 from ups.learn.deploy import LearnedProposal
 from ups.learn.effort import mean_effort, record_effort
 from ups.learn.recalibration import Recalibration
-from ups.learn.training import CURVES_FILE, LearnConfig, check_learnable, train_corrections
+from ups.learn.training import CURVES_FILE, LearnConfig, learnable_data, train_corrections
 from ups.outcomes import TaskOutcomes
 from ups.parallel import SEQUENTIAL, Job, Parallelism, Workers
 from ups.policies.diffusion import DiffusionPolicy
@@ -294,6 +294,9 @@ class LearnBenchmark:
         self._benchmarks: dict[tuple[str, str], SimBenchmark] = {}
         self._unavailable: dict[str, str] = {}
         """Collectors whose records could not teach a residual and gate, and why."""
+        self._trained: dict[str, Path | None] = {}
+        """Each collector's residual folder once trained (None: not trainable), so that the
+        re-deployments of every condition do not collect, load and check it again."""
 
     # ------------------------------------------------------------------ re-deployment runs
     def benchmark(self, condition: str, variant: str) -> SimBenchmark:
@@ -468,14 +471,15 @@ class LearnBenchmark:
     def train(self, collector: str) -> Path | None:
         """The residual and gate of one collector's records (resumes; reruns load them), or
         None when its records cannot teach them (the reason goes into the report)."""
+        if collector in self._trained:
+            return self._trained[collector]
         self.collect(collector)
         records = load_records(self.run.file(f"collect/{collector}/records"))
         try:
-            data = CorrectionData.from_records(records)
-            check_learnable(data)
-            data.split(self.config.learn.validation_fraction, self.config.learn.training_seed)
+            learnable_data(records, self.config.learn)
         except ValueError as error:
             self._unavailable[collector] = str(error)
+            self._trained[collector] = None
             return None
         policy = self.task.simulated().policy(self.config.steering.proposer.policy_dir)
         normalisers = (
@@ -492,6 +496,7 @@ class LearnBenchmark:
             action_normalizer=normalisers[1],
             progress=self.progress,
         )
+        self._trained[collector] = out
         return out
 
     # ------------------------------------------------------------------ 3. re-deployment

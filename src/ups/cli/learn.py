@@ -52,15 +52,13 @@ def train(
         fail("--policy", policy, "must be a policy folder (config.json + model.safetensors)")
     import torch
 
-    from ups.learn.data import CorrectionData, load_records
-    from ups.learn.training import GATE_DIR, RESIDUAL_DIR, check_learnable, train_corrections
+    from ups.learn.data import load_records
+    from ups.learn.training import GATE_DIR, RESIDUAL_DIR, learnable_data, train_corrections
     from ups.policies.diffusion import DiffusionPolicy
 
     records = load_records(interventions)
     try:
-        data = CorrectionData.from_records(records)
-        check_learnable(data)
-        data.split(config.validation_fraction, config.training_seed)
+        learnable_data(records, config)
     except ValueError as error:
         fail("--interventions", interventions, str(error))
     torch.set_num_threads(1)  # deterministic, and these machines are shared

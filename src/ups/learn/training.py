@@ -125,6 +125,15 @@ def check_learnable(data: CorrectionData) -> None:
         )
 
 
+def learnable_data(records: Sequence[InterventionRecord], config: LearnConfig) -> CorrectionData:
+    """The records as training data, or a ValueError saying why they cannot teach both
+    models: what every caller checks before any training starts."""
+    data = CorrectionData.from_records(records)
+    check_learnable(data)
+    data.split(config.validation_fraction, config.training_seed)
+    return data
+
+
 def train_corrections(
     records: Sequence[InterventionRecord],
     config: LearnConfig,
@@ -139,8 +148,7 @@ def train_corrections(
     ``obs_normalizer`` / ``action_normalizer``: the base policy's, when it has them (else
     fitted on the records).
     """
-    data = CorrectionData.from_records(records)
-    check_learnable(data)
+    data = learnable_data(records, config)
     fingerprint = data.sha256()
     _check_same_data(out_dir, fingerprint)
     training, validation = data.split(config.validation_fraction, config.training_seed)
