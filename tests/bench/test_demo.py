@@ -91,6 +91,7 @@ def tiny_episodes(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return run / "episodes"
 
 
+@pytest.mark.slow  # three steered executions in the simulator: about 4 minutes on one core
 def test_demo_writes_traces_and_a_report(tiny_episodes: Path, tmp_path: Path) -> None:
     console = Console(record=True, width=140)
     report = run_demo(

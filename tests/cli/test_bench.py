@@ -51,6 +51,10 @@ def test_narration_for_all_tasks_writes_tables_json_and_figures(tmp_path: Path) 
             ["--verifier", "llm:local:smollm2", "--cache-mode", "sometimes"],
             "error: --cache-mode sometimes: must be one of rw, ro, off",
         ),
+        (
+            ["--verifier", "llm:local:smollm2", "--value-reading", "digits"],
+            "error: --value-reading digits: must be one of tokens, text",
+        ),
     ],
 )
 def test_narration_rejects_bad_values_on_one_line(

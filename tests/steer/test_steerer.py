@@ -79,6 +79,7 @@ class FakeQuestionBackend:
         max_tokens: int = 256,
         stop: Sequence[str] = (),
         seed: int | None = None,
+        top_logprobs: int = 0,
     ) -> Completion:
         text = prompt if isinstance(prompt, str) else prompt[-1].content
         self.prompts.append(text)

@@ -23,15 +23,18 @@ from ups.verify.server import OpenAICompatibleServer
 class FakeScriptedBackend:
     """Replies from a script, in order; records every request it receives.
 
-    A script entry is either a reply string or a function of the request messages returning
-    one, so a test can assert on the prompt it answers. Running out of script fails the test.
+    A script entry is a reply (a string, or a whole :class:`Completion` to script token
+    alternatives) or a function of the request messages returning one (so a test can assert on
+    the prompt it answers). Running out of script fails the test. ``top_logprobs`` of each
+    request is recorded in ``top_logprobs_asked``.
     """
 
-    script: list[str | Callable[[Sequence[Message]], str]]
+    script: list[str | Completion | Callable[[Sequence[Message]], str | Completion]]
     logprobs: dict[str, float] = field(default_factory=dict)
     name: str = "fake:scripted"
     model: str = "scripted"
     requests: list[tuple[Message, ...]] = field(default_factory=list)
+    top_logprobs_asked: list[int] = field(default_factory=list)
     prompt_tokens: int = 10
     completion_tokens: int = 3
 
@@ -55,14 +58,18 @@ class FakeScriptedBackend:
         max_tokens: int = 256,
         stop: Sequence[str] = (),
         seed: int | None = None,
+        top_logprobs: int = 0,
     ) -> Completion:
         assert not isinstance(prompt, str), "score functions send chat prompts"
         self.requests.append(tuple(prompt))
+        self.top_logprobs_asked.append(top_logprobs)
         if not self.script:
             raise AssertionError(f"unscripted request: {prompt[-1].content[:200]!r}")
         entry = self.script.pop(0)
-        text = entry(prompt) if callable(entry) else entry
-        return Completion(text, self.prompt_tokens, self.completion_tokens, "stop")
+        reply = entry(prompt) if callable(entry) else entry
+        if isinstance(reply, Completion):
+            return reply
+        return Completion(reply, self.prompt_tokens, self.completion_tokens, "stop")
 
     def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
         assert not isinstance(prompt, str)

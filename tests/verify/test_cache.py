@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from ups.verify.backends.base import Message
+from ups.verify.backends.base import Completion, GeneratedToken, Message
 from ups.verify.cache import (
     CachedBackend,
     CacheEntry,
@@ -85,6 +85,30 @@ def test_read_write_replays_without_calling_the_model(scripted: Any, tmp_path: P
     # a new connection (another run) sees the recorded replies
     reopened = cached(scripted([]), tmp_path / "c.sqlite3")
     assert reopened.complete(PROMPT, max_tokens=8).text == "first reply"
+
+
+def test_token_alternatives_round_trip_under_their_own_key(scripted: Any, tmp_path: Path) -> None:
+    tokens = (
+        GeneratedToken("A", -0.1, (("A", -0.1), ("B", -2.4))),
+        GeneratedToken(": .5", -math.inf, ()),
+    )
+    inner = scripted([Completion("A: .5", 7, 2, "stop", tokens=tokens), "A: .5"])
+    backend = cached(inner, tmp_path / "c.sqlite3")
+    fresh = backend.complete(PROMPT, max_tokens=8, top_logprobs=2)
+    again = backend.complete(PROMPT, max_tokens=8, top_logprobs=2)
+    assert again.cached and again.tokens == fresh.tokens == tokens
+    # a request without alternatives is another request, keyed as before alternatives existed
+    plain = backend.complete(PROMPT, max_tokens=8)
+    assert not plain.cached and plain.tokens == () and len(inner.requests) == 2
+    old_request = {
+        "prompt": [m.to_dict() for m in PROMPT],
+        "temperature": 0.0,
+        "max_tokens": 8,
+        "stop": [],
+        "seed": None,
+    }
+    assert isinstance(backend, CachedBackend)
+    assert backend.cache.get(request_key("fake:scripted", "scripted", "complete", old_request))
 
 
 def test_choice_distributions_round_trip(scripted: Any, tmp_path: Path) -> None:

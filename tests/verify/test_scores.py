@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from ups.types import Query
+from ups.verify.backends.base import Completion, GeneratedToken
 from ups.verify.backends.local import LocalModel
 from ups.verify.conversation import Usage
 from ups.verify.errors import (
@@ -140,6 +141,62 @@ def test_bayesian_intent_skips_impossible_intents_and_single_hypotheses(scripted
     assert result.details["intent_probs"] == [1.0]
 
 
+def graded(reply: str, digits: dict[int, dict[str, float]]) -> Completion:
+    """``reply`` one character per token, with alternatives (probabilities) at some of them."""
+    tokens = []
+    for i, char in enumerate(reply):
+        alternatives = digits.get(i, {char: 1.0})
+        top = tuple((t, math.log(p)) for t, p in alternatives.items())
+        tokens.append(GeneratedToken(char, math.log(alternatives[char]), top))
+    return Completion(reply, 10, len(reply), "stop", tokens=tuple(tokens))
+
+
+# A is written .8 but the model gave its tenths digit 0 a probability of .25:
+# A = .75 (.8 + 0) + .25 (0 + .05) = .6125; B = .1, C = .1; sum .8125
+UNSURE = graded("A: .8\nB: .1\nC: .1", {4: {"8": 0.75, "0": 0.25}})
+
+
+def test_probabilities_are_read_from_the_digit_distribution(scripted: Any) -> None:
+    backend = scripted([UNSURE])
+    result = score_function("vanilla", backend).score(PLACE)
+    assert result.probs == pytest.approx((0.6125 / 0.8125, 0.1 / 0.8125, 0.1 / 0.8125))
+    assert result.details["text_probs"] == pytest.approx([0.8, 0.1, 0.1])
+    assert backend.top_logprobs_asked == [20]
+    text = scripted([UNSURE])
+    read = score_function("vanilla", text, ScoreSettings(value_reading="text")).score(PLACE)
+    assert read.probs == pytest.approx((0.8, 0.1, 0.1)) and text.top_logprobs_asked == [0]
+    with pytest.raises(ValueError, match="unknown value reading 'digits'"):
+        ScoreSettings(value_reading="digits")
+
+
+def test_bayesian_intent_keeps_the_text_reading_beside_the_graded_one(scripted: Any) -> None:
+    # intents .5/.5 as written and read; left's conditional graded as above, right's certain
+    backend = scripted([])
+    right = "A: .1\nB: .8\nC: .1"
+    backend.script = [TWO_INTENTS, "A: .5\nB: .5"]
+    backend.script += [lambda m: UNSURE if "left" in backend.intent_of(m) else right] * 2
+    result = score_function("bayesian_intent", backend).score(PLACE)
+    left = (0.6125 / 0.8125, 0.1 / 0.8125, 0.1 / 0.8125)
+    mixed = [0.5 * a + 0.5 * b for a, b in zip(left, (0.1, 0.8, 0.1), strict=True)]
+    assert result.probs == pytest.approx(mixed)
+    assert result.details["text_probs"] == pytest.approx([0.45, 0.45, 0.1])
+    assert result.details["text_conditionals"][0] == pytest.approx([0.8, 0.1, 0.1])
+
+
+def test_a_backend_without_token_alternatives_is_read_from_its_text(scripted: Any) -> None:
+    class FakeNoAlternativesBackend(scripted):  # type: ignore[misc, valid-type]
+        def complete(self, prompt: Any, **options: Any) -> Any:
+            if options.get("top_logprobs"):
+                raise NotSupportedError("no logprobs here")
+            return super().complete(prompt, **options)
+
+    backend = FakeNoAlternativesBackend(["A: .8\nB: .1\nC: .1"] * 2)
+    scorer = score_function("vanilla", backend)
+    assert scorer.score(PLACE).probs == pytest.approx((0.8, 0.1, 0.1))
+    assert scorer.score(PLACE).probs == pytest.approx((0.8, 0.1, 0.1))
+    assert backend.top_logprobs_asked == [0, 0]  # asked once with, then never again
+
+
 def test_marginalise_rejects_a_weighted_intent_without_distribution() -> None:
     assert marginalise([0.25, 0.75], [(1.0, 0.0), (0.0, 1.0)], 2) == pytest.approx((0.25, 0.75))
     with pytest.raises(ValueError, match="no option distribution"):
@@ -258,4 +315,9 @@ def test_self_reported_scores_on_the_local_model(local_model: LocalModel, tmp_pa
         with pytest.raises(ReplyParseError):
             parse_probabilities(error.reply, ("A", "B", "C"))
         return
-    assert result.probs == parse_probabilities(result.details["reply"], ("A", "B", "C"))
+    assert result.details["text_probs"] == list(
+        parse_probabilities(result.details["reply"], ("A", "B", "C"))
+    )
+    text = ScoreSettings(max_corrections=0, value_reading="text")
+    again = build_score_function("vanilla", cache_path=tmp_path / "t.sqlite3", settings=text)
+    assert again.score(PLACE).probs == pytest.approx(result.details["text_probs"])

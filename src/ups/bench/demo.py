@@ -255,7 +255,8 @@ def run_demo(config: DemoConfig, console: Console, cache_path: Path | None = Non
     episodes = load_episodes(config.episodes_dir or simulation.shipped_episodes())
     steering = config.steering()
     backend = open_verifier_backend(config.llm, cache_path)
-    scorer = LanguageModelScorer(score_function(config.score_name, backend), config.llm)
+    function = score_function(config.score_name, backend, steering.verifier.settings())
+    scorer = LanguageModelScorer(function, config.llm)
     calibration = runner.calibrate(episodes["calibration"], scorer)
     steerer = make_steerer(
         steering,

@@ -54,11 +54,23 @@ class LanguageModelScorer:
 
     @classmethod
     def from_spec(
-        cls, llm: str, score: str, *, cache_path: Path | None = None, cache_mode: str = "rw"
+        cls,
+        llm: str,
+        score: str,
+        *,
+        cache_path: Path | None = None,
+        cache_mode: str = "rw",
+        value_reading: str = "tokens",
     ) -> LanguageModelScorer:
-        from ups.verify.scores import build_score_function
+        from ups.verify.scores import ScoreSettings, build_score_function
 
-        function = build_score_function(score, llm, cache_path=cache_path, cache_mode=cache_mode)
+        function = build_score_function(
+            score,
+            llm,
+            cache_path=cache_path,
+            cache_mode=cache_mode,
+            settings=ScoreSettings(value_reading=value_reading),
+        )
         return cls(function, llm)
 
     @property
@@ -66,7 +78,11 @@ class LanguageModelScorer:
         return f"{self._function.name} ({self.llm})"
 
     def config(self) -> dict[str, Any]:
-        return {"llm": self.llm, "score": self._function.name}
+        config: dict[str, Any] = {"llm": self.llm, "score": self._function.name}
+        settings = getattr(self._function, "settings", None)
+        if settings is not None:
+            config["value_reading"] = settings.value_reading
+        return config
 
     def score(self, episode: Episode) -> ScoredEpisode:
         from ups.verify.conversation import Usage
@@ -91,11 +107,17 @@ def build_episode_scorer(
     score: str = "bayesian_intent",
     cache_path: Path | None = None,
     cache_mode: str = "rw",
+    value_reading: str = "tokens",
 ) -> EpisodeScorer:
-    """The scorer named by a ``--verifier`` spec (``score`` applies to ``llm:`` specs only)."""
+    """The scorer named by a ``--verifier`` spec (``score`` and ``value_reading`` apply to
+    ``llm:`` specs only)."""
     if spec.startswith(LLM_PREFIX):
         return LanguageModelScorer.from_spec(
-            spec.removeprefix(LLM_PREFIX), score, cache_path=cache_path, cache_mode=cache_mode
+            spec.removeprefix(LLM_PREFIX),
+            score,
+            cache_path=cache_path,
+            cache_mode=cache_mode,
+            value_reading=value_reading,
         )
     if spec.split(":", 1)[0] == NOISE_MODEL:
         return VerifierNoiseModel.from_spec(spec)

@@ -344,8 +344,10 @@ class SimBenchmark:
     def scored(self, score: str, split: Split) -> tuple[list[ScoredEpisode], dict[str, str]]:
         from ups.verify.scores import score_function
 
-        llm = self.config.steering.verifier.llm
-        scorer = LanguageModelScorer(score_function(score, self.backend), llm)
+        verifier = self.config.steering.verifier
+        scorer = LanguageModelScorer(
+            score_function(score, self.backend, verifier.settings()), verifier.llm
+        )
         outcome = score_episodes(
             self.episodes(split),
             scorer,

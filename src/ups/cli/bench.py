@@ -32,7 +32,7 @@ from ups.types import ScoredEpisode
 from ups.verify.cache import check_cache
 from ups.verify.config import VerifierConfig
 from ups.verify.paths import default_verifier
-from ups.verify.scores import SCORE_FUNCTIONS
+from ups.verify.scores import SCORE_FUNCTIONS, VALUE_READINGS
 
 app = typer.Typer(
     help="Benchmarks that reproduce the paper's tables and figures.", no_args_is_help=True
@@ -101,6 +101,13 @@ def narration(
     score: Annotated[
         str, typer.Option(help=f"score function of an llm verifier: {' | '.join(SCORE_FUNCTIONS)}")
     ] = "bayesian_intent",
+    value_reading: Annotated[
+        str,
+        typer.Option(
+            help="how an llm verifier's reported probabilities are read: tokens (expectation "
+            "under the model's digit distribution, where the backend reports it) | text"
+        ),
+    ] = "tokens",
     cache: Cache = None,
     cache_mode: Annotated[str, typer.Option(help="rw | ro (misses are errors) | off")] = "rw",
     run_dir: Annotated[
@@ -116,11 +123,17 @@ def narration(
     configs = [with_overrides(NarrationConfig(task=name), overrides or {}) for name in names]
     if score not in SCORE_FUNCTIONS:
         fail("--score", score, f"must be one of {', '.join(SCORE_FUNCTIONS)}")
+    if value_reading not in VALUE_READINGS:
+        fail("--value-reading", value_reading, f"must be one of {', '.join(VALUE_READINGS)}")
     if verifier.startswith(LLM_PREFIX):
         check_cache(cache, cache_mode)
     try:
         scorer = build_episode_scorer(
-            verifier, score=score, cache_path=cache, cache_mode=cache_mode
+            verifier,
+            score=score,
+            cache_path=cache,
+            cache_mode=cache_mode,
+            value_reading=value_reading,
         )
     except ValueError as error:
         fail("--verifier", verifier, str(error))

@@ -148,7 +148,7 @@ def make_steerer(
                 config.calibration.epsilon, config.calibration.rule
             ).fit(calibration)
             verifier = Verifier(
-                score or score_function(config.verifier.score, backend),
+                score or score_function(config.verifier.score, backend, config.verifier.settings()),
                 predictor,
                 _clarifier(config.resolution.clarify, backend),
             )

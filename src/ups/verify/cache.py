@@ -31,6 +31,7 @@ from ups.verify.backends.base import (
     Backend,
     ChoiceDistribution,
     Completion,
+    GeneratedToken,
     Prompt,
     check_candidates,
     check_sampling,
@@ -360,15 +361,19 @@ class CachedBackend:
         max_tokens: int = 256,
         stop: Sequence[str] = (),
         seed: int | None = None,
+        top_logprobs: int = 0,
     ) -> Completion:
-        stops = check_sampling(temperature, max_tokens, stop)
-        request = {
+        stops = check_sampling(temperature, max_tokens, stop, top_logprobs)
+        request: dict[str, Any] = {
             "prompt": prompt_to_json(prompt),
             "temperature": float(temperature),
             "max_tokens": int(max_tokens),
             "stop": list(stops),
             "seed": seed,
         }
+        if top_logprobs:
+            # only then: the keys of replies recorded without alternatives stay as they were
+            request["top_logprobs"] = int(top_logprobs)
         key, entry = self._lookup("complete", request)
         if entry is not None:
             return Completion(
@@ -377,10 +382,22 @@ class CachedBackend:
                 completion_tokens=entry.completion_tokens,
                 finish_reason=entry.response.get("finish_reason"),
                 cached=True,
+                tokens=tuple(GeneratedToken.from_dict(t) for t in entry.response.get("tokens", ())),
             )
         completion = self.inner.complete(
-            prompt, temperature=temperature, max_tokens=max_tokens, stop=stops, seed=seed
+            prompt,
+            temperature=temperature,
+            max_tokens=max_tokens,
+            stop=stops,
+            seed=seed,
+            top_logprobs=top_logprobs,
         )
+        response: dict[str, Any] = {
+            "text": completion.text,
+            "finish_reason": completion.finish_reason,
+        }
+        if top_logprobs:
+            response["tokens"] = [t.to_dict() for t in completion.tokens]
         self.cache.put(
             CacheEntry(
                 key=key,
@@ -388,7 +405,7 @@ class CachedBackend:
                 model=self.model,
                 op="complete",
                 request=request,
-                response={"text": completion.text, "finish_reason": completion.finish_reason},
+                response=response,
                 prompt_tokens=completion.prompt_tokens,
                 completion_tokens=completion.completion_tokens,
             )

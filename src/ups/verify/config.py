@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from ups.config import SettingError, one_of
 from ups.verify.backends.spec import parse_spec
 from ups.verify.paths import default_verifier
-from ups.verify.scores import SCORE_FUNCTIONS
+from ups.verify.scores import SCORE_FUNCTIONS, VALUE_READINGS, ScoreSettings
 
 
 @dataclass(frozen=True)
@@ -24,9 +24,22 @@ class VerifierConfig:
         metadata={"help": f"score function: {' | '.join(SCORE_FUNCTIONS)}"},
     )
 
+    value_reading: str = field(
+        default="tokens",
+        metadata={
+            "help": "reported probabilities read as: tokens (their expectation under the model's "
+            "digit distribution, where the backend reports it) | text (the written numbers)"
+        },
+    )
+
     def __post_init__(self) -> None:
         try:
             parse_spec(self.llm)
         except ValueError as error:
             raise SettingError("llm", self.llm, str(error).split(": ", 1)[-1]) from None
         one_of("score", self.score, SCORE_FUNCTIONS)
+        one_of("value_reading", self.value_reading, VALUE_READINGS)
+
+    def settings(self) -> ScoreSettings:
+        """The score functions' settings this configuration chooses."""
+        return ScoreSettings(value_reading=self.value_reading)

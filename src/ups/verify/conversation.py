@@ -50,11 +50,15 @@ class Usage:
 
 @dataclass(frozen=True)
 class Answer(Generic[T]):
-    """A parsed reply, the raw text it came from, and how many corrections it took."""
+    """A parsed reply, the completion it came from, and how many corrections it took."""
 
     value: T
-    reply: str
+    completion: Completion
     corrections: int
+
+    @property
+    def reply(self) -> str:
+        return self.completion.text
 
 
 def ask(
@@ -68,17 +72,23 @@ def ask(
     temperature: float = 0.0,
     seed: int | None = None,
     max_corrections: int = 2,
+    top_logprobs: int = 0,
 ) -> Answer[T]:
     if max_corrections < 0:
         raise ValueError(f"max_corrections must be >= 0, got {max_corrections}")
     messages: list[Message] = list(prompt.messages)
     for attempt in range(max_corrections + 1):
         completion = backend.complete(
-            messages, temperature=temperature, max_tokens=max_tokens, stop=stop, seed=seed
+            messages,
+            temperature=temperature,
+            max_tokens=max_tokens,
+            stop=stop,
+            seed=seed,
+            top_logprobs=top_logprobs,
         )
         usage.record(completion)
         try:
-            return Answer(parse(completion.text), completion.text, attempt)
+            return Answer(parse(completion.text), completion, attempt)
         except ReplyParseError as error:
             reason = error.reason
         messages += [

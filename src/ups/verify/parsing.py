@@ -122,19 +122,41 @@ def _json_pairs(
     return None
 
 
-def _text_pairs(reply: str) -> list[tuple[str, float]]:
-    pairs: list[tuple[str, float]] = []
-    for line in reply.splitlines():
-        inline = list(_INLINE.finditer(line))
+def _text_matches(reply: str) -> list[tuple[str, re.Match[str], int]]:
+    """Every ``label: value`` match of the text forms, with the offset of its line."""
+    found: list[tuple[str, re.Match[str], int]] = []
+    offset = 0
+    for line in reply.splitlines(keepends=True):
+        body = line.rstrip("\r\n")
+        inline = list(_INLINE.finditer(body))
         if inline:
-            for match in inline:
-                label = match["label"] or match["plabel"]
-                pairs.append((label, _number(match["num"], bool(match["pct"]))))
-            continue
-        whole = _LINE.match(line)
-        if whole is not None:
-            pairs.append((whole["label"], _number(whole["num"], bool(whole["pct"]))))
-    return pairs
+            found += [(m["label"] or m["plabel"], m, offset) for m in inline]
+        else:
+            whole = _LINE.match(body)
+            if whole is not None:
+                found.append((whole["label"], whole, offset))
+        offset += len(line)
+    return found
+
+
+def _text_pairs(reply: str) -> list[tuple[str, float]]:
+    return [(label, _number(m["num"], bool(m["pct"]))) for label, m, _ in _text_matches(reply)]
+
+
+def value_spans(reply: str) -> dict[str, tuple[int, int]]:
+    """Where in ``reply`` the text form ``A: .85`` writes each label's number (character
+    offsets of the number, without a percent sign), for the labels written exactly once in
+    that form as a plain decimal. Readers of the tokens behind a number use it."""
+    spans: dict[str, list[tuple[int, int]]] = {}
+    for label, match, offset in _text_matches(reply):
+        if not match["pct"] and re.fullmatch(r"\d*\.?\d+|\d+\.", match["num"]):
+            start, end = match.span("num")
+            spans.setdefault(label, []).append((offset + start, offset + end))
+        else:
+            spans.setdefault(label, []).append((-1, -1))
+    return {
+        label: found[0] for label, found in spans.items() if len(found) == 1 and found[0][0] >= 0
+    }
 
 
 def _from_pairs(

@@ -15,10 +15,16 @@
 
 Every result reports the requests it made and their tokens (replayed ones included, so the cost
 of a method does not depend on the cache), plus the intermediate results in ``details``.
+
+Reported probabilities are read, by default, as the expectation of each written number under the
+model's distribution of its digits (:mod:`ups.verify.token_values`) when the backend reports
+token alternatives, and from the text otherwise (``ScoreSettings.value_reading="text"`` always
+reads the text, as the paper does). The text-read values are kept in ``details`` beside them.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
@@ -27,11 +33,11 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
 from ups.types import Query, option_letter
-from ups.verify.backends.base import Backend
+from ups.verify.backends.base import MAX_TOP_LOGPROBS, Backend
 from ups.verify.backends.spec import open_backend
 from ups.verify.cache import CacheMode, cached
 from ups.verify.conversation import Answer, Usage, ask
-from ups.verify.errors import NoChoiceProbabilityError
+from ups.verify.errors import NoChoiceProbabilityError, NotSupportedError
 from ups.verify.parsing import (
     DEFAULT_TOLERANCE,
     parse_choice,
@@ -49,9 +55,12 @@ from ups.verify.prompts import (
     probability_format,
     render,
 )
+from ups.verify.token_values import expected_probabilities
 
 SCORE_FUNCTIONS = ("vanilla", "cot", "bayesian_intent", "logits", "forewarn")
+VALUE_READINGS = ("tokens", "text")
 T = TypeVar("T")
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -95,6 +104,24 @@ class ScoreSettings:
     max_intents: int = 4
     logit_temperature: float = 4.0
     analysis_tokens: int = 256
+    value_reading: str = "tokens"
+    """``tokens``: a reported probability is its expectation under the model's digit
+    distribution where the backend reports token alternatives; ``text``: the written number."""
+
+    def __post_init__(self) -> None:
+        if self.value_reading not in VALUE_READINGS:
+            raise ValueError(
+                f"unknown value reading '{self.value_reading}': use {' or '.join(VALUE_READINGS)}"
+            )
+
+
+@dataclass(frozen=True)
+class Reported:
+    """Probabilities a model reported in one reply: as used, and as its text wrote them."""
+
+    probs: tuple[float, ...]
+    text_probs: tuple[float, ...]
+    reply: str
 
 
 def _probability_budget(n_labels: int) -> int:
@@ -115,6 +142,8 @@ class _LLMScore(ABC):
     def __init__(self, backend: Backend, settings: ScoreSettings | None = None) -> None:
         self.backend = backend
         self.settings = settings or ScoreSettings()
+        self._tokens_reported = self.settings.value_reading == "tokens"
+        """Whether to ask for token alternatives; cleared once the backend refuses them."""
 
     def _ask(
         self,
@@ -124,6 +153,7 @@ class _LLMScore(ABC):
         *,
         max_tokens: int,
         stop: Sequence[str] = (),
+        top_logprobs: int = 0,
     ) -> Answer[T]:
         s = self.settings
         return ask(
@@ -136,20 +166,35 @@ class _LLMScore(ABC):
             temperature=s.temperature,
             seed=s.seed,
             max_corrections=s.max_corrections,
+            top_logprobs=top_logprobs,
         )
 
     def _probabilities(
         self, role: PromptRole, labels: Sequence[str], usage: Usage, **values: str
-    ) -> tuple[tuple[float, ...], str]:
+    ) -> Reported:
         tolerance = self.settings.tolerance
-        answer = self._ask(
-            render(role, **values),
-            lambda reply: parse_probabilities(reply, labels, tolerance=tolerance),
-            usage,
-            max_tokens=_probability_budget(len(labels)),
-            stop=_stop_after(len(labels)),
-        )
-        return answer.value, answer.reply
+
+        def answer(top_logprobs: int) -> Answer[tuple[float, ...]]:
+            return self._ask(
+                render(role, **values),
+                lambda reply: parse_probabilities(reply, labels, tolerance=tolerance),
+                usage,
+                max_tokens=_probability_budget(len(labels)),
+                stop=_stop_after(len(labels)),
+                top_logprobs=top_logprobs,
+            )
+
+        graded = None
+        if self._tokens_reported:
+            try:
+                reply = answer(MAX_TOP_LOGPROBS)
+                graded = expected_probabilities(reply.completion, labels)
+            except NotSupportedError as error:
+                logger.warning("%s; reading probabilities from the text instead", error)
+                self._tokens_reported = False
+        if not self._tokens_reported:
+            reply = answer(0)
+        return Reported(graded or reply.value, reply.value, reply.reply)
 
     @abstractmethod
     def score(self, query: Query) -> ScoreResult: ...
@@ -163,10 +208,12 @@ class VanillaScore(_LLMScore):
 
     def score(self, query: Query) -> ScoreResult:
         usage = Usage()
-        probs, reply = self._probabilities(
+        reported = self._probabilities(
             PromptRole.VANILLA_SCORE, letters(query.n_options), usage, **option_values(query)
         )
-        return self._result(probs, usage, reply=reply)
+        return self._result(
+            reported.probs, usage, reply=reported.reply, text_probs=list(reported.text_probs)
+        )
 
 
 class ChainOfThoughtScore(_LLMScore):
@@ -181,10 +228,16 @@ class ChainOfThoughtScore(_LLMScore):
             usage,
             max_tokens=self.settings.analysis_tokens,
         ).value
-        probs, reply = self._probabilities(
+        reported = self._probabilities(
             PromptRole.COT_SCORE, letters(query.n_options), usage, analysis=analysis, **values
         )
-        return self._result(probs, usage, analysis=analysis, reply=reply)
+        return self._result(
+            reported.probs,
+            usage,
+            analysis=analysis,
+            reply=reported.reply,
+            text_probs=list(reported.text_probs),
+        )
 
 
 @dataclass(frozen=True)
@@ -195,6 +248,12 @@ class IntentBelief:
     intents: tuple[str, ...]
     probs: tuple[float, ...]
     usage: Usage
+    text_probs: tuple[float, ...] = ()
+    """``probs`` as the reply's text wrote them (see :class:`ScoreSettings.value_reading`)."""
+
+    def __post_init__(self) -> None:
+        if not self.text_probs:
+            object.__setattr__(self, "text_probs", self.probs)
 
 
 class BayesianIntentScore(_LLMScore):
@@ -219,10 +278,10 @@ class BayesianIntentScore(_LLMScore):
         ).value
         if len(intents) == 1:
             # One hypothesis carries all the mass: asking for it would be a wasted request.
-            probs: tuple[float, ...] = (1.0,)
+            belief = IntentBelief(instruction, intents, (1.0,), usage)
         else:
             labels = letters(len(intents))
-            probs, _ = self._probabilities(
+            reported = self._probabilities(
                 PromptRole.INTENT_PROBABILITIES,
                 labels,
                 usage,
@@ -231,7 +290,7 @@ class BayesianIntentScore(_LLMScore):
                 letters=letter_list(labels),
                 format=probability_format(labels),
             )
-        belief = IntentBelief(instruction, intents, probs, usage)
+            belief = IntentBelief(instruction, intents, reported.probs, usage, reported.text_probs)
         self._beliefs[instruction] = belief
         return belief, False
 
@@ -243,15 +302,20 @@ class BayesianIntentScore(_LLMScore):
         labels = letters(query.n_options)
         values = option_values(query)
         del values["instruction"]
-        conditionals: list[tuple[float, ...] | None] = []
-        for intent, weight in zip(belief.intents, belief.probs, strict=True):
-            if weight == 0.0:
-                conditionals.append(None)  # contributes nothing to Eq. 6
+        reports: list[Reported | None] = []
+        for intent, weight, written in zip(
+            belief.intents, belief.probs, belief.text_probs, strict=True
+        ):
+            if weight == 0.0 and written == 0.0:
+                reports.append(None)  # contributes nothing to Eq. 6
                 continue
-            probs, _ = self._probabilities(
-                PromptRole.INTENT_OPTION_SCORE, labels, usage, intent=intent, **values
+            reports.append(
+                self._probabilities(
+                    PromptRole.INTENT_OPTION_SCORE, labels, usage, intent=intent, **values
+                )
             )
-            conditionals.append(probs)
+        conditionals = [None if r is None else r.probs for r in reports]
+        text_conditionals = [None if r is None else r.text_probs for r in reports]
         marginal = marginalise(belief.probs, conditionals, query.n_options)
         return self._result(
             marginal,
@@ -260,6 +324,9 @@ class BayesianIntentScore(_LLMScore):
             intent_probs=list(belief.probs),
             conditionals=[None if c is None else list(c) for c in conditionals],
             intents_reused=reused,
+            text_probs=list(marginalise(belief.text_probs, text_conditionals, query.n_options)),
+            text_intent_probs=list(belief.text_probs),
+            text_conditionals=[None if c is None else list(c) for c in text_conditionals],
         )
 
 

@@ -19,13 +19,12 @@ from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any, TypeVar
 
-from ups.verify.backends.base import Message, Prompt, Role
+from ups.verify.backends.base import MAX_TOP_LOGPROBS, Message, Prompt, Role
 from ups.verify.backends.local import Generation, LocalModel
 
 logger = logging.getLogger(__name__)
 T = TypeVar("T")
 
-MAX_TOP_LOGPROBS = 20
 MAX_BODY_BYTES = 4 << 20
 
 

@@ -73,6 +73,7 @@ def test_the_split_forward_is_the_models_forward(base: Path, examples: list[Exam
     assert torch.allclose(ours, expected, atol=1e-4)
 
 
+@pytest.mark.slow  # three tiny trainings of the real model: about 4 minutes on one core
 def test_training_reduces_the_loss_and_resumes_exactly(
     base: Path, examples: list[Example], tmp_path: Path
 ) -> None:

@@ -139,6 +139,18 @@ def test_choice_distribution_from_top_candidates(replay: Any) -> None:
     assert dist.prompt_tokens == 97
 
 
+def test_completions_carry_their_tokens_alternatives(replay: Any) -> None:
+    server = replay("generate_logprobs", "generate_text")
+    completion = server.backend().complete(CHAT[:2], max_tokens=4, top_logprobs=5)
+    config = server.requests[0][2]["generationConfig"]
+    assert (config["responseLogprobs"], config["logprobs"]) == (True, 5)
+    (token,) = completion.tokens
+    assert (token.text, token.logprob) == ("A", pytest.approx(-0.35667494))
+    assert [t for t, _ in token.top] == ["A", "B", " A", "The"]
+    # a model that reports none: the reply without them (the caller reads its text)
+    assert server.backend().complete(CHAT[:2], max_tokens=4, top_logprobs=5).tokens == ()
+
+
 def test_no_logprobs_is_not_supported(replay: Any) -> None:
     server = replay("generate_text")
     with pytest.raises(NotSupportedError, match="returned no logprobs"):

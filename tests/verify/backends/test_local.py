@@ -90,6 +90,16 @@ def test_generated_tokens_carry_logprobs_and_alternatives(local_model: LocalMode
     assert "".join(t.text for t in generation.tokens).startswith(generation.text)
 
 
+def test_the_backend_reports_tokens_only_when_asked(local_backend: LocalBackend) -> None:
+    plain = local_backend.complete(CHAT, max_tokens=4)
+    graded = local_backend.complete(CHAT, max_tokens=4, top_logprobs=3)
+    assert plain.tokens == () and graded.text == plain.text
+    assert len(graded.tokens) == graded.completion_tokens - int(graded.finish_reason == "stop")
+    assert all(len(t.top) == 3 and t.top[0][0] == t.text for t in graded.tokens)
+    with pytest.raises(ValueError, match="top_logprobs must be 0-20"):
+        local_backend.complete(CHAT, top_logprobs=21)
+
+
 def test_limits_are_explained(local_model: LocalModel) -> None:
     with pytest.raises(ValueError, match="exceeds smollm2's context"):
         local_model.generate("word " * 10, max_tokens=local_model.context_length)

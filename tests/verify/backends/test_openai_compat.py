@@ -57,6 +57,21 @@ def test_raw_completions_with_stop(
     assert seeded[0] == seeded[1]
 
 
+def test_token_alternatives_over_http_equal_the_local_backends(
+    llm_server: OpenAICompatibleServer, local_backend: LocalBackend
+) -> None:
+    remote = OpenAIBackend(llm_server.url, "smollm2")
+    for prompt in (CHAT, "1, 2, 3, 4,"):
+        over_http = remote.complete(prompt, max_tokens=5, top_logprobs=4)
+        direct = local_backend.complete(prompt, max_tokens=5, top_logprobs=4)
+        assert over_http.text == direct.text and len(over_http.tokens) == len(direct.tokens)
+        for ours, theirs in zip(over_http.tokens, direct.tokens, strict=True):
+            assert ours.text == theirs.text
+            assert ours.logprob == pytest.approx(theirs.logprob, abs=1e-5)
+            assert [t for t, _ in ours.top] == [t for t, _ in theirs.top]
+    assert remote.complete(CHAT, max_tokens=3).tokens == ()
+
+
 def direct_top_logprobs(model: LocalModel, ids: list[int], k: int = 20) -> dict[str, list[float]]:
     """The k most likely next tokens from a forward pass done here, grouped by stripped text."""
     with torch.inference_mode():
@@ -212,6 +227,14 @@ def test_servers_without_logprobs_are_not_supported(fake_server: Any) -> None:
     assert server.requests[0]["logprobs"] is True and server.requests[0]["max_tokens"] == 1
     with pytest.raises(NotSupportedError, match="rejected a logprobs request"):
         backend.choice_distribution(CHAT, ["A", "B"])
+    # a reply asked with token alternatives: none given (its text stands), or the request refused
+    server = fake_server([(200, CANNED_CHAT, {}), (400, error(400, "logprobs not supported"), {})])
+    backend = OpenAIBackend(server.url, "m", sleep=lambda _: None)
+    completion = backend.complete(CHAT, top_logprobs=5)
+    assert (completion.text, completion.tokens) == ("B", ())
+    assert server.requests[0]["top_logprobs"] == 5
+    with pytest.raises(NotSupportedError, match="rejected a logprobs request"):
+        backend.complete(CHAT, top_logprobs=5)
 
 
 def test_the_serve_llm_command(tmp_path: Any) -> None:

@@ -58,13 +58,37 @@ def prompt_from_json(data: Any) -> Prompt:
     return tuple(Message.from_dict(item) for item in data)
 
 
+MAX_TOP_LOGPROBS = 20
+"""The most alternatives per generated token a caller may ask for (the OpenAI API's limit)."""
+
+
+@dataclass(frozen=True)
+class GeneratedToken:
+    """One generated token, its log-probability, and the most likely alternatives at its
+    position (the token itself among them), as OpenAI-compatible APIs report them."""
+
+    text: str
+    logprob: float
+    top: tuple[tuple[str, float], ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"text": self.text, "logprob": self.logprob, "top": [list(t) for t in self.top]}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> GeneratedToken:
+        top = tuple((str(text), float(logprob)) for text, logprob in data.get("top", ()))
+        return cls(str(data["text"]), float(data["logprob"]), top)
+
+
 @dataclass(frozen=True)
 class Completion:
     """A generated reply and what it cost.
 
     ``cached`` is true when the reply was replayed from the response cache rather than
     generated now; token counts are those of the original generation either way, so that the
-    cost of a method does not depend on the state of the cache.
+    cost of a method does not depend on the state of the cache. ``tokens`` is filled only when
+    the caller asked for ``top_logprobs`` and the backend reports them; their texts spell
+    ``text`` (up to a stop sequence cut from its end).
     """
 
     text: str
@@ -72,6 +96,7 @@ class Completion:
     completion_tokens: int
     finish_reason: str | None = None
     cached: bool = False
+    tokens: tuple[GeneratedToken, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -154,8 +179,15 @@ class Backend(Protocol):
         max_tokens: int = 256,
         stop: Sequence[str] = (),
         seed: int | None = None,
+        top_logprobs: int = 0,
     ) -> Completion:
-        """Generate a reply; ``temperature == 0`` is greedy decoding."""
+        """Generate a reply; ``temperature == 0`` is greedy decoding.
+
+        ``top_logprobs > 0`` asks for each generated token's ``top_logprobs`` most likely
+        alternatives (:attr:`Completion.tokens`). A backend whose model does not report them
+        returns none; one whose server refuses the request raises
+        :class:`~ups.verify.errors.NotSupportedError`.
+        """
         ...
 
     def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
@@ -163,12 +195,16 @@ class Backend(Protocol):
         ...
 
 
-def check_sampling(temperature: float, max_tokens: int, stop: Sequence[str]) -> tuple[str, ...]:
+def check_sampling(
+    temperature: float, max_tokens: int, stop: Sequence[str], top_logprobs: int = 0
+) -> tuple[str, ...]:
     """Validate the sampling arguments every backend shares; returns ``stop`` as a tuple."""
     if not (temperature >= 0 and math.isfinite(temperature)):
         raise ValueError(f"temperature must be a finite number >= 0, got {temperature}")
     if max_tokens < 1:
         raise ValueError(f"max_tokens must be >= 1, got {max_tokens}")
+    if not 0 <= top_logprobs <= MAX_TOP_LOGPROBS:
+        raise ValueError(f"top_logprobs must be 0-{MAX_TOP_LOGPROBS}, got {top_logprobs}")
     stops = tuple(stop)
     if any(not s for s in stops):
         raise ValueError("stop sequences must be non-empty strings")

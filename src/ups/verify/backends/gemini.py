@@ -8,6 +8,7 @@ assistant turns the ``model`` role.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -19,8 +20,10 @@ from google.genai import errors as genai_errors
 from google.genai import types as genai_types
 
 from ups.verify.backends.base import (
+    MAX_TOP_LOGPROBS,
     ChoiceDistribution,
     Completion,
+    GeneratedToken,
     Prompt,
     check_candidates,
     check_sampling,
@@ -30,7 +33,6 @@ from ups.verify.backends.retry import RETRYABLE_STATUS, RetryPolicy, Transient, 
 from ups.verify.errors import BackendError, NotSupportedError
 
 KEY_ENVS = ("GEMINI_API_KEY", "GOOGLE_API_KEY")
-MAX_TOP_LOGPROBS = 20
 API_VERSION = "v1beta"
 
 
@@ -138,22 +140,28 @@ class GeminiBackend:
         max_tokens: int = 256,
         stop: Sequence[str] = (),
         seed: int | None = None,
+        top_logprobs: int = 0,
     ) -> Completion:
-        stops = check_sampling(temperature, max_tokens, stop)
+        stops = check_sampling(temperature, max_tokens, stop, top_logprobs)
         config: dict[str, Any] = {"temperature": temperature, "max_output_tokens": max_tokens}
         if stops:
             config["stop_sequences"] = list(stops)
         if seed is not None:
             config["seed"] = seed
+        if top_logprobs:
+            config.update(response_logprobs=True, logprobs=top_logprobs)
         response = self._generate(prompt, config)
         prompt_tokens, completion_tokens = self._usage(response)
         candidates = response.candidates or []
         finish = candidates[0].finish_reason if candidates else None
+        text = response.text or ""
+        tokens = _tokens(candidates[0].logprobs_result if candidates else None)
         return Completion(
-            text=response.text or "",
+            text=text,
             prompt_tokens=prompt_tokens,
             completion_tokens=completion_tokens,
             finish_reason=None if finish is None else str(getattr(finish, "value", finish)),
+            tokens=tokens if top_logprobs else (),
         )
 
     def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
@@ -185,3 +193,21 @@ class GeminiBackend:
             prompt_tokens=prompt_tokens,
             completion_tokens=completion_tokens,
         )
+
+
+def _tokens(result: Any) -> tuple[GeneratedToken, ...]:
+    """Gemini's ``logprobs_result`` (chosen candidates and, per step, the top candidates) as
+    tokens; empty when the response carries none."""
+    chosen = (result.chosen_candidates if result else None) or []
+    tops = (result.top_candidates if result else None) or []
+    tokens = []
+    for i, candidate in enumerate(chosen):
+        step = tops[i].candidates if i < len(tops) and tops[i].candidates else []
+        top = tuple(
+            (c.token or "", float(c.log_probability)) for c in step if c.log_probability is not None
+        )
+        logprob = candidate.log_probability
+        tokens.append(
+            GeneratedToken(candidate.token or "", -math.inf if logprob is None else logprob, top)
+        )
+    return tuple(tokens)

@@ -22,6 +22,7 @@ from ups.runs import file_sha256
 from ups.verify.backends.base import (
     ChoiceDistribution,
     Completion,
+    GeneratedToken,
     Prompt,
     check_candidates,
     check_sampling,
@@ -38,15 +39,6 @@ if TYPE_CHECKING:
     import torch
 
     from ups.verify.backends.decoder import LlamaDecoder
-
-
-@dataclass(frozen=True)
-class GeneratedToken:
-    """One generated token with its log-probability and the most likely alternatives."""
-
-    text: str
-    logprob: float
-    top: tuple[tuple[str, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -224,7 +216,7 @@ class LocalModel:
         then required: the same seed gives the same reply. Reported log-probabilities are those
         of the model's untempered distribution, as OpenAI-compatible servers report them.
         """
-        stops = check_sampling(temperature, max_tokens, stop)
+        stops = check_sampling(temperature, max_tokens, stop, top_logprobs)
         if temperature > 0 and seed is None:
             raise ValueError("sampling with temperature > 0 needs a seed, for reproducibility")
         ids = self.encode(prompt)
@@ -366,15 +358,22 @@ class LocalBackend:
         max_tokens: int = 256,
         stop: Sequence[str] = (),
         seed: int | None = None,
+        top_logprobs: int = 0,
     ) -> Completion:
         generation = self._model.generate(
-            prompt, temperature=temperature, max_tokens=max_tokens, stop=stop, seed=seed
+            prompt,
+            temperature=temperature,
+            max_tokens=max_tokens,
+            stop=stop,
+            seed=seed,
+            top_logprobs=top_logprobs,
         )
         return Completion(
             text=generation.text,
             prompt_tokens=generation.prompt_tokens,
             completion_tokens=generation.completion_tokens,
             finish_reason=generation.finish_reason,
+            tokens=generation.tokens if top_logprobs else (),
         )
 
     def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:

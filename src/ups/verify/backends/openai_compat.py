@@ -18,8 +18,10 @@ import openai
 from openai.types.chat import ChatCompletionMessageParam
 
 from ups.verify.backends.base import (
+    MAX_TOP_LOGPROBS,
     ChoiceDistribution,
     Completion,
+    GeneratedToken,
     Message,
     Prompt,
     check_candidates,
@@ -30,7 +32,6 @@ from ups.verify.backends.retry import RETRYABLE_STATUS, RetryPolicy, Transient, 
 from ups.verify.errors import BackendError, NotSupportedError
 
 DEFAULT_KEY_ENV = "OPENAI_API_KEY"
-MAX_TOP_LOGPROBS = 20
 _LOOPBACK = frozenset({"localhost", "127.0.0.1", "::1"})
 
 
@@ -113,8 +114,9 @@ class OpenAIBackend:
         max_tokens: int = 256,
         stop: Sequence[str] = (),
         seed: int | None = None,
+        top_logprobs: int = 0,
     ) -> Completion:
-        stops = check_sampling(temperature, max_tokens, stop)
+        stops = check_sampling(temperature, max_tokens, stop, top_logprobs)
         options: dict[str, Any] = {
             "model": self._model,
             "temperature": temperature,
@@ -124,23 +126,42 @@ class OpenAIBackend:
             options["stop"] = list(stops)
         if seed is not None:
             options["seed"] = seed
-        if isinstance(prompt, str):
-            response = self._call(lambda: self._client.completions.create(prompt=prompt, **options))
-            choice = response.choices[0]
-            text = choice.text
-        else:
-            messages = _chat_messages(prompt)
-            response = self._call(
-                lambda: self._client.chat.completions.create(messages=messages, **options)
-            )
-            choice = response.choices[0]
-            text = choice.message.content or ""
+        tokens: tuple[GeneratedToken, ...] = ()
+        try:
+            if isinstance(prompt, str):
+                if top_logprobs:
+                    options["logprobs"] = top_logprobs
+                response = self._call(
+                    lambda: self._client.completions.create(prompt=prompt, **options)
+                )
+                choice = response.choices[0]
+                text = choice.text
+                if top_logprobs:
+                    tokens = _completion_tokens(choice.logprobs)
+            else:
+                if top_logprobs:
+                    options.update(logprobs=True, top_logprobs=top_logprobs)
+                messages = _chat_messages(prompt)
+                response = self._call(
+                    lambda: self._client.chat.completions.create(messages=messages, **options)
+                )
+                choice = response.choices[0]
+                text = choice.message.content or ""
+                if top_logprobs:
+                    tokens = _chat_tokens(choice.logprobs)
+        except BackendError as error:
+            if top_logprobs and isinstance(error.__cause__, openai.BadRequestError):
+                raise NotSupportedError(
+                    f"{self.name} rejected a logprobs request ({error.__cause__.message})"
+                ) from error
+            raise
         usage = response.usage
         return Completion(
             text=text,
             prompt_tokens=usage.prompt_tokens if usage else 0,
             completion_tokens=usage.completion_tokens if usage else 0,
             finish_reason=choice.finish_reason,
+            tokens=tokens,
         )
 
     def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
@@ -188,3 +209,26 @@ class OpenAIBackend:
             prompt_tokens=usage.prompt_tokens if usage else 0,
             completion_tokens=usage.completion_tokens if usage else 0,
         )
+
+
+def _chat_tokens(logprobs: Any) -> tuple[GeneratedToken, ...]:
+    """The chat API's per-token log-probabilities (``logprobs.content``) as tokens."""
+    content = (logprobs.content if logprobs else None) or []
+    return tuple(
+        GeneratedToken(
+            t.token, float(t.logprob), tuple((a.token, float(a.logprob)) for a in t.top_logprobs)
+        )
+        for t in content
+    )
+
+
+def _completion_tokens(logprobs: Any) -> tuple[GeneratedToken, ...]:
+    """The legacy completions API's parallel lists (``tokens``, ``token_logprobs``,
+    ``top_logprobs``) as tokens."""
+    if not logprobs or not logprobs.tokens:
+        return ()
+    tops = logprobs.top_logprobs or [{}] * len(logprobs.tokens)
+    return tuple(
+        GeneratedToken(token, float(logprob), tuple((k, float(v)) for k, v in top.items()))
+        for token, logprob, top in zip(logprobs.tokens, logprobs.token_logprobs, tops, strict=True)
+    )
