@@ -67,6 +67,7 @@ def collected(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return run_dir
 
 
+@pytest.mark.slow  # every method steered in the simulator, twice: about 2 minutes on one core
 def test_tiny_run_of_every_method_resumes_after_an_interruption(
     collected: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -135,6 +136,7 @@ def test_exported_episodes_name_their_command_and_models(collected: Path, tmp_pa
     assert exported == list(read_records(collected / "episodes" / "test.jsonl"))
 
 
+@pytest.mark.slow  # a worker pool of simulators: about 40 seconds on one core
 def test_two_workers_write_the_records_of_one(tmp_path: Path) -> None:
     """Calibration episodes and closed-loop traces collected by two worker processes are, byte
     for byte, those of one process: each scenario carries its own seeds."""
