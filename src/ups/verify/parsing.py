@@ -127,7 +127,7 @@ def _text_matches(reply: str) -> list[tuple[str, re.Match[str], int]]:
     found: list[tuple[str, re.Match[str], int]] = []
     offset = 0
     for line in reply.splitlines(keepends=True):
-        body = line.rstrip("\r\n")
+        body = (line.splitlines() or [""])[0]  # the line without its ending, whichever it is
         inline = list(_INLINE.finditer(body))
         if inline:
             found += [(m["label"] or m["plabel"], m, offset) for m in inline]

@@ -154,14 +154,13 @@ class GeminiBackend:
         prompt_tokens, completion_tokens = self._usage(response)
         candidates = response.candidates or []
         finish = candidates[0].finish_reason if candidates else None
-        text = response.text or ""
-        tokens = _tokens(candidates[0].logprobs_result if candidates else None)
+        result = candidates[0].logprobs_result if candidates and top_logprobs else None
         return Completion(
-            text=text,
+            text=response.text or "",
             prompt_tokens=prompt_tokens,
             completion_tokens=completion_tokens,
             finish_reason=None if finish is None else str(getattr(finish, "value", finish)),
-            tokens=tokens if top_logprobs else (),
+            tokens=_tokens(result),
         )
 
     def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
