@@ -2,8 +2,9 @@
 
 Queries of every task's deciding phase (the last one: place, insert), with the options the
 training generator shows and their true sets by the annotator's rule, for two prompts: the
-Bayesian chain's option-given-intent score (the intent stated, no instruction) and the vanilla
-score (a generated instruction). The generator's seed (``--seed``, default 777) is not the
+Bayesian chain's option-given-intent score (``BayesianIntentScore.conditional``: the intent
+stated, no instruction) and the vanilla score (a generated instruction), each read as the score
+functions read it. The generator's seed (``--seed``, default 777) is not the
 training data's (0), so no query is a training example, and no paper instruction is involved:
 this is the split to choose a training recipe on. Per task, prompt and set of shown outcomes:
 how often the option with the most mass is a true one, the mean mass on the least likely true
@@ -33,11 +34,7 @@ from ups.verify.adaptation.examples import Domain, option_query
 from ups.verify.adaptation.grammar import SIDES, generate
 from ups.verify.backends.base import Backend
 from ups.verify.backends.local import ADAPTED_BASE, LocalBackend, LocalModel
-from ups.verify.conversation import Usage, ask
-from ups.verify.parsing import parse_probabilities
-from ups.verify.prompts import PromptRole, letters, option_values, render
-from ups.verify.scores import ScoreSettings, score_function
-from ups.verify.token_values import expected_probabilities
+from ups.verify.scores import BayesianIntentScore, score_function
 
 
 @dataclass(frozen=True)
@@ -50,30 +47,15 @@ class Case:
     argmax: int
 
 
-def option_given_intent(backend: Backend, query: Query, intent: str) -> tuple[float, ...]:
-    """The Bayesian chain's conditional P(y | options, intent), read as the chain reads it."""
-    values = option_values(query)
-    del values["instruction"]
-    labels = letters(query.n_options)
-    answer = ask(
-        backend,
-        render(PromptRole.INTENT_OPTION_SCORE, intent=intent, **values),
-        lambda reply: parse_probabilities(reply, labels),
-        usage=Usage(),
-        max_tokens=24 + 12 * len(labels),
-        top_logprobs=20,
-    )
-    return expected_probabilities(answer.completion, labels) or answer.value
-
-
 def cases(backend: Backend, domain: Domain, per_task: int, rng: random.Random) -> list[Case]:
     deciding = domain.outcomes.phases[-1].phase
-    vanilla = score_function("vanilla", backend, ScoreSettings())
+    vanilla = score_function("vanilla", backend)
+    chain = BayesianIntentScore(backend)
     found = []
     for _ in track(range(per_task), description=domain.task, transient=True):
         side = rng.choice(SIDES)
         query = option_query(rng, domain, "-", phase=deciding)
-        probs = option_given_intent(backend, query, domain.phrasebook.intents[side])
+        probs = chain.conditional(query, domain.phrasebook.intents[side]).probs
         found.append(_case(domain, "option given intent", query, [side], probs))
         (spec,) = generate(rng, [domain.phrasebook], 1, p_ambiguous=0.4)
         query = option_query(rng, domain, spec.text, phase=deciding)

@@ -294,14 +294,24 @@ class BayesianIntentScore(_LLMScore):
         self._beliefs[instruction] = belief
         return belief, False
 
+    def conditional(self, query: Query, intent: str, usage: Usage | None = None) -> Reported:
+        """Eq. 6's ``P(y | options, theta)`` for one intent: the options and the intent, not
+        the instruction, are in the prompt. Its cost is added to ``usage``."""
+        values = option_values(query)
+        del values["instruction"]
+        return self._probabilities(
+            PromptRole.INTENT_OPTION_SCORE,
+            letters(query.n_options),
+            usage if usage is not None else Usage(),
+            intent=intent,
+            **values,
+        )
+
     def score(self, query: Query) -> ScoreResult:
         belief, reused = self.intents(query.instruction)
         usage = Usage()
         if not reused:
             usage.add(belief.usage)
-        labels = letters(query.n_options)
-        values = option_values(query)
-        del values["instruction"]
         reports: list[Reported | None] = []
         for intent, weight, written in zip(
             belief.intents, belief.probs, belief.text_probs, strict=True
@@ -309,11 +319,7 @@ class BayesianIntentScore(_LLMScore):
             if weight == 0.0 and written == 0.0:
                 reports.append(None)  # contributes nothing to Eq. 6
                 continue
-            reports.append(
-                self._probabilities(
-                    PromptRole.INTENT_OPTION_SCORE, labels, usage, intent=intent, **values
-                )
-            )
+            reports.append(self.conditional(query, intent, usage))
         conditionals = [None if r is None else r.probs for r in reports]
         text_conditionals = [None if r is None else r.text_probs for r in reports]
         marginal = marginalise(belief.probs, conditionals, query.n_options)
