@@ -30,6 +30,7 @@ from ups import tasks
 from ups.types import Query
 from ups.verify.backends.base import ChoiceDistribution, Completion, Prompt
 from ups.verify.backends.local import LocalBackend
+from ups.verify.backends.spec import parse_spec
 from ups.verify.cache import cached
 from ups.verify.conversation import Usage
 from ups.verify.errors import VerifierReplyError
@@ -160,7 +161,8 @@ def measure_model(
     spec: str, scores: Sequence[str], repeats: int, scratch: Path, console: Console
 ) -> list[Row]:
     start = time.perf_counter()
-    local = LocalBackend.open(spec.removeprefix("local:"))
+    parsed = parse_spec(spec)
+    local = LocalBackend.open(parsed.model, dtype=parsed.dtype)
     console.print(f"{spec} ({local.model}) ready in {time.perf_counter() - start:.2f} s")
     rows: list[Row] = []
     for name in scores:
@@ -179,10 +181,16 @@ def main() -> None:
     parser.add_argument(
         "--llm",
         default="local:smollm2,local:ups-verifier",
-        help="local backends to compare, comma-separated",
+        help="local backends to compare, comma-separated (e.g. local:ups-verifier@bfloat16)",
     )
     parser.add_argument("--out", type=Path, help="also write the raw samples as JSON")
     args = parser.parse_args()
+    for spec in args.llm.split(","):
+        try:
+            if parse_spec(spec).kind != "local":
+                parser.error(f"--llm {spec}: only local backends are measured here")
+        except ValueError as error:
+            parser.error(f"--llm: {error}")
     console = Console(width=140, markup=False, highlight=False)
     scores = args.scores.split(",")
     rows: list[Row] = []

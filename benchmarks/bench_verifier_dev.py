@@ -33,7 +33,9 @@ from ups.types import Query
 from ups.verify.adaptation.examples import Domain, option_query
 from ups.verify.adaptation.grammar import SIDES, generate
 from ups.verify.backends.base import Backend
+from ups.verify.backends.decoder import DTYPES
 from ups.verify.backends.local import ADAPTED_BASE, LocalBackend, LocalModel
+from ups.verify.paths import ADAPTER_FILE, shipped_adapter_dir
 from ups.verify.scores import BayesianIntentScore, score_function
 
 
@@ -114,17 +116,20 @@ def main() -> None:
     parser.add_argument("--per-task", type=int, default=24, help="queries per task and prompt")
     parser.add_argument("--seed", type=int, default=777, help="the generator's seed (not 0)")
     parser.add_argument("--adapter", type=Path, help="a LoRA adapter (default: the shipped one)")
+    parser.add_argument(
+        "--dtype",
+        choices=sorted(DTYPES),
+        default="float32",
+        help="the adapted model's projections (float32: as `local:ups-verifier` runs)",
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/bench-verifier-dev.json"))
     args = parser.parse_args()
     if args.seed == 0:
         parser.error("--seed 0 is the training data's seed; choose another")
     if args.adapter is not None and not args.adapter.is_file():
         parser.error(f"--adapter {args.adapter}: no such file")
-    backend = (
-        LocalBackend(LocalModel.load(ADAPTED_BASE, dtype="bfloat16", adapter=args.adapter))
-        if args.adapter
-        else LocalBackend.open("ups-verifier")
-    )
+    adapter = args.adapter or shipped_adapter_dir() / ADAPTER_FILE
+    backend = LocalBackend(LocalModel.load(ADAPTED_BASE, dtype=args.dtype, adapter=adapter))
     rng = random.Random(args.seed)
     found = [c for d in tasks.verification_domains() for c in cases(backend, d, args.per_task, rng)]
     rows = summary(found)

@@ -111,8 +111,8 @@ def test_a_bfloat16_model_is_a_separate_shared_model(local_backend: LocalBackend
     halved = LocalBackend.open("smollm2", dtype="bfloat16")
     assert halved.local_model is LocalBackend.open("smollm2", dtype="bfloat16").local_model
     assert halved.local_model is not local_backend.local_model
-    # same backend spec, different model name: the response cache keeps their replies apart
-    assert halved.name == local_backend.name == "local:smollm2"
+    # the spec that opens it again, and a model name that keeps its cached replies apart
+    assert (halved.name, local_backend.name) == ("local:smollm2@bfloat16", "local:smollm2")
     assert (halved.model, local_backend.model) == ("smollm2@bfloat16", "smollm2")
     completion = halved.complete(CHAT, max_tokens=4)
     assert completion.prompt_tokens == local_backend.complete(CHAT, max_tokens=4).prompt_tokens

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from ups.verify.backends.spec import BackendSpec, parse_spec
+from ups.verify.backends.spec import LOCAL_DTYPES, BackendSpec, parse_spec
 
 
 @pytest.mark.parametrize(
@@ -12,6 +12,10 @@ from ups.verify.backends.spec import BackendSpec, parse_spec
     [
         ("local:smollm2", BackendSpec("local", "smollm2")),
         ("local:/models/x.gguf", BackendSpec("local", "/models/x.gguf")),
+        ("local:ups-verifier@bfloat16", BackendSpec("local", "ups-verifier", dtype="bfloat16")),
+        ("local:smollm2@float32", BackendSpec("local", "smollm2")),
+        ("local:/models/x@v2.gguf", BackendSpec("local", "/models/x@v2.gguf")),
+        ("local:/models@2/x.gguf", BackendSpec("local", "/models@2/x.gguf")),
         ("gemini:gemini-2.0-flash", BackendSpec("gemini", "gemini-2.0-flash")),
         (
             "openai:http://127.0.0.1:8000/v1/#smollm2",
@@ -28,13 +32,33 @@ def test_parse(spec: str, parsed: BackendSpec) -> None:
 
 
 def test_spec_string_round_trips() -> None:
-    for spec in ("local:smollm2", "gemini:gemini-2.0-flash", "openai:http://h:1/v1#m"):
+    for spec in (
+        "local:smollm2",
+        "local:smollm2@bfloat16",
+        "gemini:gemini-2.0-flash",
+        "openai:http://h:1/v1#m",
+    ):
         assert str(parse_spec(spec)) == spec
 
 
 @pytest.mark.parametrize(
-    "spec", ["smollm2", "llama:x", "local:", "openai:http://h/v1", "openai:#m"]
+    "spec",
+    [
+        "smollm2",
+        "llama:x",
+        "local:",
+        "local:smollm2@float16",
+        "local:@bfloat16",
+        "openai:http://h/v1",
+        "openai:#m",
+    ],
 )
 def test_bad_specs(spec: str) -> None:
     with pytest.raises(ValueError, match="bad backend spec"):
         parse_spec(spec)
+
+
+def test_the_local_dtypes_are_the_decoders() -> None:
+    from ups.verify.backends.decoder import DTYPES
+
+    assert tuple(DTYPES) == LOCAL_DTYPES

@@ -96,9 +96,8 @@ def test_letter_logprobs_are_the_models_own(backend: LocalBackend) -> None:
     for label, logprob in zip(labels, ours.logprobs, strict=True):
         token_ids = backend.local_model.candidate_token_ids(label)
         expected = float(torch.logsumexp(reference[list(token_ids)], 0))
-        # the backend runs its projections in bfloat16 (as the adapter was trained), the
-        # reference in float32: the decoder tests bound that difference at 0.15
-        assert logprob == pytest.approx(expected, abs=0.15)
+        # both in float32: the decoder's float32 tolerance
+        assert logprob == pytest.approx(expected, abs=1e-3)
 
 
 def test_it_loads_with_the_network_cut() -> None:

@@ -29,6 +29,7 @@ from ups.verify.backends.base import (
     logsumexp,
     truncate_at_stop,
 )
+from ups.verify.backends.spec import BackendSpec
 from ups.verify.backends.weights import converted_dir, merge_lora, resolve_source
 from ups.verify.paths import ADAPTED_VERIFIER, ADAPTER_FILE, shipped_adapter_dir
 
@@ -285,8 +286,11 @@ def shared_local_model(
 ) -> LocalModel:
     """The process-wide instance of a local model, loaded on first use.
 
-    ``ups-verifier`` names the adapted verifier: the base model in bfloat16 (as it was trained)
-    with the adapter that ships in the package merged in.
+    ``ups-verifier`` names the adapted verifier: the base model with the adapter that ships in
+    the package merged in. It runs in float32 unless asked otherwise, although its base was held
+    in bfloat16 in training: on the dev split (``benchmarks/bench_verifier_dev.py``) both give
+    the same most likely option in every group of queries, and float32 is 5-10x faster on CPUs
+    without native bfloat16 (which then emulate it), while bfloat16 wins only on those with.
     """
     if name_or_path == ADAPTED_VERIFIER:
         adapter = shipped_adapter_dir() / ADAPTER_FILE
@@ -295,7 +299,7 @@ def shared_local_model(
                 f"the adapter of local:{ADAPTED_VERIFIER} is not at {adapter}: train it with "
                 f"`ups train-verifier --export {adapter.parent}`"
             )
-        name_or_path, dtype = ADAPTED_BASE, "bfloat16"
+        name_or_path = ADAPTED_BASE
     key = (name_or_path, cache_dir, dtype, adapter)
     with _LOADING:
         if key not in _LOADED:
@@ -336,7 +340,7 @@ class LocalBackend:
         ``adapter`` are as in :meth:`LocalModel.load` and show in :attr:`model`."""
         set_torch_threads(threads)
         model = shared_local_model(name_or_path, cache_dir=cache_dir, dtype=dtype, adapter=adapter)
-        return cls(model, spec=f"local:{name_or_path}")
+        return cls(model, spec=str(BackendSpec("local", name_or_path, dtype=dtype)))
 
     @property
     def name(self) -> str:

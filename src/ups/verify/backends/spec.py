@@ -1,6 +1,8 @@
 """Backend specs: one string names a backend and its model, e.g. on the command line.
 
-- ``local:smollm2`` (or ``local:/path/to/model.gguf``): the embedded offline model;
+- ``local:smollm2`` (or ``local:/path/to/model.gguf``): the embedded offline model, in float32;
+  ``local:smollm2@bfloat16`` runs its projections in bfloat16 (faster only on CPUs with native
+  bfloat16 arithmetic, e.g. AMX; the others emulate it and are 5-10x slower);
 - ``openai:<base_url>#<model>``, e.g. ``openai:http://127.0.0.1:8000/v1#smollm2``;
 - ``gemini:<model>``, e.g. ``gemini:gemini-2.0-flash``.
 
@@ -17,6 +19,8 @@ from ups.verify.backends.base import Backend
 
 KINDS = ("local", "openai", "gemini")
 EXAMPLES = "local:smollm2, openai:http://127.0.0.1:8000/v1#smollm2, gemini:gemini-2.0-flash"
+LOCAL_DTYPES = ("float32", "bfloat16")
+"""The weight types of a local model, named after ``@`` (the first is the default)."""
 
 
 @dataclass(frozen=True)
@@ -24,11 +28,13 @@ class BackendSpec:
     kind: str
     model: str
     base_url: str | None = None
+    dtype: str = LOCAL_DTYPES[0]
 
     def __str__(self) -> str:
         if self.kind == "openai":
             return f"openai:{self.base_url}#{self.model}"
-        return f"{self.kind}:{self.model}"
+        suffix = "" if self.dtype == LOCAL_DTYPES[0] else f"@{self.dtype}"
+        return f"{self.kind}:{self.model}{suffix}"
 
 
 def parse_spec(spec: str) -> BackendSpec:
@@ -43,6 +49,15 @@ def parse_spec(spec: str) -> BackendSpec:
                 "openai:<base_url>#<model>, e.g. openai:http://127.0.0.1:8000/v1#smollm2"
             )
         return BackendSpec("openai", model, base_url.rstrip("/"))
+    if kind == "local":
+        model, sep, dtype = rest.rpartition("@")
+        if sep and "/" not in dtype and "." not in dtype:  # not part of a path
+            if dtype not in LOCAL_DTYPES or not model:
+                raise ValueError(
+                    f"bad backend spec {spec!r}: a local model is written local:<model> or "
+                    f"local:<model>@<dtype> with dtype one of {', '.join(LOCAL_DTYPES)}"
+                )
+            return BackendSpec(kind, model, dtype=dtype)
     return BackendSpec(kind, rest)
 
 
@@ -55,7 +70,9 @@ def open_backend(spec: str, *, threads: int = 1, cache_dir: Path | None = None) 
     if parsed.kind == "local":
         from ups.verify.backends.local import LocalBackend
 
-        return LocalBackend.open(parsed.model, threads=threads, cache_dir=cache_dir)
+        return LocalBackend.open(
+            parsed.model, threads=threads, cache_dir=cache_dir, dtype=parsed.dtype
+        )
     if parsed.kind == "openai":
         from ups.verify.backends.openai_compat import OpenAIBackend
 
