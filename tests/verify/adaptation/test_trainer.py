@@ -3,6 +3,7 @@ forward is the model's own forward."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -14,13 +15,16 @@ from ups.verify.adaptation.dataset import DataConfig, training_data
 from ups.verify.adaptation.examples import Example
 from ups.verify.adaptation.trainer import (
     AdapterConfig,
+    EncodedExample,
     SplitModel,
     encode_examples,
     load_base_model,
     train_adapter,
 )
+from ups.verify.backends.base import Message
 from ups.verify.backends.weights import converted_dir, resolve_source
 from ups.verify.paths import ADAPTER_FILE
+from ups.verify.prompts import PromptRole
 
 TINY = AdapterConfig(top_layers=2, rank=4, epochs=3, accumulation=2, checkpoint_every=2)
 
@@ -41,9 +45,11 @@ def examples() -> list[Example]:
     return data.examples
 
 
-def _loss(base: Path, examples: list[Example], adapter: Path | None) -> float:
+def _loss(
+    base: Path, examples: list[Example], adapter: Path | None, dtype: str = "bfloat16"
+) -> float:
     """Mean reply cross-entropy, with the adapter's deltas applied to the weights by hand."""
-    model, tokenizer = load_base_model(base)
+    model, tokenizer = load_base_model(base, dtype)
     if adapter is not None:
         with safe_open(str(adapter), "pt") as handle:
             scale = float(handle.metadata()["alpha"]) / float(handle.metadata()["rank"])
@@ -60,8 +66,11 @@ def _loss(base: Path, examples: list[Example], adapter: Path | None) -> float:
     return float(torch.stack(losses).mean())
 
 
-def test_the_split_forward_is_the_models_forward(base: Path, examples: list[Example]) -> None:
-    model, tokenizer = load_base_model(base)
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_the_split_forward_is_the_models_forward(
+    base: Path, examples: list[Example], dtype: str
+) -> None:
+    model, tokenizer = load_base_model(base, dtype)
     (example,) = encode_examples(tokenizer, examples[:1])
     split = SplitModel(model, 20)
     with torch.no_grad():
@@ -96,6 +105,49 @@ def test_training_reduces_the_loss_and_resumes_exactly(
     assert resumed.resumed_from == 4 and resumed.steps == 12
     whole = (tmp_path / "whole" / ADAPTER_FILE).read_bytes()
     assert (tmp_path / "resumed" / ADAPTER_FILE).read_bytes() == whole
+
+
+def test_a_float32_base_with_weighted_digits_learns_too(
+    base: Path, examples: list[Example], tmp_path: Path
+) -> None:
+    config = replace(TINY, dtype="float32", value_weight=4.0, epochs=2)
+    report = train_adapter(examples, config, base, tmp_path)
+    assert report.steps == 8
+    before = _loss(base, examples, None, "float32")
+    after = _loss(base, examples, tmp_path / ADAPTER_FILE, "float32")
+    assert after < 0.8 * before, (before, after)
+
+
+def test_the_digit_tokens_are_those_of_the_reported_numbers(base: Path) -> None:
+    _, tokenizer = load_base_model(base)
+    answer = "A: .85\nB: .1\nC: 0"
+    example = Example(PromptRole.VANILLA_SCORE, (Message("user", "?"),), answer, "t", "f")
+    (encoded,) = encode_examples(tokenizer, [example])
+    reply = encoded.ids[encoded.prompt_length :]
+    assert len(encoded.digits) == len(reply) and not encoded.digits[-1]  # the end of turn
+    flagged = "".join(
+        tokenizer.decode([i]) for i, d in zip(reply, encoded.digits, strict=True) if d
+    )
+    assert flagged.replace(" ", "") == "8510"
+
+
+def test_weighted_loss_by_hand() -> None:
+    example = EncodedExample([7, 8, 9, 10], 1, [False, True, False])
+    logprobs = torch.tensor([-1.0, -2.0, -3.0])
+    assert float(example.loss(logprobs, 1.0)) == pytest.approx(2.0)
+    assert float(example.loss(logprobs, 3.0)) == pytest.approx((1 + 3 * 2 + 3) / 5)
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"dtype": "float16"}, "unknown dtype 'float16': use float32 or bfloat16"),
+        ({"value_weight": 0.0}, "value_weight must be positive"),
+    ],
+)
+def test_bad_adapter_configs(change: dict[str, object], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        AdapterConfig(**change)  # type: ignore[arg-type]
 
 
 def test_adapter_files_are_safetensors_with_stable_bytes(tmp_path: Path) -> None:

@@ -169,10 +169,11 @@ class ExampleMaker:
             format=probability_format(labels),
         )
 
-    def option_score(self, rng: random.Random) -> Example:
-        """The intent-conditioned prompt: no instruction, an intent and the options."""
+    def option_score(self, rng: random.Random, phase: str | None = None) -> Example:
+        """The intent-conditioned prompt: no instruction, an intent and the options (of
+        ``phase``, or of a random one)."""
         side = pick(rng, SIDES)
-        query = option_query(rng, self.domain, "-")
+        query = option_query(rng, self.domain, "-", phase)
         values = option_values(query)
         del values["instruction"]
         true = true_option_set(query, self.domain.outcomes, [side])

@@ -1,7 +1,8 @@
 """Training the verifier's LoRA adapter on generated examples, on one CPU thread.
 
 What makes it affordable here (measured, see the README): the base model is held in bfloat16
-(this CPU's AMX units make its matmuls several times faster than in float32), only the top
+on CPUs with AMX (several times faster than float32 there; ``dtype="float32"`` on the others,
+which emulate bfloat16 and are 5-10x slower in it than in float32), only the top
 layers carry adapters, the frozen lower layers run without gradients once per example and their
 output is kept for the later epochs, and logits are computed at the answer positions only. The
 loss is the cross-entropy of the reply and its end-of-turn token, the prompt masked out.
@@ -34,6 +35,7 @@ from ups.verify.adaptation.lora import (
     save_adapter,
 )
 from ups.verify.backends.base import Message
+from ups.verify.backends.spec import LOCAL_DTYPES
 from ups.verify.paths import ADAPTER_FILE
 
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -50,6 +52,20 @@ class AdapterConfig:
     accumulation: int = field(default=8, metadata={"help": "examples per optimiser step"})
     warmup_steps: int = field(default=10, metadata={"help": "linear warm-up, optimiser steps"})
     checkpoint_every: int = field(default=50, metadata={"help": "optimiser steps between saves"})
+    dtype: str = field(
+        default="bfloat16",
+        metadata={
+            "help": "the frozen base model's weights: bfloat16 (fast with AMX, as the shipped "
+            "adapter was trained) or float32 (5-10x faster on CPUs without native bfloat16)"
+        },
+    )
+    value_weight: float = field(
+        default=1.0,
+        metadata={
+            "help": "loss weight of the reply's digit tokens (the reported numbers) relative "
+            "to the other tokens"
+        },
+    )
     targets: tuple[str, ...] = ATTENTION + MLP
 
     def __post_init__(self) -> None:
@@ -60,6 +76,10 @@ class AdapterConfig:
         at_least("checkpoint_every", self.checkpoint_every, 1)
         if not self.learning_rate > 0:
             raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
+        if self.dtype not in LOCAL_DTYPES:
+            raise ValueError(f"unknown dtype {self.dtype!r}: use {' or '.join(LOCAL_DTYPES)}")
+        if not self.value_weight > 0:
+            raise ValueError(f"value_weight must be positive, got {self.value_weight}")
 
 
 @dataclass(frozen=True)
@@ -75,11 +95,25 @@ class TrainingReport:
 
 
 class EncodedExample:
-    """Token ids of prompt + reply + end of turn, and where the reply starts."""
+    """Token ids of prompt + reply + end of turn, where the reply starts, and which reply
+    tokens are digits (those that write the reported numbers)."""
 
-    def __init__(self, ids: list[int], prompt_length: int) -> None:
+    def __init__(self, ids: list[int], prompt_length: int, digits: list[bool]) -> None:
         self.ids = ids
         self.prompt_length = prompt_length
+        self.digits = digits
+
+    def loss(self, logprobs: torch.Tensor, value_weight: float) -> torch.Tensor:
+        """The reply's cross-entropy, its digit tokens weighted ``value_weight``.
+
+        Why weight them: in a probability reply only the digits carry the decision, and with
+        every format token predicted for free, a model at chance between three options sits at
+        a mean token loss of ln(3) / 24 = 0.046 nats, below what reads as converged.
+        """
+        if value_weight == 1.0:
+            return -logprobs.mean()
+        weights = torch.tensor([value_weight if d else 1.0 for d in self.digits])
+        return -(logprobs * weights).sum() / weights.sum()
 
 
 def encode_examples(tokenizer: Any, examples: Sequence[Example]) -> list[EncodedExample]:
@@ -88,7 +122,8 @@ def encode_examples(tokenizer: Any, examples: Sequence[Example]) -> list[Encoded
     for example in examples:
         prompt = chat_ids(tokenizer, example.messages)
         reply = [int(i) for i in tokenizer.encode(example.answer, add_special_tokens=False)]
-        encoded.append(EncodedExample(prompt + reply + [end], len(prompt)))
+        digits = [tokenizer.decode([i]).strip().isdigit() for i in reply] + [False]
+        encoded.append(EncodedExample(prompt + reply + [end], len(prompt), digits))
     return encoded
 
 
@@ -135,12 +170,12 @@ class SplitModel:
         return logprobs.gather(1, targets[:, None])[:, 0]
 
 
-def load_base_model(directory: Path) -> tuple[Any, Any]:
-    """The base model in bfloat16 with every weight frozen, and its tokenizer."""
+def load_base_model(directory: Path, dtype: str = "bfloat16") -> tuple[Any, Any]:
+    """The base model in ``dtype`` with every weight frozen, and its tokenizer."""
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
     tokenizer = AutoTokenizer.from_pretrained(directory)
-    model: Any = AutoModelForCausalLM.from_pretrained(directory, dtype=torch.bfloat16)
+    model: Any = AutoModelForCausalLM.from_pretrained(directory, dtype=getattr(torch, dtype))
     model.eval()
     for parameter in model.parameters():
         parameter.requires_grad_(False)
@@ -168,7 +203,7 @@ def train_adapter(
     ``on_step(step, total, loss)`` is called after every optimiser step (progress display).
     """
     torch.manual_seed(config.init_seed)
-    model, tokenizer = load_base_model(base_directory)
+    model, tokenizer = load_base_model(base_directory, config.dtype)
     n_layers = len(model.model.layers)
     if config.top_layers > n_layers:
         raise ValueError(f"the model has {n_layers} layers, fewer than top_layers")
@@ -204,7 +239,9 @@ def train_adapter(
                 example = encoded[i]
                 if i not in cache:
                     cache[i] = split_model.lower(example.ids)
-                loss = -split_model.reply_logprobs(cache[i], example).mean()
+                loss = example.loss(
+                    split_model.reply_logprobs(cache[i], example), config.value_weight
+                )
                 (loss / len(batch)).backward()  # type: ignore[no-untyped-call]
                 batch_losses.append(float(loss.detach()))
                 tokens += len(example.ids)
