@@ -141,8 +141,9 @@ def test_weighted_loss_by_hand() -> None:
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        ({"dtype": "float16"}, "unknown dtype 'float16': use float32 or bfloat16"),
-        ({"value_weight": 0.0}, "value_weight must be positive"),
+        ({"dtype": "float16"}, "dtype = 'float16': must be one of float32, bfloat16"),
+        ({"value_weight": 0.0}, "value_weight = 0.0: must be positive"),
+        ({"learning_rate": -1.0}, "learning_rate = -1.0: must be positive"),
     ],
 )
 def test_bad_adapter_configs(change: dict[str, object], message: str) -> None:

@@ -24,7 +24,7 @@ from typing import Any
 
 import torch
 
-from ups.config import at_least
+from ups.config import SettingError, at_least, one_of
 from ups.verify.adaptation.examples import Example
 from ups.verify.adaptation.lora import (
     ATTENTION,
@@ -74,12 +74,10 @@ class AdapterConfig:
         at_least("epochs", self.epochs, 1)
         at_least("accumulation", self.accumulation, 1)
         at_least("checkpoint_every", self.checkpoint_every, 1)
-        if not self.learning_rate > 0:
-            raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
-        if self.dtype not in LOCAL_DTYPES:
-            raise ValueError(f"unknown dtype {self.dtype!r}: use {' or '.join(LOCAL_DTYPES)}")
-        if not self.value_weight > 0:
-            raise ValueError(f"value_weight must be positive, got {self.value_weight}")
+        for name in ("learning_rate", "value_weight"):
+            if not getattr(self, name) > 0:
+                raise SettingError(name, getattr(self, name), "must be positive")
+        one_of("dtype", self.dtype, LOCAL_DTYPES)
 
 
 @dataclass(frozen=True)
