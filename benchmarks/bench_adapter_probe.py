@@ -159,7 +159,8 @@ def main() -> None:
         f"{report.final_loss:.4f}, {time.perf_counter() - started:.0f} s"
     )
     fits = measure("probe", run_dir / ADAPTER_FILE, args.dtype, domains, trained)
-    fits += measure("shipped", shipped_adapter_dir() / ADAPTER_FILE, args.dtype, domains, trained)
+    # the shipped adapter was trained on every task's examples
+    fits += measure("shipped", shipped_adapter_dir() / ADAPTER_FILE, args.dtype, domains, names)
     table = Table(title="option given intent, deciding phase, every outcome shown")
     for column in (
         "adapter",
