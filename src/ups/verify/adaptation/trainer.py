@@ -2,7 +2,7 @@
 
 What makes it affordable here (measured, see the README): the base model is held in bfloat16
 on CPUs with AMX (several times faster than float32 there; ``dtype="float32"`` on the others,
-which emulate bfloat16 and are 5-10x slower in it than in float32), only the top
+which emulate bfloat16 and run a training pass 5-13x slower in it), only the top
 layers carry adapters, the frozen lower layers run without gradients once per example and their
 output is kept for the later epochs, and logits are computed at the answer positions only. The
 loss is the cross-entropy of the reply and its end-of-turn token, the prompt masked out.
@@ -56,7 +56,7 @@ class AdapterConfig:
         default="bfloat16",
         metadata={
             "help": "the frozen base model's weights: bfloat16 (fast with AMX, as the shipped "
-            "adapter was trained) or float32 (5-10x faster on CPUs without native bfloat16)"
+            "adapter was trained) or float32 (5-13x faster on CPUs without native bfloat16)"
         },
     )
     value_weight: float = field(

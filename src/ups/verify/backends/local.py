@@ -289,7 +289,7 @@ def shared_local_model(
     ``ups-verifier`` names the adapted verifier: the base model with the adapter that ships in
     the package merged in. It runs in float32 unless asked otherwise, although its base was held
     in bfloat16 in training: on the dev split (``benchmarks/bench_verifier_dev.py``) both give
-    the same most likely option in every group of queries, and float32 is 5-10x faster on CPUs
+    the same most likely option in every group of queries, and float32 is 2.5-7x faster on CPUs
     without native bfloat16 (which then emulate it), while bfloat16 wins only on those with.
     """
     if name_or_path == ADAPTED_VERIFIER:

@@ -2,7 +2,7 @@
 
 - ``local:smollm2`` (or ``local:/path/to/model.gguf``): the embedded offline model, in float32;
   ``local:smollm2@bfloat16`` runs its projections in bfloat16 (faster only on CPUs with native
-  bfloat16 arithmetic, e.g. AMX; the others emulate it and are 5-10x slower);
+  bfloat16 arithmetic, e.g. AMX; the others emulate it, 2.5-7x slower per query);
 - ``openai:<base_url>#<model>``, e.g. ``openai:http://127.0.0.1:8000/v1#smollm2``;
 - ``gemini:<model>``, e.g. ``gemini:gemini-2.0-flash``.
 
