@@ -74,9 +74,7 @@ def every_prompt(domain: Domain) -> list[tuple[Query, str, frozenset[int]]]:
     last = domain.outcomes.phases[-1]
     found = []
     for order in itertools.permutations(last.outcomes):
-        query = Query.from_narrations(
-            "-", [o.text for o in order], outcomes=[o.key for o in order], phase=last.phase
-        )
+        query = last.query("-", order)
         for side in SIDES:
             true = true_option_set(query, domain.outcomes, [side])
             found.append((query, domain.phrasebook.intents[side], true))

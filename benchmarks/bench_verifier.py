@@ -37,15 +37,7 @@ from ups.verify.errors import VerifierReplyError
 from ups.verify.scores import SCORE_FUNCTIONS, ScoreFunction, score_function
 
 INSTRUCTION = "put the cup away"
-EPISODE = tuple(
-    Query.from_narrations(
-        INSTRUCTION,
-        [o.text for o in phase.outcomes],
-        outcomes=[o.key for o in phase.outcomes],
-        phase=phase.phase,
-    )
-    for phase in tasks.get("pnp_cup").outcomes
-)
+EPISODE = tuple(phase.query(INSTRUCTION) for phase in tasks.get("pnp_cup").outcomes)
 
 
 class CountingBackend:

@@ -50,6 +50,20 @@ def test_labelling_rule_by_hand() -> None:
     assert true_option_set(_query("grasp", phase="grasp"), OUTCOMES, ["left", "right"]) == {0}
 
 
+def test_a_phase_builds_the_query_of_the_outcomes_shown() -> None:
+    place = OUTCOMES.phase("place")
+    shown = (place.outcome("drop"), place.outcome("left"))
+    assert place.query("instr", shown) == _query("drop", "left")
+    every = place.query("instr")  # every outcome, in table order, then "none"
+    assert [o.text for o in every.options] == [
+        "It goes left.",
+        "It goes right.",
+        "It drops.",
+        every.options[-1].text,
+    ]
+    assert every.options[-1].is_none and true_option_set(every, OUTCOMES, ["right"]) == {1}
+
+
 def test_correct_option_and_achievement() -> None:
     query = _query("drop", "right", "left")
     assert correct_option(query, OUTCOMES, "left") == 2

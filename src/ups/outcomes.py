@@ -66,6 +66,17 @@ class PhaseOutcomes:
         """Whether outcome ``key`` of this phase fulfils ``intent``."""
         return self.outcome(key).achieves_intent(intent)
 
+    def query(self, instruction: str, shown: Sequence[Outcome] | None = None) -> Query:
+        """The query whose options narrate ``shown`` (default: every outcome, in table
+        order), each keyed by its outcome so the annotator's rule can label it."""
+        chosen = self.outcomes if shown is None else shown
+        return Query.from_narrations(
+            instruction,
+            [o.text for o in chosen],
+            outcomes=[o.key for o in chosen],
+            phase=self.phase,
+        )
+
 
 @dataclass(frozen=True)
 class TaskOutcomes:

@@ -66,9 +66,7 @@ def deciding_query(task: Task, instruction: str, rng: random.Random) -> Query:
     last = task.outcomes.phases[-1]
     shown = list(last.outcomes)
     rng.shuffle(shown)
-    return Query.from_narrations(
-        instruction, [o.text for o in shown], outcomes=[o.key for o in shown], phase=last.phase
-    )
+    return last.query(instruction, shown)
 
 
 def run_clarification(

@@ -116,12 +116,7 @@ def option_query(
     drawn = rng.choices(range(len(table.outcomes)), weights=weights, k=10)
     shown: list[Outcome] = [table.outcomes[i] for i in dict.fromkeys(drawn)]
     rng.shuffle(shown)
-    return Query.from_narrations(
-        instruction,
-        [o.text for o in shown],
-        outcomes=[o.key for o in shown],
-        phase=table.phase,
-    )
+    return table.query(instruction, shown)
 
 
 def _messages(role: PromptRole, **values: str) -> tuple[Message, ...]:

@@ -35,6 +35,7 @@ from ups.verify.adaptation.lora import (
     save_adapter,
 )
 from ups.verify.backends.base import Message
+from ups.verify.backends.decoder import DTYPES
 from ups.verify.backends.spec import LOCAL_DTYPES
 from ups.verify.paths import ADAPTER_FILE
 
@@ -173,7 +174,7 @@ def load_base_model(directory: Path, dtype: str = "bfloat16") -> tuple[Any, Any]
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
     tokenizer = AutoTokenizer.from_pretrained(directory)
-    model: Any = AutoModelForCausalLM.from_pretrained(directory, dtype=getattr(torch, dtype))
+    model: Any = AutoModelForCausalLM.from_pretrained(directory, dtype=DTYPES[dtype])
     model.eval()
     for parameter in model.parameters():
         parameter.requires_grad_(False)
