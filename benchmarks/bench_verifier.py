@@ -58,6 +58,11 @@ class CountingBackend:
         self.usage.record(result)
         return result
 
+    def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
+        result = self.inner.item_distribution(prompt, candidates)
+        self.usage.record(result)
+        return result
+
 
 @dataclass
 class Sample:

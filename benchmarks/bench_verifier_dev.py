@@ -1,17 +1,19 @@
 """The adapted verifier on a generated dev split: which options it can tell apart.
 
 Queries of every task's deciding phase (the last one: place, insert), with the options the
-training generator shows and their true sets by the annotator's rule, for two prompts: the
+training generator shows and their true sets by the annotator's rule, for three prompts: the
 Bayesian chain's option-given-intent score (``BayesianIntentScore.conditional``: the intent
-stated, no instruction) and the vanilla score (a generated instruction), each read as the score
-functions read it. The generator's seed (``--seed``, default 777) is not the
-training data's (0), so no query is a training example, and no paper instruction is involved:
-this is the split to choose a training recipe on. Per task, prompt and set of shown outcomes:
-how often the option with the most mass is a true one, the mean mass on the least likely true
-option, and the share of queries whose most likely option sits at the most frequent position
+stated, no instruction), the vanilla score and the whole Bayesian chain (both on a generated
+instruction), each read as ``--value-reading`` says. The generator's seed (``--seed``, default
+777) is not the training data's (0), so no query is a training example (an instruction may
+still repeat one: the grammar is finite), and no paper instruction is involved: this is the
+split to choose a training recipe on. Per task, prompt and set of shown outcomes: how often
+the option with the most mass is a true one, the mean mass on the least likely true option,
+and the share of queries whose most likely option sits at the most frequent position
 (near 1 with a low accuracy means a position bias rather than a reading of the options).
 
 Run:  .venv/bin/python benchmarks/bench_verifier_dev.py [--per-task 24] [--adapter FILE]
+      [--value-reading head|tokens|text]
 """
 
 from __future__ import annotations
@@ -35,8 +37,15 @@ from ups.verify.adaptation.grammar import SIDES, generate
 from ups.verify.backends.base import Backend
 from ups.verify.backends.decoder import DTYPES
 from ups.verify.backends.local import ADAPTED_BASE, LocalBackend, LocalModel
+from ups.verify.item_head import ITEM_HEAD_FILE
 from ups.verify.paths import ADAPTER_FILE, shipped_adapter_dir
-from ups.verify.scores import BayesianIntentScore, score_function
+from ups.verify.scores import (
+    DEFAULT_VALUE_READING,
+    VALUE_READINGS,
+    BayesianIntentScore,
+    ScoreSettings,
+    score_function,
+)
 
 
 @dataclass(frozen=True)
@@ -49,10 +58,12 @@ class Case:
     argmax: int
 
 
-def cases(backend: Backend, domain: Domain, per_task: int, rng: random.Random) -> list[Case]:
+def cases(
+    backend: Backend, domain: Domain, per_task: int, rng: random.Random, settings: ScoreSettings
+) -> list[Case]:
     deciding = domain.outcomes.phases[-1].phase
-    vanilla = score_function("vanilla", backend)
-    chain = BayesianIntentScore(backend)
+    vanilla = score_function("vanilla", backend, settings)
+    chain = BayesianIntentScore(backend, settings)
     found = []
     for _ in track(range(per_task), description=domain.task, transient=True):
         side = rng.choice(SIDES)
@@ -62,6 +73,9 @@ def cases(backend: Backend, domain: Domain, per_task: int, rng: random.Random) -
         (spec,) = generate(rng, [domain.phrasebook], 1, p_ambiguous=0.4)
         query = option_query(rng, domain, spec.text, phase=deciding)
         found.append(_case(domain, "vanilla", query, spec.intents, vanilla.score(query).probs))
+        found.append(
+            _case(domain, "bayesian_intent", query, spec.intents, chain.score(query).probs)
+        )
     return found
 
 
@@ -122,6 +136,13 @@ def main() -> None:
         default="float32",
         help="the adapted model's projections (float32: as `local:ups-verifier` runs)",
     )
+    parser.add_argument(
+        "--value-reading",
+        choices=VALUE_READINGS,
+        default=DEFAULT_VALUE_READING,
+        help="how the probabilities are read (head: the shipped item head, with the shipped "
+        "adapter only)",
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/bench-verifier-dev.json"))
     args = parser.parse_args()
     if args.seed == 0:
@@ -129,9 +150,23 @@ def main() -> None:
     if args.adapter is not None and not args.adapter.is_file():
         parser.error(f"--adapter {args.adapter}: no such file")
     adapter = args.adapter or shipped_adapter_dir() / ADAPTER_FILE
-    backend = LocalBackend(LocalModel.load(ADAPTED_BASE, dtype=args.dtype, adapter=adapter))
+    head = shipped_adapter_dir() / ITEM_HEAD_FILE
+    if args.value_reading == "head" and (args.adapter is not None or not head.is_file()):
+        parser.error("--value-reading head needs the shipped adapter and its item head")
+    model = LocalModel.load(
+        ADAPTED_BASE,
+        dtype=args.dtype,
+        adapter=adapter,
+        item_head=head if args.value_reading == "head" else None,
+    )
+    backend = LocalBackend(model)
+    settings = ScoreSettings(value_reading=args.value_reading)
     rng = random.Random(args.seed)
-    found = [c for d in tasks.verification_domains() for c in cases(backend, d, args.per_task, rng)]
+    found = [
+        c
+        for d in tasks.verification_domains()
+        for c in cases(backend, d, args.per_task, rng, settings)
+    ]
     rows = summary(found)
     table = Table(title=f"{backend.model}, generated dev split (seed {args.seed}), deciding phase")
     for column in (
@@ -158,7 +193,13 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(
         json.dumps(
-            {"model": backend.model, "seed": args.seed, "rows": [asdict(r) for r in rows]}, indent=2
+            {
+                "model": backend.model,
+                "seed": args.seed,
+                "value_reading": args.value_reading,
+                "rows": [asdict(r) for r in rows],
+            },
+            indent=2,
         )
         + "\n"
     )

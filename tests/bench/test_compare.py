@@ -100,3 +100,23 @@ def test_a_file_that_is_no_narration_result_is_named(tmp_path: Path) -> None:
     (tmp_path / "sim" / "results.json").write_text(json.dumps(data))
     with pytest.raises(ComparisonError, match="names no backend"):
         NarrationRun.from_results(tmp_path / "sim" / "results.json")
+
+
+def test_the_reading_a_run_manifest_records_tells_two_runs_of_one_verifier_apart(
+    tmp_path: Path,
+) -> None:
+    for reading in ("tokens", "head"):
+        folder = tmp_path / reading / "nut_square"
+        write(folder, results("nut_square", "vanilla (local:ups-verifier)", 0.9, 1.0))
+        manifest = {"config": {"verifier": {"llm": "local:ups-verifier", "value_reading": reading}}}
+        (folder / "manifest.json").write_text(json.dumps(manifest))
+    write(
+        tmp_path / "old" / "nut_square",
+        results("nut_square", "vanilla (local:ups-verifier)", 0.9, 1.0),
+    )
+    runs = find_runs([tmp_path])
+    assert [r.verifier for r in runs] == [
+        "local:ups-verifier vanilla",
+        "local:ups-verifier vanilla [head]",
+        "local:ups-verifier vanilla [tokens]",
+    ]

@@ -81,9 +81,33 @@ class FakeScriptedBackend:
         )
 
 
+@dataclass
+class FakeItemReader(FakeScriptedBackend):
+    """A scripted backend that also reads listed items: ``items(messages, labels)`` gives the
+    log-probabilities (so a test can make them depend on the prompt); requests are recorded in
+    ``item_requests``."""
+
+    items: Callable[[Sequence[Message], Sequence[str]], Sequence[float]] | None = None
+    item_requests: list[tuple[Message, ...]] = field(default_factory=list)
+
+    def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
+        assert not isinstance(prompt, str) and self.items is not None
+        self.item_requests.append(tuple(prompt))
+        return ChoiceDistribution(
+            tuple(candidates),
+            tuple(self.items(prompt, candidates)),
+            prompt_tokens=self.prompt_tokens,
+        )
+
+
 @pytest.fixture
 def scripted() -> type[FakeScriptedBackend]:
     return FakeScriptedBackend
+
+
+@pytest.fixture
+def item_reader() -> type[FakeItemReader]:
+    return FakeItemReader
 
 
 @pytest.fixture(scope="session")

@@ -24,7 +24,7 @@ from ups.verify.cache import (
     cached,
     request_key,
 )
-from ups.verify.errors import CacheMissError
+from ups.verify.errors import CacheMissError, NotSupportedError
 
 PROMPT = (Message("system", "Be brief."), Message("user", "Which option?"))
 
@@ -119,6 +119,22 @@ def test_choice_distributions_round_trip(scripted: Any, tmp_path: Path) -> None:
     assert again.cached and len(inner.requests) == 1
     assert again.logprobs[0] == -0.5 and again.logprobs[2] is None
     assert again.probabilities() == fresh.probabilities() == (1.0, 0.0, 0.0)
+
+
+def test_item_distributions_round_trip_apart_from_choices(
+    item_reader: Any, scripted: Any, tmp_path: Path
+) -> None:
+    inner = item_reader([], logprobs={"A": -2.0, "B": -0.1}, items=lambda m, c: [-0.1, -2.0])
+    backend = cached(inner, tmp_path / "c.sqlite3")
+    read = backend.item_distribution(PROMPT, ["A", "B"])
+    again = backend.item_distribution(PROMPT, ["A", "B"])
+    assert again.cached and not read.cached and len(inner.item_requests) == 1
+    assert again.logprobs == (-0.1, -2.0)
+    # the same prompt and candidates as a next-token choice are another request
+    assert backend.choice_distribution(PROMPT, ["A", "B"]).logprobs == (-2.0, -0.1)
+    without = cached(scripted([]), tmp_path / "other.sqlite3")
+    with pytest.raises(NotSupportedError, match="cannot read listed items"):
+        without.item_distribution(PROMPT, ["A", "B"])
 
 
 def test_read_only_replays_and_refuses_misses(scripted: Any, tmp_path: Path) -> None:

@@ -197,6 +197,71 @@ def test_a_backend_without_token_alternatives_is_read_from_its_text(scripted: An
     assert backend.top_logprobs_asked == [0, 0]  # asked once with, then never again
 
 
+def item_logprobs(table: dict[str, list[float]]) -> Any:
+    """An item reading by the text the prompt names: the first key found in the last message
+    gives the probabilities (as log-probabilities)."""
+
+    def read(messages: Any, labels: Any) -> list[float]:
+        text = messages[-1].content
+        probs = next(v for k, v in table.items() if k in text)
+        assert len(probs) == len(labels)
+        return [math.log(p) for p in probs]
+
+    return read
+
+
+def test_the_item_head_reads_the_vanilla_prompt_without_a_reply(item_reader: Any) -> None:
+    backend = item_reader([], items=item_logprobs({"put the cup": [0.7, 0.2, 0.1]}))
+    result = score_function("vanilla", backend).score(PLACE)
+    assert result.probs == pytest.approx((0.7, 0.2, 0.1))
+    assert backend.requests == [] and len(backend.item_requests) == 1
+    assert (
+        backend.item_requests[0]
+        == render(PromptRole.VANILLA_SCORE, **option_values(PLACE)).messages
+    )
+    assert result.usage == Usage(1, 10, 0)
+
+
+def test_bayesian_intent_reads_intents_and_options_with_the_item_head(item_reader: Any) -> None:
+    # hypotheses generated; P(theta|L) = (.25, .75) and P(y|theta) read by the head:
+    # left (.8, .1, .1), right (.2, .6, .2) => (.25*.8 + .75*.2, .25*.1 + .75*.6, .25*.1 + .75*.2)
+    table = {
+        "possible intents": [0.25, 0.75],
+        "goal is: The cup goes in the left": [0.8, 0.1, 0.1],
+        "goal is: The cup goes in the right": [0.2, 0.6, 0.2],
+    }
+    backend = item_reader([TWO_INTENTS], items=item_logprobs(table))
+    result = score_function("bayesian_intent", backend).score(PLACE)
+    assert result.probs == pytest.approx((0.35, 0.475, 0.175))
+    assert len(backend.requests) == 1 and len(backend.item_requests) == 3
+    assert result.details["intent_probs"] == pytest.approx([0.25, 0.75])
+
+
+def test_chain_of_thought_is_read_from_its_reply_not_the_head(item_reader: Any) -> None:
+    # its analysis comes after the options, beyond what the options' line ends have seen
+    analysis = "Both bins are plausible."
+    backend = item_reader(
+        [analysis, "A: 0.45\nB: 0.45\nC: 0.1"], items=item_logprobs({"": [0.9, 0.05, 0.05]})
+    )
+    result = score_function("cot", backend).score(PLACE)
+    assert result.probs == pytest.approx((0.45, 0.45, 0.1))
+    assert backend.item_requests == []
+
+
+def test_without_an_item_head_the_reply_is_read(scripted: Any, item_reader: Any) -> None:
+    backend = scripted(["A: 0.7\nB: 0.2\nC: 0.1"])
+    assert score_function("vanilla", backend).score(PLACE).probs == pytest.approx((0.7, 0.2, 0.1))
+
+    def refuse(messages: Any, labels: Any) -> list[float]:
+        raise NotSupportedError("no item head")
+
+    refusing = item_reader(["A: 0.6\nB: 0.3\nC: 0.1"] * 2, items=refuse)
+    function = score_function("vanilla", refusing)
+    assert function.score(PLACE).probs == pytest.approx((0.6, 0.3, 0.1))
+    assert function.score(PLACE).probs == pytest.approx((0.6, 0.3, 0.1))
+    assert len(refusing.item_requests) == 1  # asked once, refused, then never again
+
+
 def test_marginalise_rejects_a_weighted_intent_without_distribution() -> None:
     assert marginalise([0.25, 0.75], [(1.0, 0.0), (0.0, 1.0)], 2) == pytest.approx((0.25, 0.75))
     with pytest.raises(ValueError, match="no option distribution"):

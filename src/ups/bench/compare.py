@@ -21,6 +21,7 @@ import numpy as np
 from matplotlib.patches import Patch
 
 from ups.bench.figures import CATEGORIES, save_figure
+from ups.runs import MANIFEST
 
 RESULTS_FILE = "results.json"
 METHODS = ("Simple Set", "APS", "CP", "Forewarn")
@@ -50,10 +51,14 @@ class NarrationRun:
     qhat: float
     metrics: dict[str, dict[str, dict[str, Any]]]
     """method -> category (and ``overall``) -> metric name -> value."""
+    reading: str | None = None
+    """How the verifier's probabilities were read (``head``, ``tokens``, ``text``), as the run's
+    manifest records it; None for a run that recorded none (before readings were options)."""
 
     @property
     def verifier(self) -> str:
-        return f"{self.backend} {self.score}"
+        name = f"{self.backend} {self.score}"
+        return name if self.reading is None else f"{name} [{self.reading}]"
 
     def value(self, method: str, category: str, metric: str) -> float | None:
         """A metric of one method in one category; None where the run had no such episode
@@ -81,6 +86,7 @@ class NarrationRun:
                 ),
                 qhat=float(data["qhat"]["CP"]),
                 metrics=data["metrics"],
+                reading=_recorded_reading(path.parent / MANIFEST),
             )
         except KeyError as missing:
             raise ComparisonError(
@@ -88,10 +94,18 @@ class NarrationRun:
             ) from None
 
 
+def _recorded_reading(manifest: Path) -> str | None:
+    if not manifest.is_file():
+        return None
+    verifier = json.loads(manifest.read_text()).get("config", {}).get("verifier", {})
+    reading = verifier.get("value_reading") if isinstance(verifier, dict) else None
+    return None if reading is None else str(reading)
+
+
 def find_runs(roots: Iterable[Path]) -> list[NarrationRun]:
     """Every narration result under the given directories, ordered by task, backend, score."""
     runs = [NarrationRun.from_results(p) for root in roots for p in root.rglob(RESULTS_FILE)]
-    return sorted(runs, key=lambda r: (r.task, r.backend, r.score))
+    return sorted(runs, key=lambda r: (r.task, r.backend, r.score, r.reading or ""))
 
 
 def format_value(value: float | None) -> str:

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from ups.bench.verifier_noise import NOISE_MODEL, VerifierNoiseModel
 from ups.types import Episode, ScoredEpisode
+from ups.verify.scores import DEFAULT_VALUE_READING
 
 if TYPE_CHECKING:
     from ups.verify.scores import ScoreFunction
@@ -60,7 +61,7 @@ class LanguageModelScorer:
         *,
         cache_path: Path | None = None,
         cache_mode: str = "rw",
-        value_reading: str = "tokens",
+        value_reading: str = DEFAULT_VALUE_READING,
     ) -> LanguageModelScorer:
         from ups.verify.scores import ScoreSettings, build_score_function
 
@@ -107,7 +108,7 @@ def build_episode_scorer(
     score: str = "bayesian_intent",
     cache_path: Path | None = None,
     cache_mode: str = "rw",
-    value_reading: str = "tokens",
+    value_reading: str = DEFAULT_VALUE_READING,
 ) -> EpisodeScorer:
     """The scorer named by a ``--verifier`` spec (``score`` and ``value_reading`` apply to
     ``llm:`` specs only)."""

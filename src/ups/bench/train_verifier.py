@@ -27,19 +27,26 @@ from ups.runs import RunDir, file_sha256
 from ups.verify.adaptation.dataset import DataConfig, TrainingData, training_data
 from ups.verify.adaptation.examples import Example
 from ups.verify.adaptation.trainer import AdapterConfig, train_adapter
+from ups.verify.item_head import ITEM_HEAD_FILE, ITEM_ROLES, ItemHeadConfig, fit_item_head
+from ups.verify.parsing import parse_probabilities
 from ups.verify.paths import ADAPTER_FILE
+from ups.verify.prompts import letters
 
 MANIFEST = "manifest.json"
 ADAPTER_MANIFEST = "manifest-adapter.json"
 DATA_FILE = "data/examples.jsonl"
 INSTRUCTIONS_FILE = "data/instructions.jsonl"
 LOSS_FILE = "loss.jsonl"
+FEATURES_DIR = "item_features"
+FEATURE_CHUNK = 50
+"""Examples per saved chunk of item features: an interrupted run redoes at most one chunk."""
 
 
 @dataclass(frozen=True)
 class VerifierTrainingConfig:
     data: DataConfig = field(default_factory=DataConfig)
     adapter: AdapterConfig = field(default_factory=AdapterConfig)
+    item_head: ItemHeadConfig = field(default_factory=ItemHeadConfig)
     base: str = field(default="smollm2", metadata={"help": "local base model"})
 
 
@@ -94,8 +101,12 @@ def train_verifier(
     *,
     command: str = "",
     progress: bool = True,
+    adapter_from: Path | None = None,
 ) -> dict[str, Any]:
-    """Generate, train (resuming an interrupted run), and describe the result."""
+    """Generate, train (resuming an interrupted run), and describe the result.
+
+    With ``adapter_from`` (a folder holding an adapter and its manifest, e.g. the shipped one)
+    the adapter is taken from there, and only the item head is fitted to it."""
     from ups.verify.backends.weights import converted_dir, resolve_source
 
     run = RunDir.open(run_dir, kind="train-verifier", config=asdict(config))
@@ -103,6 +114,8 @@ def train_verifier(
     data = training_data(tasks.verification_domains(), tasks.evaluation_instructions(), config.data)
     _write_data(run, data)
     generated = time.perf_counter() - started
+    if adapter_from is not None:
+        return _head_for_adapter(config, run, data, adapter_from, command, progress)
     base = converted_dir(resolve_source(config.base))
     columns = (
         TextColumn("training the adapter"),
@@ -119,6 +132,7 @@ def train_verifier(
             append_record(run.file(LOSS_FILE), {"step": step, "loss": loss})
 
         report = train_adapter(data.examples, config.adapter, base, run.path, on_step=on_step)
+    head = train_item_head(config.item_head, run, data.examples, config.base, progress=progress)
     losses = [(int(r["step"]), float(r["loss"])) for r in read_records(run.file(LOSS_FILE))]
     figure = plot_loss(losses, run.file("loss.png"))
     summary = {
@@ -135,6 +149,7 @@ def train_verifier(
         "seconds_generating": generated,
         "seconds_training_this_run": report.seconds,
         "tokens_per_second": report.tokens_per_second,
+        **head,
         "git_revision": run.manifest.get("git_revision"),
     }
     run.file(ADAPTER_MANIFEST).write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
@@ -142,6 +157,8 @@ def train_verifier(
         DATA_FILE: "the generated training examples (prompt messages and target reply)",
         INSTRUCTIONS_FILE: "the generated instructions they were built from",
         ADAPTER_FILE: "the LoRA adapter (safetensors)",
+        ITEM_HEAD_FILE: "the item head read from the adapted model's hidden states",
+        FEATURES_DIR: "the item features the head was fitted on, by chunk",
         LOSS_FILE: "training loss per optimiser step",
         figure.name: "the loss curve",
         ADAPTER_MANIFEST: "what the adapter is and how it was made",
@@ -150,9 +167,129 @@ def train_verifier(
     return summary
 
 
+def check_adapter_source(config: VerifierTrainingConfig, source: Path) -> dict[str, Any]:
+    """The manifest of the adapter in ``source``, if it was trained on these settings' data
+    and with this recipe (the head must see the data the adapter saw)."""
+    manifest = source / MANIFEST
+    if not (source / ADAPTER_FILE).is_file() or not manifest.is_file():
+        raise ValueError(f"needs {ADAPTER_FILE} and {MANIFEST} in the folder")
+    summary: dict[str, Any] = json.loads(manifest.read_text())
+    recorded = summary.get("config", {})
+    for part in ("data", "adapter"):
+        if recorded.get(part) != json.loads(json.dumps(asdict(getattr(config, part)))):
+            raise ValueError(
+                f"the adapter was trained with other {part} settings than these; pass the "
+                "settings its manifest records"
+            )
+    if file_sha256(source / ADAPTER_FILE) != summary.get("adapter_sha256"):
+        raise ValueError(f"{ADAPTER_FILE} is not the adapter its {MANIFEST} describes")
+    return summary
+
+
+def _head_for_adapter(
+    config: VerifierTrainingConfig,
+    run: RunDir,
+    data: TrainingData,
+    source: Path,
+    command: str,
+    progress: bool,
+) -> dict[str, Any]:
+    """Fit the item head to an existing adapter; its manifest gains the head's fields."""
+    summary = check_adapter_source(config, source)
+    adapter = run.file(ADAPTER_FILE)
+    if not adapter.exists():
+        shutil.copyfile(source / ADAPTER_FILE, adapter)
+    if file_sha256(adapter) != summary.get("adapter_sha256"):
+        raise ValueError(f"{adapter} is not the adapter its manifest in {source} describes")
+    head = train_item_head(config.item_head, run, data.examples, config.base, progress=progress)
+    summary.update(head)
+    summary["config"] = asdict(config)
+    summary["item_head_command"] = command
+    run.file(ADAPTER_MANIFEST).write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    for name, description in {
+        ADAPTER_FILE: f"the LoRA adapter, copied from {source}",
+        ITEM_HEAD_FILE: "the item head read from the adapted model's hidden states",
+        FEATURES_DIR: "the item features the head was fitted on, by chunk",
+        ADAPTER_MANIFEST: "what the adapter and the head are and how they were made",
+    }.items():
+        run.record_output(name, description)
+    return summary
+
+
+def item_examples(examples: list[Example], n: int) -> list[tuple[Example, tuple[float, ...]]]:
+    """The first ``n`` examples of the roles the item head reads, with their target
+    distributions (the reply's probabilities)."""
+    chosen = []
+    for example in examples:
+        if example.role not in ITEM_ROLES:
+            continue
+        n_items = sum(1 for line in example.answer.splitlines() if line[1:2] == ":")
+        chosen.append((example, parse_probabilities(example.answer, letters(n_items))))
+        if len(chosen) == n:
+            break
+    return chosen
+
+
+def train_item_head(
+    config: ItemHeadConfig,
+    run: RunDir,
+    examples: list[Example],
+    base: str,
+    *,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Read the item features of the adapted model (the run's adapter merged into ``base``)
+    chunk by chunk, saved as they come so that a rerun resumes, then fit the head."""
+    import numpy as np
+
+    from ups.verify.backends.local import LocalModel
+
+    model = LocalModel.load(base, adapter=run.file(ADAPTER_FILE))
+    chosen = item_examples(examples, config.head_examples)
+    features: list[Any] = []
+    started = time.perf_counter()
+    columns = (
+        TextColumn("reading item features"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, disable=not progress) as bar:
+        task = bar.add_task("features", total=len(chosen))
+        for start in range(0, len(chosen), FEATURE_CHUNK):
+            chunk = chosen[start : start + FEATURE_CHUNK]
+            path = run.file(f"{FEATURES_DIR}/{start // FEATURE_CHUNK:04d}.npz")
+            if path.exists():
+                with np.load(path) as stored:
+                    features.extend(stored[f"f{i}"] for i in range(len(chunk)))
+            else:
+                read = [
+                    model.item_features(e.messages, letters(len(t)), config.head_blocks)
+                    for e, t in chunk
+                ]
+                partial = path.with_suffix(".partial.npz")
+                np.savez(partial, **{f"f{i}": f for i, f in enumerate(read)})
+                partial.replace(path)  # a chunk is whole or absent
+                features.extend(read)
+            bar.update(task, completed=min(start + FEATURE_CHUNK, len(chosen)))
+    head, loss = fit_item_head(features, [t for _, t in chosen], config)
+    path = head.save(run.file(ITEM_HEAD_FILE))
+    return {
+        "item_head_file": ITEM_HEAD_FILE,
+        "item_head_sha256": file_sha256(path),
+        "item_head_examples": len(chosen),
+        "item_head_roles": dict(Counter(e.role.value for e, _ in chosen)),
+        "item_head_final_loss": loss,
+        "seconds_item_head_this_run": time.perf_counter() - started,
+    }
+
+
 def export_adapter(run_dir: Path, target: Path) -> Path:
-    """Copy the adapter and its manifest to ``target`` (e.g. the package's asset folder)."""
+    """Copy the adapter, the item head and their manifest to ``target`` (e.g. the package's
+    asset folder)."""
     target.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run_dir / ADAPTER_FILE, target / ADAPTER_FILE)
+    shutil.copyfile(run_dir / ITEM_HEAD_FILE, target / ITEM_HEAD_FILE)
     shutil.copyfile(run_dir / ADAPTER_MANIFEST, target / MANIFEST)
     return target / ADAPTER_FILE

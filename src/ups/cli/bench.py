@@ -32,7 +32,12 @@ from ups.types import ScoredEpisode
 from ups.verify.cache import check_cache
 from ups.verify.config import VerifierConfig
 from ups.verify.paths import default_verifier
-from ups.verify.scores import SCORE_FUNCTIONS, VALUE_READINGS
+from ups.verify.scores import (
+    DEFAULT_VALUE_READING,
+    SCORE_FUNCTIONS,
+    VALUE_READING_HELP,
+    VALUE_READINGS,
+)
 
 app = typer.Typer(
     help="Benchmarks that reproduce the paper's tables and figures.", no_args_is_help=True
@@ -102,12 +107,8 @@ def narration(
         str, typer.Option(help=f"score function of an llm verifier: {' | '.join(SCORE_FUNCTIONS)}")
     ] = "bayesian_intent",
     value_reading: Annotated[
-        str,
-        typer.Option(
-            help="how an llm verifier's reported probabilities are read: tokens (expectation "
-            "under the model's digit distribution, where the backend reports it) | text"
-        ),
-    ] = "tokens",
+        str, typer.Option(help=f"of an llm verifier: {VALUE_READING_HELP}")
+    ] = DEFAULT_VALUE_READING,
     cache: Cache = None,
     cache_mode: Annotated[str, typer.Option(help="rw | ro (misses are errors) | off")] = "rw",
     run_dir: Annotated[

@@ -32,12 +32,13 @@ from ups.verify.backends.base import (
     ChoiceDistribution,
     Completion,
     GeneratedToken,
+    ItemReader,
     Prompt,
     check_candidates,
     check_sampling,
     prompt_to_json,
 )
-from ups.verify.errors import CacheMissError
+from ups.verify.errors import CacheMissError, NotSupportedError
 from ups.verify.paths import default_response_cache_path
 
 SCHEMA_VERSION = 1
@@ -413,9 +414,20 @@ class CachedBackend:
         return completion
 
     def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
+        return self._distribution("choice", prompt, candidates)
+
+    def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
+        """The inner backend's item reading (see :class:`ItemReader`), through the cache."""
+        if not isinstance(self.inner, ItemReader):
+            raise NotSupportedError(f"{self.inner.name} cannot read listed items")
+        return self._distribution("items", prompt, candidates)
+
+    def _distribution(
+        self, op: str, prompt: Prompt, candidates: Sequence[str]
+    ) -> ChoiceDistribution:
         names = check_candidates(candidates)
         request = {"prompt": prompt_to_json(prompt), "candidates": list(names)}
-        key, entry = self._lookup("choice", request)
+        key, entry = self._lookup(op, request)
         if entry is not None:
             return ChoiceDistribution(
                 names,
@@ -424,13 +436,17 @@ class CachedBackend:
                 completion_tokens=entry.completion_tokens,
                 cached=True,
             )
-        distribution = self.inner.choice_distribution(prompt, names)
+        if op == "items":
+            assert isinstance(self.inner, ItemReader)
+            distribution = self.inner.item_distribution(prompt, names)
+        else:
+            distribution = self.inner.choice_distribution(prompt, names)
         self.cache.put(
             CacheEntry(
                 key=key,
                 backend=self.name,
                 model=self.model,
-                op="choice",
+                op=op,
                 request=request,
                 # -inf has no JSON form; it is stored as a very large negative number.
                 response={"logprobs": [_json_logprob(v) for v in distribution.logprobs]},

@@ -7,7 +7,13 @@ from dataclasses import dataclass, field
 from ups.config import SettingError, one_of
 from ups.verify.backends.spec import parse_spec
 from ups.verify.paths import default_verifier
-from ups.verify.scores import SCORE_FUNCTIONS, VALUE_READINGS, ScoreSettings
+from ups.verify.scores import (
+    DEFAULT_VALUE_READING,
+    SCORE_FUNCTIONS,
+    VALUE_READING_HELP,
+    VALUE_READINGS,
+    ScoreSettings,
+)
 
 
 @dataclass(frozen=True)
@@ -24,13 +30,7 @@ class VerifierConfig:
         metadata={"help": f"score function: {' | '.join(SCORE_FUNCTIONS)}"},
     )
 
-    value_reading: str = field(
-        default="tokens",
-        metadata={
-            "help": "reported probabilities read as: tokens (their expectation under the model's "
-            "digit distribution, where the backend reports it) | text (the written numbers)"
-        },
-    )
+    value_reading: str = field(default=DEFAULT_VALUE_READING, metadata={"help": VALUE_READING_HELP})
 
     def __post_init__(self) -> None:
         try:

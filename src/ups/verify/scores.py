@@ -33,11 +33,12 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
 from ups.types import Query, option_letter
-from ups.verify.backends.base import MAX_TOP_LOGPROBS, Backend
+from ups.verify.backends.base import MAX_TOP_LOGPROBS, Backend, ItemReader
 from ups.verify.backends.spec import open_backend
 from ups.verify.cache import CacheMode, cached
 from ups.verify.conversation import Answer, Usage, ask
 from ups.verify.errors import NoChoiceProbabilityError, NotSupportedError
+from ups.verify.item_head import ITEM_ROLES
 from ups.verify.parsing import (
     DEFAULT_TOLERANCE,
     parse_choice,
@@ -58,7 +59,13 @@ from ups.verify.prompts import (
 from ups.verify.token_values import expected_probabilities
 
 SCORE_FUNCTIONS = ("vanilla", "cot", "bayesian_intent", "logits", "forewarn")
-VALUE_READINGS = ("tokens", "text")
+VALUE_READINGS = ("head", "tokens", "text")
+DEFAULT_VALUE_READING = "head"
+VALUE_READING_HELP = (
+    "how reported probabilities are read: head (the backend's item head, where it has one: "
+    "local:ups-verifier) | tokens (their expectation under the model's digit distribution, "
+    "where the backend reports it) | text (the written numbers); each falls back to the next"
+)
 T = TypeVar("T")
 logger = logging.getLogger(__name__)
 
@@ -104,9 +111,12 @@ class ScoreSettings:
     max_intents: int = 4
     logit_temperature: float = 4.0
     analysis_tokens: int = 256
-    value_reading: str = "tokens"
-    """``tokens``: a reported probability is its expectation under the model's digit
-    distribution where the backend reports token alternatives; ``text``: the written number."""
+    value_reading: str = DEFAULT_VALUE_READING
+    """``head``: the probabilities of a prompt that lists its options (or intents) after all it
+    depends on are read by the backend's item head where it has one
+    (:class:`~ups.verify.backends.base.ItemReader`), else as ``tokens``; ``tokens``: a
+    reported probability is its expectation under the model's digit distribution where the
+    backend reports token alternatives, else as ``text``; ``text``: the written number."""
 
     def __post_init__(self) -> None:
         if self.value_reading not in VALUE_READINGS:
@@ -142,7 +152,9 @@ class _LLMScore(ABC):
     def __init__(self, backend: Backend, settings: ScoreSettings | None = None) -> None:
         self.backend = backend
         self.settings = settings or ScoreSettings()
-        self._tokens_reported = self.settings.value_reading == "tokens"
+        self._items_read = self.settings.value_reading == "head"
+        """Whether to ask the backend's item head; cleared once the backend has none."""
+        self._tokens_reported = self.settings.value_reading in ("head", "tokens")
         """Whether to ask for token alternatives; cleared once the backend refuses them."""
 
     def _ask(
@@ -184,6 +196,10 @@ class _LLMScore(ABC):
                 top_logprobs=top_logprobs,
             )
 
+        if self._items_read and role in ITEM_ROLES:
+            read = self._read_items(render(role, **values), labels, usage)
+            if read is not None:
+                return Reported(read, read, "")
         graded = None
         if self._tokens_reported:
             try:
@@ -195,6 +211,21 @@ class _LLMScore(ABC):
         if not self._tokens_reported:
             reply = answer(0)
         return Reported(graded or reply.value, reply.value, reply.reply)
+
+    def _read_items(
+        self, prompt: RenderedPrompt, labels: Sequence[str], usage: Usage
+    ) -> tuple[float, ...] | None:
+        """The item head's probabilities, or None when the backend cannot read items."""
+        try:
+            if not isinstance(self.backend, ItemReader):
+                raise NotSupportedError(f"{self.backend.name} cannot read listed items")
+            distribution = self.backend.item_distribution(prompt.messages, labels)
+        except NotSupportedError as error:
+            logger.info("%s; reading the reply instead", error)
+            self._items_read = False
+            return None
+        usage.record(distribution)
+        return distribution.probabilities()
 
     @abstractmethod
     def score(self, query: Query) -> ScoreResult: ...

@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from ups.verify.backends.base import Message
 from ups.verify.backends.local import LocalBackend, LocalModel
+from ups.verify.errors import NotSupportedError
+from ups.verify.item_head import ItemHead
 
 CHAT = (Message("user", "Name a colour."),)
 
@@ -117,3 +120,41 @@ def test_a_bfloat16_model_is_a_separate_shared_model(local_backend: LocalBackend
     completion = halved.complete(CHAT, max_tokens=4)
     assert completion.prompt_tokens == local_backend.complete(CHAT, max_tokens=4).prompt_tokens
     assert completion.completion_tokens > 0
+
+
+ITEMS = (Message("user", "Goal: left.\nA) The cup goes left.\nB) The cup goes right.\nAnswer:"),)
+
+
+def test_item_features_are_the_states_after_the_blocks_at_each_line_end(
+    local_model: LocalModel,
+) -> None:
+    ids = local_model.encode(ITEMS)
+    tokens = [local_model.decode([i]) for i in ids]
+    # the chat's lines ending in "." are the goal's and then the two items'
+    ends = [i for i in range(len(ids) - 1) if tokens[i] == "." and tokens[i + 1] == "\n"]
+    assert len(ends) == 3
+    with torch.inference_mode():
+        states = local_model._model(input_ids=torch.tensor([ids]), output_hidden_states=True)
+    expected = states.hidden_states[7][0, ends[1:]]
+    features = local_model.item_features(ITEMS, ["A", "B"], 7)
+    assert features.shape == (2, expected.shape[1])
+    assert float((torch.from_numpy(features) - expected).abs().max()) < 1e-3
+
+
+def test_the_item_head_reads_the_features(local_model: LocalModel) -> None:
+    features = local_model.item_features(ITEMS, ["A", "B"], 4)
+    width = features.shape[1]
+    weight = np.zeros(width, dtype=np.float32)
+    weight[11] = 1.0
+    head = ItemHead(4, np.zeros(width, np.float32), np.ones(width, np.float32), weight)
+    model = LocalModel("with-head", local_model._decoder, local_model._tokenizer, item_head=head)
+    distribution = LocalBackend(model).item_distribution(ITEMS, ["A", "B"])
+    logits = features[:, 11].astype(np.float64)
+    expected = logits - np.log(np.exp(logits).sum())
+    assert distribution.logprobs == pytest.approx(expected.tolist(), abs=1e-5)
+    assert distribution.prompt_tokens == len(local_model.encode(ITEMS))
+
+
+def test_a_model_without_an_item_head_says_so(local_backend: LocalBackend) -> None:
+    with pytest.raises(NotSupportedError, match="no item head"):
+        local_backend.item_distribution(ITEMS, ["A", "B"])

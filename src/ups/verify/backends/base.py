@@ -195,6 +195,18 @@ class Backend(Protocol):
         ...
 
 
+@runtime_checkable
+class ItemReader(Protocol):
+    """A backend that can also read which item of a lettered list (``A) ...`` lines) in the
+    prompt's last message the model takes for the answer, from its hidden states rather than
+    from a reply (see :mod:`ups.verify.item_head`); an optional capability."""
+
+    def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
+        """Log-probabilities that each listed item is the answer; raises
+        :class:`~ups.verify.errors.NotSupportedError` when the model has no means to read them."""
+        ...
+
+
 def check_sampling(
     temperature: float, max_tokens: int, stop: Sequence[str], top_logprobs: int = 0
 ) -> tuple[str, ...]:

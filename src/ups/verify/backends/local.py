@@ -18,11 +18,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy.typing as npt
+
 from ups.runs import file_sha256
 from ups.verify.backends.base import (
     ChoiceDistribution,
     Completion,
     GeneratedToken,
+    Message,
     Prompt,
     check_candidates,
     check_sampling,
@@ -31,6 +34,8 @@ from ups.verify.backends.base import (
 )
 from ups.verify.backends.spec import BackendSpec
 from ups.verify.backends.weights import converted_dir, merge_lora, resolve_source
+from ups.verify.errors import NotSupportedError
+from ups.verify.item_head import ITEM_HEAD_FILE, ItemHead, item_line_ends
 from ups.verify.paths import ADAPTED_VERIFIER, ADAPTER_FILE, shipped_adapter_dir
 
 ADAPTED_BASE = "smollm2"
@@ -65,11 +70,18 @@ class LocalModel:
     """A causal language model and its tokenizer, used one request at a time."""
 
     def __init__(
-        self, name: str, decoder: LlamaDecoder, tokenizer: Any, *, reference: Any = None
+        self,
+        name: str,
+        decoder: LlamaDecoder,
+        tokenizer: Any,
+        *,
+        reference: Any = None,
+        item_head: ItemHead | None = None,
     ) -> None:
         import torch
 
         self.name = name
+        self.item_head = item_head
         self._decoder = decoder
         self._model = reference
         """The ``transformers`` model the weights were loaded into, kept for a float32 load
@@ -93,6 +105,7 @@ class LocalModel:
         cache_dir: Path | None = None,
         dtype: str = "float32",
         adapter: Path | None = None,
+        item_head: Path | None = None,
     ) -> LocalModel:
         """Load from the safetensors copy, converting the GGUF file on first use.
 
@@ -101,7 +114,9 @@ class LocalModel:
         adapter merged into the float32 weights before any conversion (see
         :func:`~ups.verify.backends.weights.merge_lora`, which raises
         :class:`~ups.verify.backends.weights.AdapterError` for a file that does not fit). Both
-        become part of :attr:`name`, so the response cache keeps their replies apart.
+        become part of :attr:`name`, so the response cache keeps their replies apart, as does
+        ``item_head`` (an :class:`~ups.verify.item_head.ItemHead` file for
+        :meth:`item_distribution`).
         """
         import torch
         from transformers import AutoModelForCausalLM, AutoTokenizer
@@ -118,9 +133,11 @@ class LocalModel:
         if adapter is not None:
             merge_lora(model, adapter)
         decoder = LlamaDecoder.from_state_dict(model.config, model.state_dict(), DTYPES[dtype])
-        name = variant_name(source.name, dtype, adapter)
+        name = variant_name(source.name, dtype, adapter, item_head)
+        head = None if item_head is None else ItemHead.load(item_head)
         # a bfloat16 decoder holds converted copies: the float32 model is dropped here
-        return cls(name, decoder, tokenizer, reference=model if dtype == "float32" else None)
+        reference = model if dtype == "float32" else None
+        return cls(name, decoder, tokenizer, reference=reference, item_head=head)
 
     # --- tokens -----------------------------------------------------------------------------
 
@@ -201,6 +218,45 @@ class LocalModel:
         values = tuple(logsumexp([float(logprobs[i]) for i in ids]) for ids in token_ids)
         return ChoiceDistribution(names, values, prompt_tokens=prompt_tokens)
 
+    def item_features(self, prompt: Prompt, labels: Sequence[str], blocks: int) -> npt.NDArray[Any]:
+        """The residual stream after ``blocks`` blocks at the end of each item line ``A) ...``
+        of the prompt's last message (``[items, hidden]``)."""
+        text = prompt if isinstance(prompt, str) else self._chat_text(prompt)
+        content = prompt if isinstance(prompt, str) else prompt[-1].content
+        offset = text.rfind(content)
+        ends = [offset + end for end in item_line_ends(content, labels)]
+        encoded = self._tokenizer(text, add_special_tokens=False, return_offsets_mapping=True)
+        ids = [int(i) for i in encoded["input_ids"]]
+        if ids != self.encode(prompt):
+            raise RuntimeError(f"{self.name}: the chat text does not tokenize as the chat does")
+        spans = encoded["offset_mapping"]
+        positions = [max(k for k, (start, _) in enumerate(spans) if start <= end) for end in ends]
+        self._check_length(len(ids), 0)
+        with self._lock:
+            start = time.perf_counter()
+            hidden = self._decoder.hidden_states(ids, blocks)
+            self.model_seconds += time.perf_counter() - start
+        return hidden[positions].numpy()
+
+    def _chat_text(self, messages: Sequence[Message]) -> str:
+        return str(
+            self._tokenizer.apply_chat_template(
+                [m.to_dict() for m in messages], add_generation_prompt=True, tokenize=False
+            )
+        )
+
+    def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
+        """Log-probabilities that each listed item is the answer, read by the item head."""
+        if self.item_head is None:
+            raise NotSupportedError(f"{self.name} has no item head to read listed items with")
+        names = check_candidates(candidates)
+        features = self.item_features(prompt, names, self.item_head.blocks)
+        logprobs = self.item_head.log_probabilities(features)
+        prompt_tokens = len(self.encode(prompt))
+        return ChoiceDistribution(
+            names, tuple(float(v) for v in logprobs), prompt_tokens=prompt_tokens
+        )
+
     def generate(
         self,
         prompt: Prompt,
@@ -261,19 +317,20 @@ class LocalModel:
         return GeneratedToken(vocab[token], float(logprobs[token]), top)
 
 
-def variant_name(base: str, dtype: str, adapter: Path | None) -> str:
+def variant_name(base: str, dtype: str, adapter: Path | None, item_head: Path | None = None) -> str:
     """The model's name with what changes its replies: ``smollm2``, ``smollm2@bfloat16``,
-    ``smollm2+<adapter>-<sha256 prefix>``. The response cache is keyed by it."""
+    ``smollm2+<adapter>-<sha256 prefix>`` (and ``+<item head>-<prefix>``). The response cache
+    is keyed by it."""
     name = base
-    if adapter is not None:
-        digest = file_sha256(adapter)[:12]
-        name += f"+{adapter.stem}-{digest}"
+    for part in (adapter, item_head):
+        if part is not None:
+            name += f"+{part.stem}-{file_sha256(part)[:12]}"
     if dtype != "float32":
         name += f"@{dtype}"
     return name
 
 
-_LOADED: dict[tuple[str, Path | None, str, Path | None], LocalModel] = {}
+_LOADED: dict[tuple[str, Path | None, str, Path | None, Path | None], LocalModel] = {}
 _LOADING = threading.Lock()
 
 
@@ -292,19 +349,22 @@ def shared_local_model(
     the same most likely option in every group of queries, and float32 is 2.5-7x faster on CPUs
     without native bfloat16 (which then emulate it), while bfloat16 wins only on those with.
     """
+    item_head = None
     if name_or_path == ADAPTED_VERIFIER:
         adapter = shipped_adapter_dir() / ADAPTER_FILE
+        shipped_head = shipped_adapter_dir() / ITEM_HEAD_FILE
+        item_head = shipped_head if shipped_head.is_file() else None
         if not adapter.is_file():
             raise FileNotFoundError(
                 f"the adapter of local:{ADAPTED_VERIFIER} is not at {adapter}: train it with "
                 f"`ups train-verifier --export {adapter.parent}`"
             )
         name_or_path = ADAPTED_BASE
-    key = (name_or_path, cache_dir, dtype, adapter)
+    key = (name_or_path, cache_dir, dtype, adapter, item_head)
     with _LOADING:
         if key not in _LOADED:
             _LOADED[key] = LocalModel.load(
-                name_or_path, cache_dir=cache_dir, dtype=dtype, adapter=adapter
+                name_or_path, cache_dir=cache_dir, dtype=dtype, adapter=adapter, item_head=item_head
             )
         return _LOADED[key]
 
@@ -382,3 +442,6 @@ class LocalBackend:
 
     def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
         return self._model.choice_distribution(prompt, candidates)
+
+    def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
+        return self._model.item_distribution(prompt, candidates)

@@ -1,0 +1,72 @@
+"""``ups train-verifier``'s item-head stage: which examples it fits on and with what targets,
+and the checks on an existing adapter it fits a head to (before any model is loaded)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from ups.bench.train_verifier import VerifierTrainingConfig, check_adapter_source, item_examples
+from ups.verify.adaptation.dataset import DataConfig
+from ups.verify.adaptation.examples import Example
+from ups.verify.backends.base import Message
+from ups.verify.paths import shipped_adapter_dir
+from ups.verify.prompts import PromptRole
+
+
+def example(role: PromptRole, answer: str) -> Example:
+    return Example(role, (Message("user", "-"),), answer, "pnp_cup", "direction")
+
+
+def test_the_head_fits_on_item_listing_prompts_with_their_replies_as_targets() -> None:
+    examples = [
+        example(PromptRole.COT_SCORE, "A: .5\nB: .5"),
+        example(PromptRole.VANILLA_SCORE, "A: .05\nB: .9\nC: .05"),
+        example(PromptRole.INTENT_HYPOTHESES, "1. left\n2. right"),
+        example(PromptRole.INTENT_PROBABILITIES, "A: .95\nB: .05"),
+        example(PromptRole.INTENT_OPTION_SCORE, "A: 1\nB: 0"),
+    ]
+    chosen = item_examples(examples, 2)
+    assert [e.role for e, _ in chosen] == [
+        PromptRole.VANILLA_SCORE,
+        PromptRole.INTENT_PROBABILITIES,
+    ]
+    assert [t for _, t in chosen] == [pytest.approx((0.05, 0.9, 0.05)), pytest.approx((0.95, 0.05))]
+    assert len(item_examples(examples, 10)) == 3
+
+
+def copy_shipped(tmp_path: Path) -> Path:
+    folder = tmp_path / "adapter"
+    shutil.copytree(shipped_adapter_dir(), folder)
+    return folder
+
+
+def test_the_shipped_adapter_is_a_valid_source_for_the_default_settings(tmp_path: Path) -> None:
+    manifest = check_adapter_source(VerifierTrainingConfig(), shipped_adapter_dir())
+    assert manifest["adapter_sha256"]
+
+
+def test_an_adapter_trained_on_other_data_or_altered_is_refused(tmp_path: Path) -> None:
+    folder = copy_shipped(tmp_path)
+    other = VerifierTrainingConfig(data=DataConfig(seed=1))
+    with pytest.raises(ValueError, match="other data settings"):
+        check_adapter_source(other, folder)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest["adapter_sha256"] = "0" * 64
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match=r"is not the adapter its manifest\.json describes"):
+        check_adapter_source(VerifierTrainingConfig(), folder)
+
+
+def test_a_folder_without_an_adapter_is_a_one_line_error(
+    one_line_error: Callable[[list[str], str], None], tmp_path: Path
+) -> None:
+    one_line_error(
+        ["train-verifier", "--adapter-from", str(tmp_path), "--run-dir", str(tmp_path / "run")],
+        f"error: --adapter-from {tmp_path}: needs adapter.safetensors and manifest.json",
+    )
+    assert not (tmp_path / "run").exists()
