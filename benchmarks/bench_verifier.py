@@ -58,6 +58,10 @@ class CountingBackend:
         self.usage.record(result)
         return result
 
+    @property
+    def reads_items(self) -> bool:
+        return self.inner.reads_items
+
     def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
         result = self.inner.item_distribution(prompt, candidates)
         self.usage.record(result)

@@ -89,6 +89,7 @@ class FakeItemReader(FakeScriptedBackend):
 
     items: Callable[[Sequence[Message], Sequence[str]], Sequence[float]] | None = None
     item_requests: list[tuple[Message, ...]] = field(default_factory=list)
+    reads_items: bool = True
 
     def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
         assert not isinstance(prompt, str) and self.items is not None

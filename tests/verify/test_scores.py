@@ -17,6 +17,7 @@ import torch
 from ups.types import Query
 from ups.verify.backends.base import Completion, GeneratedToken
 from ups.verify.backends.local import LocalModel
+from ups.verify.cache import cached
 from ups.verify.conversation import Usage
 from ups.verify.errors import (
     NoChoiceProbabilityError,
@@ -260,6 +261,20 @@ def test_without_an_item_head_the_reply_is_read(scripted: Any, item_reader: Any)
     assert function.score(PLACE).probs == pytest.approx((0.6, 0.3, 0.1))
     assert function.score(PLACE).probs == pytest.approx((0.6, 0.3, 0.1))
     assert len(refusing.item_requests) == 1  # asked once, refused, then never again
+
+
+def test_a_replay_from_a_read_only_cache_takes_the_recorded_path(
+    item_reader: Any, tmp_path: Path
+) -> None:
+    """A backend that says it has no item head is never asked for items, so a replay of its
+    recorded replies needs no item record."""
+    path = tmp_path / "c.sqlite3"
+    recording = item_reader(["A: 0.7\nB: 0.2\nC: 0.1"], reads_items=False)
+    first = score_function("vanilla", cached(recording, path)).score(PLACE)
+    replay = item_reader([], reads_items=False)
+    again = score_function("vanilla", cached(replay, path, "ro")).score(PLACE)
+    assert again.probs == first.probs == pytest.approx((0.7, 0.2, 0.1))
+    assert recording.item_requests == replay.item_requests == []
 
 
 def test_marginalise_rejects_a_weighted_intent_without_distribution() -> None:

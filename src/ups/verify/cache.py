@@ -416,9 +416,13 @@ class CachedBackend:
     def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
         return self._distribution("choice", prompt, candidates)
 
+    @property
+    def reads_items(self) -> bool:
+        return isinstance(self.inner, ItemReader) and self.inner.reads_items
+
     def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
         """The inner backend's item reading (see :class:`ItemReader`), through the cache."""
-        if not isinstance(self.inner, ItemReader):
+        if not self.reads_items:
             raise NotSupportedError(f"{self.inner.name} cannot read listed items")
         return self._distribution("items", prompt, candidates)
 

@@ -217,7 +217,7 @@ class _LLMScore(ABC):
     ) -> tuple[float, ...] | None:
         """The item head's probabilities, or None when the backend cannot read items."""
         try:
-            if not isinstance(self.backend, ItemReader):
+            if not (isinstance(self.backend, ItemReader) and self.backend.reads_items):
                 raise NotSupportedError(f"{self.backend.name} cannot read listed items")
             distribution = self.backend.item_distribution(prompt.messages, labels)
         except NotSupportedError as error:

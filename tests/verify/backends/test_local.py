@@ -148,6 +148,7 @@ def test_the_item_head_reads_the_features(local_model: LocalModel) -> None:
     weight[11] = 1.0
     head = ItemHead(4, np.zeros(width, np.float32), np.ones(width, np.float32), weight)
     model = LocalModel("with-head", local_model._decoder, local_model._tokenizer, item_head=head)
+    assert LocalBackend(model).reads_items
     distribution = LocalBackend(model).item_distribution(ITEMS, ["A", "B"])
     logits = features[:, 11].astype(np.float64)
     expected = logits - np.log(np.exp(logits).sum())
@@ -156,5 +157,6 @@ def test_the_item_head_reads_the_features(local_model: LocalModel) -> None:
 
 
 def test_a_model_without_an_item_head_says_so(local_backend: LocalBackend) -> None:
+    assert not local_backend.reads_items
     with pytest.raises(NotSupportedError, match="no item head"):
         local_backend.item_distribution(ITEMS, ["A", "B"])

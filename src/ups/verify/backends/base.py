@@ -201,9 +201,15 @@ class ItemReader(Protocol):
     prompt's last message the model takes for the answer, from its hidden states rather than
     from a reply (see :mod:`ups.verify.item_head`); an optional capability."""
 
+    @property
+    def reads_items(self) -> bool:
+        """Whether :meth:`item_distribution` can answer (known without asking, so that a
+        replay from a read-only cache takes the same path as the run that recorded it)."""
+        ...
+
     def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
         """Log-probabilities that each listed item is the answer; raises
-        :class:`~ups.verify.errors.NotSupportedError` when the model has no means to read them."""
+        :class:`~ups.verify.errors.NotSupportedError` when :attr:`reads_items` is false."""
         ...
 
 

@@ -443,5 +443,9 @@ class LocalBackend:
     def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
         return self._model.choice_distribution(prompt, candidates)
 
+    @property
+    def reads_items(self) -> bool:
+        return self._model.item_head is not None
+
     def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
         return self._model.item_distribution(prompt, candidates)
