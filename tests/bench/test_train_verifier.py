@@ -70,3 +70,33 @@ def test_a_folder_without_an_adapter_is_a_one_line_error(
         f"error: --adapter-from {tmp_path}: needs adapter.safetensors and manifest.json",
     )
     assert not (tmp_path / "run").exists()
+
+
+def test_a_tiny_run_trains_the_adapter_then_the_head_and_exports_both(tmp_path: Path) -> None:
+    """The whole command on a tiny configuration: the head is fitted to the run's own adapter,
+    its features resume from their chunks (a rerun gives the same bytes), and the export holds
+    what ``local:ups-verifier`` loads."""
+    import torch
+
+    from ups.bench.train_verifier import FEATURES_DIR, export_adapter, train_verifier
+    from ups.verify.adaptation.trainer import AdapterConfig
+    from ups.verify.item_head import ITEM_HEAD_FILE, ItemHeadConfig
+
+    torch.set_num_threads(1)
+    config = VerifierTrainingConfig(
+        data=DataConfig(instructions=60, examples=12),
+        adapter=AdapterConfig(top_layers=1, rank=2, epochs=1, accumulation=4, dtype="float32"),
+        item_head=ItemHeadConfig(head_blocks=3, head_examples=6, head_steps=20),
+    )
+    run = tmp_path / "run"
+    summary = train_verifier(config, run, progress=False)
+    fitted = summary["item_head_examples"]
+    assert 2 <= fitted <= 6 and sum(summary["item_head_roles"].values()) == fitted
+    assert len(list((run / FEATURES_DIR).glob("*.npz"))) == 1
+    again = train_verifier(config, run, progress=False)
+    assert again["item_head_sha256"] == summary["item_head_sha256"]
+    target = tmp_path / "assets"
+    export_adapter(run, target)
+    manifest = json.loads((target / "manifest.json").read_text())
+    assert manifest["item_head_sha256"] == summary["item_head_sha256"]
+    assert (target / ITEM_HEAD_FILE).read_bytes() == (run / ITEM_HEAD_FILE).read_bytes()
