@@ -224,6 +224,8 @@ class LocalModel:
         text = prompt if isinstance(prompt, str) else self._chat_text(prompt)
         content = prompt if isinstance(prompt, str) else prompt[-1].content
         offset = text.rfind(content)
+        if offset < 0:
+            raise RuntimeError(f"{self.name}: the chat template does not keep the message verbatim")
         ends = [offset + end for end in item_line_ends(content, labels)]
         encoded = self._tokenizer(text, add_special_tokens=False, return_offsets_mapping=True)
         ids = [int(i) for i in encoded["input_ids"]]
