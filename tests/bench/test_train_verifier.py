@@ -30,13 +30,15 @@ def test_the_head_fits_on_item_listing_prompts_with_their_replies_as_targets() -
         example(PromptRole.INTENT_PROBABILITIES, "A: .95\nB: .05"),
         example(PromptRole.INTENT_OPTION_SCORE, "A: 1\nB: 0"),
     ]
-    chosen = item_examples(examples, 2)
-    assert [e.role for e, _ in chosen] == [
+    chosen = item_examples(examples, 1)
+    assert [e.role for e, _ in chosen] == [PromptRole.VANILLA_SCORE]
+    assert chosen[0][1] == pytest.approx((0.05, 0.9, 0.05))
+    every = item_examples(examples, 10)
+    assert [e.role for e, _ in every] == [
         PromptRole.VANILLA_SCORE,
-        PromptRole.INTENT_PROBABILITIES,
+        PromptRole.INTENT_OPTION_SCORE,
     ]
-    assert [t for _, t in chosen] == [pytest.approx((0.05, 0.9, 0.05)), pytest.approx((0.95, 0.05))]
-    assert len(item_examples(examples, 10)) == 3
+    assert every[1][1] == pytest.approx((1.0, 0.0))
 
 
 def copy_shipped(tmp_path: Path) -> Path:
@@ -92,7 +94,7 @@ def test_a_tiny_run_trains_the_adapter_then_the_head_and_exports_both(tmp_path: 
     summary = train_verifier(config, run, progress=False)
     fitted = summary["item_head_examples"]
     assert 2 <= fitted <= 6 and sum(summary["item_head_roles"].values()) == fitted
-    assert len(list((run / FEATURES_DIR).glob("*.npz"))) == 1
+    assert len(list((run / FEATURES_DIR).glob("*/*.npz"))) == 1
     again = train_verifier(config, run, progress=False)
     assert again["item_head_sha256"] == summary["item_head_sha256"]
     target = tmp_path / "assets"

@@ -223,18 +223,17 @@ def test_the_item_head_reads_the_vanilla_prompt_without_a_reply(item_reader: Any
     assert result.usage == Usage(1, 10, 0)
 
 
-def test_bayesian_intent_reads_intents_and_options_with_the_item_head(item_reader: Any) -> None:
-    # hypotheses generated; P(theta|L) = (.25, .75) and P(y|theta) read by the head:
+def test_bayesian_intent_reads_the_options_with_the_item_head(item_reader: Any) -> None:
+    # hypotheses and P(theta|L) = (.25, .75) from replies; P(y|theta) read by the head:
     # left (.8, .1, .1), right (.2, .6, .2) => (.25*.8 + .75*.2, .25*.1 + .75*.6, .25*.1 + .75*.2)
     table = {
-        "possible intents": [0.25, 0.75],
         "goal is: The cup goes in the left": [0.8, 0.1, 0.1],
         "goal is: The cup goes in the right": [0.2, 0.6, 0.2],
     }
-    backend = item_reader([TWO_INTENTS], items=item_logprobs(table))
+    backend = item_reader([TWO_INTENTS, "A: .25\nB: .75"], items=item_logprobs(table))
     result = score_function("bayesian_intent", backend).score(PLACE)
     assert result.probs == pytest.approx((0.35, 0.475, 0.175))
-    assert len(backend.requests) == 1 and len(backend.item_requests) == 3
+    assert len(backend.requests) == 2 and len(backend.item_requests) == 2
     assert result.details["intent_probs"] == pytest.approx([0.25, 0.75])
 
 

@@ -10,6 +10,7 @@ them from.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import time
@@ -244,8 +245,17 @@ def train_item_head(
 
     from ups.verify.backends.local import LocalModel
 
-    model = LocalModel.load(base, adapter=run.file(ADAPTER_FILE))
+    adapter = run.file(ADAPTER_FILE)
+    model = LocalModel.load(base, adapter=adapter)
     chosen = item_examples(examples, config.head_examples)
+    # the chunks are kept under what they were read from: other examples, another block or
+    # another adapter never reuse them
+    key = {
+        "adapter": file_sha256(adapter),
+        "blocks": config.head_blocks,
+        "examples": [e.to_dict() for e, _ in chosen],
+    }
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     features: list[Any] = []
     started = time.perf_counter()
     columns = (
@@ -259,7 +269,7 @@ def train_item_head(
         task = bar.add_task("features", total=len(chosen))
         for start in range(0, len(chosen), FEATURE_CHUNK):
             chunk = chosen[start : start + FEATURE_CHUNK]
-            path = run.file(f"{FEATURES_DIR}/{start // FEATURE_CHUNK:04d}.npz")
+            path = run.file(f"{FEATURES_DIR}/{digest}/{start // FEATURE_CHUNK:04d}.npz")
             if path.exists():
                 with np.load(path) as stored:
                     features.extend(stored[f"f{i}"] for i in range(len(chunk)))

@@ -9,9 +9,9 @@ letter: LoRA adapters on its top 4 or 8 layers, trained on exactly those prompts
 steps, stay at chance (1/3) on them. The head reads the judgement where the model forms it: a
 linear score of each listed item's line-end state, a softmax over the items.
 
-It applies to prompts whose list comes after everything the judgement depends on (the vanilla
-score, the intent-probability and the option-given-intent prompts); a prompt that states more
-after the list (chain of thought's analysis) is beyond what the line ends have seen.
+It applies to prompts whose list of options comes after everything the judgement depends on
+(the vanilla score and the option-given-intent prompt, :data:`ITEM_ROLES`); a prompt that states
+more after the list (chain of thought's analysis) is beyond what the line ends have seen.
 """
 
 from __future__ import annotations
@@ -32,12 +32,11 @@ from ups.verify.prompts import PromptRole
 ITEM_HEAD_FILE = "item_head.safetensors"
 """The head's file, in a training run and beside the shipped adapter."""
 
-ITEM_ROLES = (
-    PromptRole.VANILLA_SCORE,
-    PromptRole.INTENT_PROBABILITIES,
-    PromptRole.INTENT_OPTION_SCORE,
-)
-"""The prompts the head reads: each lists its items after everything the choice depends on."""
+ITEM_ROLES = (PromptRole.VANILLA_SCORE, PromptRole.INTENT_OPTION_SCORE)
+"""The prompts the head reads: each lists its options after everything the choice depends on.
+The intent-probability prompt does too, but on generated dev instructions (seed 777) a head
+fitted on it as well put 0.37-0.44 on the less likely intent of an ambiguous instruction where
+the reply's digits put 0.47-0.49 (0.5 is right), so its intents are read from the reply."""
 
 Array = npt.NDArray[np.float32]
 _ITEM_LINE = re.compile(r"(?m)^([A-Z])\) [^\n]*")
