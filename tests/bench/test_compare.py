@@ -114,8 +114,13 @@ def test_the_reading_a_run_manifest_records_tells_two_runs_of_one_verifier_apart
         tmp_path / "old" / "nut_square",
         results("nut_square", "vanilla (local:ups-verifier)", 0.9, 1.0),
     )
+    logits = tmp_path / "logits" / "nut_square"
+    write(logits, results("nut_square", "logits (local:ups-verifier)", 0.9, 1.0))
+    (logits / "manifest.json").write_text(json.dumps(manifest))
     runs = find_runs([tmp_path])
+    # letter logits read no reported probabilities: whatever the manifest says, no reading
     assert [r.verifier for r in runs] == [
+        "local:ups-verifier logits",
         "local:ups-verifier vanilla",
         "local:ups-verifier vanilla [head]",
         "local:ups-verifier vanilla [tokens]",

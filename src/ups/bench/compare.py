@@ -22,6 +22,7 @@ from matplotlib.patches import Patch
 
 from ups.bench.figures import CATEGORIES, save_figure
 from ups.runs import MANIFEST
+from ups.verify.scores import READ_SCORES
 
 RESULTS_FILE = "results.json"
 METHODS = ("Simple Set", "APS", "CP", "Forewarn")
@@ -53,7 +54,8 @@ class NarrationRun:
     """method -> category (and ``overall``) -> metric name -> value."""
     reading: str | None = None
     """How the verifier's probabilities were read (``head``, ``tokens``, ``text``), as the run's
-    manifest records it; None for a run that recorded none (before readings were options)."""
+    manifest records it; None for a score that reads none (letter logits) or a run that
+    recorded none (before readings were options)."""
 
     @property
     def verifier(self) -> str:
@@ -86,7 +88,9 @@ class NarrationRun:
                 ),
                 qhat=float(data["qhat"]["CP"]),
                 metrics=data["metrics"],
-                reading=_recorded_reading(path.parent / MANIFEST),
+                reading=_recorded_reading(path.parent / MANIFEST)
+                if match["score"] in READ_SCORES
+                else None,
             )
         except KeyError as missing:
             raise ComparisonError(

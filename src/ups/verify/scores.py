@@ -60,6 +60,9 @@ from ups.verify.token_values import expected_probabilities
 
 SCORE_FUNCTIONS = ("vanilla", "cot", "bayesian_intent", "logits", "forewarn")
 VALUE_READINGS = ("head", "tokens", "text")
+READ_SCORES = ("vanilla", "cot", "bayesian_intent")
+"""The score functions whose reported probabilities are read (the value reading applies); the
+letter logits and Forewarn's pick are not."""
 DEFAULT_VALUE_READING = "head"
 VALUE_READING_HELP = (
     "how reported probabilities are read: head (the backend's item head, where it has one: "
