@@ -86,14 +86,13 @@ def test_a_tiny_run_trains_the_adapter_then_the_head_and_exports_both(tmp_path: 
 
     torch.set_num_threads(1)
     config = VerifierTrainingConfig(
-        data=DataConfig(instructions=60, examples=12),
+        data=DataConfig(instructions=60, examples=24),  # 6 of them vanilla or option-given-intent
         adapter=AdapterConfig(top_layers=1, rank=2, epochs=1, accumulation=4, dtype="float32"),
         item_head=ItemHeadConfig(head_blocks=3, head_examples=6, head_steps=20),
     )
     run = tmp_path / "run"
     summary = train_verifier(config, run, progress=False)
-    fitted = summary["item_head_examples"]
-    assert 2 <= fitted <= 6 and sum(summary["item_head_roles"].values()) == fitted
+    assert summary["item_head_examples"] == sum(summary["item_head_roles"].values()) == 6
     assert len(list((run / FEATURES_DIR).glob("*/*.npz"))) == 1
     again = train_verifier(config, run, progress=False)
     assert again["item_head_sha256"] == summary["item_head_sha256"]

@@ -53,7 +53,7 @@ def test_narration_for_all_tasks_writes_tables_json_and_figures(tmp_path: Path) 
         ),
         (
             ["--verifier", "llm:local:smollm2", "--value-reading", "digits"],
-            "error: --value-reading digits: must be one of tokens, text",
+            "error: --value-reading digits: must be one of head, tokens, text",
         ),
     ],
 )
