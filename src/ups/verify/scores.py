@@ -16,10 +16,12 @@
 Every result reports the requests it made and their tokens (replayed ones included, so the cost
 of a method does not depend on the cache), plus the intermediate results in ``details``.
 
-Reported probabilities are read, by default, as the expectation of each written number under the
-model's distribution of its digits (:mod:`ups.verify.token_values`) when the backend reports
-token alternatives, and from the text otherwise (``ScoreSettings.value_reading="text"`` always
-reads the text, as the paper does). The text-read values are kept in ``details`` beside them.
+Reported probabilities are read, by default, by the backend's item head where it has one and
+the prompt lists its options last (:mod:`ups.verify.item_head`: no reply is generated), else as
+the expectation of each written number under the model's distribution of its digits
+(:mod:`ups.verify.token_values`) when the backend reports token alternatives, and from the text
+otherwise (``ScoreSettings.value_reading`` = ``tokens`` skips the head, ``text`` always reads the
+text, as the paper does). The text-read values are kept in ``details`` beside them.
 """
 
 from __future__ import annotations
@@ -115,8 +117,9 @@ class ScoreSettings:
     logit_temperature: float = 4.0
     analysis_tokens: int = 256
     value_reading: str = DEFAULT_VALUE_READING
-    """``head``: the probabilities of a prompt that lists its options (or intents) after all it
-    depends on are read by the backend's item head where it has one
+    """``head``: the probabilities of the vanilla and option-given-intent prompts (which list
+    their options after all the choice depends on) are read by the backend's item head where it
+    has one
     (:class:`~ups.verify.backends.base.ItemReader`), else as ``tokens``; ``tokens``: a
     reported probability is its expectation under the model's digit distribution where the
     backend reports token alternatives, else as ``text``; ``text``: the written number."""
