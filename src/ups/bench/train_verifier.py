@@ -41,6 +41,11 @@ LOSS_FILE = "loss.jsonl"
 FEATURES_DIR = "item_features"
 FEATURE_CHUNK = 50
 """Examples per saved chunk of item features: an interrupted run redoes at most one chunk."""
+HEAD_OUTPUTS = {
+    ITEM_HEAD_FILE: "the item head read from the adapted model's hidden states",
+    FEATURES_DIR: "the item features the head was fitted on, by chunk",
+}
+"""The run's files of the item-head stage, as the run directory describes them."""
 
 
 @dataclass(frozen=True)
@@ -158,8 +163,7 @@ def train_verifier(
         DATA_FILE: "the generated training examples (prompt messages and target reply)",
         INSTRUCTIONS_FILE: "the generated instructions they were built from",
         ADAPTER_FILE: "the LoRA adapter (safetensors)",
-        ITEM_HEAD_FILE: "the item head read from the adapted model's hidden states",
-        FEATURES_DIR: "the item features the head was fitted on, by chunk",
+        **HEAD_OUTPUTS,
         LOSS_FILE: "training loss per optimiser step",
         figure.name: "the loss curve",
         ADAPTER_MANIFEST: "what the adapter is and how it was made",
@@ -209,8 +213,7 @@ def _head_for_adapter(
     run.file(ADAPTER_MANIFEST).write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     for name, description in {
         ADAPTER_FILE: f"the LoRA adapter, copied from {source}",
-        ITEM_HEAD_FILE: "the item head read from the adapted model's hidden states",
-        FEATURES_DIR: "the item features the head was fitted on, by chunk",
+        **HEAD_OUTPUTS,
         ADAPTER_MANIFEST: "what the adapter and the head are and how they were made",
     }.items():
         run.record_output(name, description)
