@@ -20,15 +20,17 @@ CATEGORIES = ("straightforward", "ambiguous", "incapable")
 
 
 def results(task: str, verifier: str, coverage: float, size: float) -> dict[str, Any]:
-    """A narration result with every method's coverage / set size set to the given values in
-    the straightforward category and 0.5 / 3.0 elsewhere."""
+    """A narration result with every method's coverage / episode set size set to the given
+    values in the straightforward category and 0.5 / 3.0 elsewhere (the per-query mean, 9.0,
+    is not what the table shows)."""
 
     def cell(category: str) -> dict[str, float]:
         first = category == "straightforward"
         return {
             "coverage": coverage if first else 0.5,
             "clarification_rate": 0.25,
-            "mean_set_size": size if first else 3.0,
+            "mean_set_size": 9.0,
+            "episode_set_size": size if first else 3.0,
         }
 
     return {
@@ -78,6 +80,23 @@ def test_rows_and_cells_come_from_each_run(tmp_path: Path) -> None:
     assert text.index("### nut_square") < text.index("### pnp_cup")
     assert len(json.loads(table.read_text())) == 2
     assert figure.stat().st_size > 0
+
+
+def test_a_run_written_before_a_metric_existed_shows_a_dash(tmp_path: Path) -> None:
+    data = results("pnp_cup", "vanilla (local:smollm2)", 0.9, 1.25)
+    for by_category in data["metrics"].values():
+        for cell in by_category.values():
+            del cell["episode_set_size"]
+    write(tmp_path / "old" / "pnp_cup", data)
+    (run,) = find_runs([tmp_path])
+    assert run.value("CP", "straightforward", "episode_set_size") is None
+    assert run.value("CP", "straightforward", "coverage") == 0.9
+    row = next(
+        line
+        for line in comparison_markdown([run]).splitlines()
+        if "| CP |" in line and "smollm2" in line
+    )
+    assert [c.strip() for c in row.strip("|").split("|")][-3:] == ["-", "-", "-"]
 
 
 def test_a_category_without_episodes_shows_as_a_dash(tmp_path: Path) -> None:

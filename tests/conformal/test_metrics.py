@@ -58,6 +58,8 @@ def test_outcomes_and_metrics_by_hand(batch: EpisodeBatch) -> None:
     assert overall.intervention_rate == pytest.approx(2 / 4)  # the {none} and the empty set
     assert overall.empty_set_rate == pytest.approx(1 / 4)
     assert overall.mean_set_size == pytest.approx(8 / 8)
+    # the largest set of each episode: 1, 2, 1, 1 (episode 3's empty first set does not count)
+    assert overall.episode_set_size == pytest.approx(5 / 4)
 
 
 def test_metrics_per_category(batch: EpisodeBatch) -> None:
@@ -68,6 +70,7 @@ def test_metrics_per_category(batch: EpisodeBatch) -> None:
     assert table["ambiguous"].clarification_rate == 1.0
     assert table["incapable"].intervention_rate == 1.0
     assert table["incapable"].coverage == 1.0
+    assert table["ambiguous"].episode_set_size == 2.0
 
 
 def test_padded_queries_do_not_count() -> None:
@@ -81,3 +84,4 @@ def test_padded_queries_do_not_count() -> None:
     assert metrics.n_queries == 1
     assert metrics.coverage == 1.0
     assert metrics.mean_set_size == 1.0
+    assert metrics.episode_set_size == 1.0

@@ -64,9 +64,10 @@ class NarrationRun:
 
     def value(self, method: str, category: str, metric: str) -> float | None:
         """A metric of one method in one category; None where the run had no such episode
-        (e.g. every incapable test episode was unscorable)."""
-        cell = self.metrics.get(method, {}).get(category)
-        return None if cell is None else float(cell[metric])
+        (e.g. every incapable test episode was unscorable) or was written before the metric
+        existed."""
+        value = self.metrics.get(method, {}).get(category, {}).get(metric)
+        return None if value is None else float(value)
 
     @classmethod
     def from_results(cls, path: Path) -> NarrationRun:
@@ -117,9 +118,9 @@ def format_value(value: float | None) -> str:
 
 
 def comparison_markdown(runs: Sequence[NarrationRun]) -> str:
-    """One table per task: a row per (verifier, method); coverage, clarification rate and mean
-    set size per category, with the verifier's informativeness, unscorable episodes and CP's
-    q-hat beside them."""
+    """One table per task: a row per (verifier, method); coverage, clarification rate and set
+    size (the largest set of each episode, the paper's target) per category, with the verifier's
+    informativeness, unscorable episodes and CP's q-hat beside them."""
     per_category = " | ".join(
         f"{name} {c[:5]}." for name in ("cov.", "clarify", "size") for c in CATEGORIES
     )
@@ -132,7 +133,7 @@ def comparison_markdown(runs: Sequence[NarrationRun]) -> str:
             for method in METHODS:
                 cells = [
                     format_value(run.value(method, category, metric))
-                    for metric in ("coverage", "clarification_rate", "mean_set_size")
+                    for metric in ("coverage", "clarification_rate", "episode_set_size")
                     for category in CATEGORIES
                 ]
                 lines.append(
@@ -152,7 +153,7 @@ def plot_comparison(runs: Sequence[NarrationRun], method: str, path: Path) -> Pa
     metrics = (
         ("coverage", "coverage"),
         ("clarification_rate", "clarify"),
-        ("mean_set_size", "set size"),
+        ("episode_set_size", "set size"),
     )
     figure, axes = plt.subplots(
         len(task_names),

@@ -48,7 +48,7 @@ def plot_uq_bars(
     panels = [
         ("Coverage", "coverage", {c: 1 - epsilon for c in CATEGORIES}),
         ("Clarification rate", "clarification_rate", CLARIFICATION_TARGET),
-        ("Set size", "mean_set_size", SET_SIZE_TARGET),
+        ("Set size (largest per episode)", "episode_set_size", SET_SIZE_TARGET),
     ]
     figure, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     width = 0.8 / max(len(methods), 1)
@@ -64,7 +64,7 @@ def plot_uq_bars(
             axis.hlines(targets[category], c - 0.45, c + 0.45, colors="k", linestyles="dashed")
         axis.set_xticks(x, CATEGORIES)
         axis.set_title(label)
-        if field != "mean_set_size":
+        if field != "episode_set_size":
             axis.set_ylim(0, 1.05)
     axes[0].legend(fontsize=8, loc="lower left")
     return save_figure(figure, path, title)

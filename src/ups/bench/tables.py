@@ -17,6 +17,7 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("intervene", "intervention_rate"),
     ("empty", "empty_set_rate"),
     ("set size", "mean_set_size"),
+    ("episode size", "episode_set_size"),
 )
 
 

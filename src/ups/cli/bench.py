@@ -314,7 +314,7 @@ def compare(
     for run in found:
         per_category = [
             "/".join(format_value(run.value("CP", c, metric)) for c in CATEGORIES)
-            for metric in ("coverage", "mean_set_size")
+            for metric in ("coverage", "episode_set_size")
         ]
         table.add_row(
             run.task,

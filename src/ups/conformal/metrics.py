@@ -2,9 +2,15 @@
 
 Episode-level rates count an episode once if any of its queries triggers the event (a robot
 that asks one question during a task has asked for clarification in that task); query-level
-rates count every verifier call. Coverage follows the paper's Theorem 1: an episode is covered
-when every true option of every query is in its set; ``coverage_any`` is KnowNo's weaker event
-(at least one true option per query).
+rates count every verifier call. Set size is reported both ways: ``mean_set_size`` over every
+query, and ``episode_set_size``, the largest set of each episode averaged over episodes. The
+paper's target (2 for an ambiguous instruction, 1 otherwise) is the episode's: an ambiguous
+request is open at one deciding query, so a perfect verifier's per-query mean is below 2 by
+construction (1.5 with two phases, 1.33 with three).
+
+Coverage follows the paper's Theorem 1: an episode is covered when every true option of every
+query is in its set; ``coverage_any`` is KnowNo's weaker event (at least one true option per
+query).
 """
 
 from __future__ import annotations
@@ -87,6 +93,7 @@ class Metrics:
     intervention_rate: float
     empty_set_rate: float
     mean_set_size: float
+    episode_set_size: float
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -122,6 +129,9 @@ def compute_metrics(outcomes: SetOutcomes, episodes: npt.ArrayLike | None = None
         intervention_rate=_rate(any_query(outcomes.intervene)),
         empty_set_rate=_rate(any_query(outcomes.empty)),
         mean_set_size=_rate(sizes.astype(np.float64)),
+        episode_set_size=_rate(
+            np.max(np.where(real, outcomes.size[select], 0), axis=-1).astype(np.float64)
+        ),
     )
 
 
