@@ -28,7 +28,7 @@ from rich.table import Table
 
 from ups import tasks
 from ups.types import Query
-from ups.verify.backends.base import ChoiceDistribution, Completion, Prompt
+from ups.verify.backends.base import ChoiceDistribution, Completion, Prompt, ReplyBranches
 from ups.verify.backends.local import LocalBackend
 from ups.verify.backends.spec import parse_spec
 from ups.verify.cache import cached
@@ -64,6 +64,22 @@ class CountingBackend:
 
     def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
         result = self.inner.item_distribution(prompt, candidates)
+        self.usage.record(result)
+        return result
+
+    @property
+    def branches_replies(self) -> bool:
+        return self.inner.branches_replies
+
+    def reply_branches(
+        self, prompt: Prompt, *, max_tokens: int, min_probability: float, max_branches: int
+    ) -> ReplyBranches:
+        result = self.inner.reply_branches(
+            prompt,
+            max_tokens=max_tokens,
+            min_probability=min_probability,
+            max_branches=max_branches,
+        )
         self.usage.record(result)
         return result
 

@@ -136,9 +136,14 @@ def test_the_reading_a_run_manifest_records_tells_two_runs_of_one_verifier_apart
     logits = tmp_path / "logits" / "nut_square"
     write(logits, results("nut_square", "logits (local:ups-verifier)", 0.9, 1.0))
     (logits / "manifest.json").write_text(json.dumps(manifest))
+    chain = tmp_path / "chain" / "nut_square"
+    write(chain, results("nut_square", "bayesian_intent (local:ups-verifier)", 0.9, 1.0))
+    verifier = {"llm": "local:ups-verifier", "value_reading": "head", "intent_reading": "reply"}
+    (chain / "manifest.json").write_text(json.dumps({"config": {"verifier": verifier}}))
     runs = find_runs([tmp_path])
     # letter logits read no reported probabilities: whatever the manifest says, no reading
     assert [r.verifier for r in runs] == [
+        "local:ups-verifier bayesian_intent [head, reply intents]",
         "local:ups-verifier logits",
         "local:ups-verifier vanilla",
         "local:ups-verifier vanilla [head]",

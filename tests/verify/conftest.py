@@ -14,7 +14,13 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from ups.verify.backends.base import ChoiceDistribution, Completion, Message, Prompt
+from ups.verify.backends.base import (
+    ChoiceDistribution,
+    Completion,
+    Message,
+    Prompt,
+    ReplyBranches,
+)
 from ups.verify.backends.local import LocalBackend, LocalModel
 from ups.verify.server import OpenAICompatibleServer
 
@@ -101,6 +107,30 @@ class FakeItemReader(FakeScriptedBackend):
         )
 
 
+@dataclass
+class FakeReplyBrancher(FakeItemReader):
+    """A scripted item reader that also enumerates replies: ``branches(messages)`` gives the
+    (text, log-probability) pairs; requests and their arguments are recorded in
+    ``branch_requests``."""
+
+    branches: Callable[[Sequence[Message]], Sequence[tuple[str, float]]] | None = None
+    branch_requests: list[tuple[tuple[Message, ...], int, float, int]] = field(default_factory=list)
+    branches_replies: bool = True
+
+    def reply_branches(
+        self, prompt: Prompt, *, max_tokens: int, min_probability: float, max_branches: int
+    ) -> ReplyBranches:
+        assert not isinstance(prompt, str) and self.branches is not None
+        self.branch_requests.append((tuple(prompt), max_tokens, min_probability, max_branches))
+        pairs = list(self.branches(prompt))
+        return ReplyBranches(
+            tuple(t for t, _ in pairs),
+            tuple(lp for _, lp in pairs),
+            prompt_tokens=self.prompt_tokens,
+            completion_tokens=self.completion_tokens,
+        )
+
+
 @pytest.fixture
 def scripted() -> type[FakeScriptedBackend]:
     return FakeScriptedBackend
@@ -109,6 +139,11 @@ def scripted() -> type[FakeScriptedBackend]:
 @pytest.fixture
 def item_reader() -> type[FakeItemReader]:
     return FakeItemReader
+
+
+@pytest.fixture
+def reply_brancher() -> type[FakeReplyBrancher]:
+    return FakeReplyBrancher
 
 
 @pytest.fixture(scope="session")

@@ -137,6 +137,26 @@ def test_item_distributions_round_trip_apart_from_choices(
         without.item_distribution(PROMPT, ["A", "B"])
 
 
+def test_reply_branches_round_trip_per_setting(
+    reply_brancher: Any, scripted: Any, tmp_path: Path
+) -> None:
+    inner = reply_brancher([], branches=lambda m: [("1. left", -0.2), ("1. right", -1.9)])
+    backend = cached(inner, tmp_path / "c.sqlite3")
+    fresh = backend.reply_branches(PROMPT, max_tokens=40, min_probability=0.05, max_branches=2)
+    again = backend.reply_branches(PROMPT, max_tokens=40, min_probability=0.05, max_branches=2)
+    assert again.cached and not fresh.cached and len(inner.branch_requests) == 1
+    assert (again.texts, again.logprobs) == (("1. left", "1. right"), (-0.2, -1.9))
+    assert (again.prompt_tokens, again.completion_tokens) == (10, 3)
+    # another floor or branch count is another request
+    backend.reply_branches(PROMPT, max_tokens=40, min_probability=0.1, max_branches=2)
+    backend.reply_branches(PROMPT, max_tokens=40, min_probability=0.05, max_branches=3)
+    assert len(inner.branch_requests) == 3
+    without = cached(scripted([]), tmp_path / "other.sqlite3")
+    assert not without.branches_replies
+    with pytest.raises(NotSupportedError, match="cannot enumerate its replies"):
+        without.reply_branches(PROMPT, max_tokens=40, min_probability=0.05, max_branches=2)
+
+
 def test_read_only_replays_and_refuses_misses(scripted: Any, tmp_path: Path) -> None:
     path = tmp_path / "c.sqlite3"
     cached(scripted(["recorded"]), path).complete(PROMPT, max_tokens=8)

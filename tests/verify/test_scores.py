@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from ups.types import Query
-from ups.verify.backends.base import Completion, GeneratedToken
+from ups.verify.backends.base import Completion, GeneratedToken, ReplyBranches
 from ups.verify.backends.local import LocalModel
 from ups.verify.cache import cached
 from ups.verify.conversation import Usage
@@ -34,6 +34,7 @@ from ups.verify.scores import (
     ScoreResult,
     ScoreSettings,
     build_score_function,
+    intent_marginals,
     marginalise,
     score_function,
 )
@@ -235,6 +236,68 @@ def test_bayesian_intent_reads_the_options_with_the_item_head(item_reader: Any) 
     assert result.probs == pytest.approx((0.35, 0.475, 0.175))
     assert len(backend.requests) == 2 and len(backend.item_requests) == 2
     assert result.details["intent_probs"] == pytest.approx([0.25, 0.75])
+
+
+def test_intent_marginals_spread_each_list_over_its_intents() -> None:
+    # lists with probabilities .3 / .15 / .05 (renormalised: .6 / .3 / .1), an unparsable
+    # reply left out, intents matched up to case:
+    # left = .6 / 2 + .3 = .6, right = .6 / 2 + .1 = .4
+    branches = ReplyBranches(
+        (TWO_INTENTS, "1. The cup goes in the LEFT bin.", "1. The cup goes in the right bin.", ""),
+        (math.log(0.3), math.log(0.15), math.log(0.05), math.log(0.5)),
+        prompt_tokens=10,
+        completion_tokens=30,
+    )
+    intents, probs = intent_marginals(branches, max_intents=4)
+    assert intents == ("The cup goes in the left bin.", "The cup goes in the right bin.")
+    assert probs == pytest.approx((0.6, 0.4), abs=1e-12)
+    nothing = ReplyBranches(("",), (0.0,), prompt_tokens=10, completion_tokens=0)
+    assert intent_marginals(nothing, max_intents=4) == ((), ())
+
+
+def test_bayesian_intent_reads_intents_from_the_reply_branches(reply_brancher: Any) -> None:
+    # P(theta|L) = (.6, .4) from the branches as above; P(y|theta) by the head:
+    # (.6*.8 + .4*.2, .6*.1 + .4*.6, .6*.1 + .4*.2) = (.56, .30, .14); no reply is asked for
+    table = {
+        "goal is: The cup goes in the left": [0.8, 0.1, 0.1],
+        "goal is: The cup goes in the right": [0.2, 0.6, 0.2],
+    }
+    backend = reply_brancher(
+        [],
+        items=item_logprobs(table),
+        branches=lambda m: [
+            (TWO_INTENTS, math.log(0.3)),
+            ("1. The cup goes in the left bin.", math.log(0.15)),
+            ("1. The cup goes in the right bin.", math.log(0.05)),
+        ],
+    )
+    settings = ScoreSettings(intent_reading="branches")
+    result = score_function("bayesian_intent", backend, settings).score(PLACE)
+    assert result.probs == pytest.approx((0.56, 0.30, 0.14), abs=1e-12)
+    assert result.details["intent_probs"] == pytest.approx([0.6, 0.4])
+    assert backend.requests == [] and len(backend.item_requests) == 2
+    expected = render(PromptRole.INTENT_HYPOTHESES, instruction=PLACE.instruction, max_intents="4")
+    assert backend.branch_requests == [(expected.messages, 180, 0.05, 4)]
+    assert result.usage.calls == 3
+
+
+def test_the_paper_reading_of_intents_asks_for_their_probabilities(reply_brancher: Any) -> None:
+    left, right = "A: 0.8\nB: 0.1\nC: 0.1", "A: 0.2\nB: 0.6\nC: 0.2"
+    chosen = reply_brancher([], branches=lambda m: [("1. never asked", 0.0)])
+    chosen.script = [TWO_INTENTS, "A: 0.5\nB: 0.5"] + [intent_reply(left, right, chosen)] * 2
+    settings = ScoreSettings(value_reading="text", intent_reading="reply")
+    result = score_function("bayesian_intent", chosen, settings).score(PLACE)
+    assert result.probs == pytest.approx((0.5, 0.35, 0.15), abs=1e-12)
+    assert chosen.branch_requests == []
+    # a backend that cannot enumerate its replies is asked the paper's way, under either setting
+    unable = reply_brancher([], branches_replies=False)
+    unable.script = [TWO_INTENTS, "A: 0.5\nB: 0.5"] + [intent_reply(left, right, unable)] * 2
+    settings = ScoreSettings(value_reading="text", intent_reading="branches")
+    result = score_function("bayesian_intent", unable, settings)
+    assert result.score(PLACE).probs == pytest.approx((0.5, 0.35, 0.15), abs=1e-12)
+    assert unable.branch_requests == []
+    with pytest.raises(ValueError, match="unknown intent reading 'sampled'"):
+        ScoreSettings(intent_reading="sampled")
 
 
 def test_chain_of_thought_is_read_from_its_reply_not_the_head(item_reader: Any) -> None:

@@ -103,8 +103,11 @@ def _recorded_reading(manifest: Path) -> str | None:
     if not manifest.is_file():
         return None
     verifier = json.loads(manifest.read_text()).get("config", {}).get("verifier", {})
-    reading = verifier.get("value_reading") if isinstance(verifier, dict) else None
-    return None if reading is None else str(reading)
+    if not isinstance(verifier, dict) or verifier.get("value_reading") is None:
+        return None
+    intents = verifier.get("intent_reading")
+    reading = str(verifier["value_reading"])
+    return reading if intents is None else f"{reading}, {intents} intents"
 
 
 def find_runs(roots: Iterable[Path]) -> list[NarrationRun]:

@@ -14,10 +14,9 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from ups.bench.verifier_noise import NOISE_MODEL, VerifierNoiseModel
 from ups.types import Episode, ScoredEpisode
-from ups.verify.scores import DEFAULT_VALUE_READING
 
 if TYPE_CHECKING:
-    from ups.verify.scores import ScoreFunction
+    from ups.verify.scores import ScoreFunction, ScoreSettings
 
 LLM_PREFIX = "llm:"
 
@@ -61,16 +60,12 @@ class LanguageModelScorer:
         *,
         cache_path: Path | None = None,
         cache_mode: str = "rw",
-        value_reading: str = DEFAULT_VALUE_READING,
+        settings: ScoreSettings | None = None,
     ) -> LanguageModelScorer:
-        from ups.verify.scores import ScoreSettings, build_score_function
+        from ups.verify.scores import build_score_function
 
         function = build_score_function(
-            score,
-            llm,
-            cache_path=cache_path,
-            cache_mode=cache_mode,
-            settings=ScoreSettings(value_reading=value_reading),
+            score, llm, cache_path=cache_path, cache_mode=cache_mode, settings=settings
         )
         return cls(function, llm)
 
@@ -83,6 +78,8 @@ class LanguageModelScorer:
         settings = getattr(self._function, "settings", None)
         if settings is not None:
             config["value_reading"] = settings.value_reading
+            if self._function.name == "bayesian_intent":
+                config["intent_reading"] = settings.intent_reading
         return config
 
     def score(self, episode: Episode) -> ScoredEpisode:
@@ -108,17 +105,17 @@ def build_episode_scorer(
     score: str = "bayesian_intent",
     cache_path: Path | None = None,
     cache_mode: str = "rw",
-    value_reading: str = DEFAULT_VALUE_READING,
+    settings: ScoreSettings | None = None,
 ) -> EpisodeScorer:
-    """The scorer named by a ``--verifier`` spec (``score`` and ``value_reading`` apply to
-    ``llm:`` specs only)."""
+    """The scorer named by a ``--verifier`` spec (``score`` and ``settings`` apply to ``llm:``
+    specs only; ``settings`` defaults to :class:`~ups.verify.scores.ScoreSettings`')."""
     if spec.startswith(LLM_PREFIX):
         return LanguageModelScorer.from_spec(
             spec.removeprefix(LLM_PREFIX),
             score,
             cache_path=cache_path,
             cache_mode=cache_mode,
-            value_reading=value_reading,
+            settings=settings,
         )
     if spec.split(":", 1)[0] == NOISE_MODEL:
         return VerifierNoiseModel.from_spec(spec)

@@ -33,10 +33,14 @@ from ups.verify.cache import check_cache
 from ups.verify.config import VerifierConfig
 from ups.verify.paths import default_verifier
 from ups.verify.scores import (
+    DEFAULT_INTENT_READING,
     DEFAULT_VALUE_READING,
+    INTENT_READING_HELP,
+    INTENT_READINGS,
     SCORE_FUNCTIONS,
     VALUE_READING_HELP,
     VALUE_READINGS,
+    ScoreSettings,
 )
 
 app = typer.Typer(
@@ -109,6 +113,9 @@ def narration(
     value_reading: Annotated[
         str, typer.Option(help=f"of an llm verifier: {VALUE_READING_HELP}")
     ] = DEFAULT_VALUE_READING,
+    intent_reading: Annotated[
+        str, typer.Option(help=f"of an llm verifier: {INTENT_READING_HELP}")
+    ] = DEFAULT_INTENT_READING,
     cache: Cache = None,
     cache_mode: Annotated[str, typer.Option(help="rw | ro (misses are errors) | off")] = "rw",
     run_dir: Annotated[
@@ -126,6 +133,8 @@ def narration(
         fail("--score", score, f"must be one of {', '.join(SCORE_FUNCTIONS)}")
     if value_reading not in VALUE_READINGS:
         fail("--value-reading", value_reading, f"must be one of {', '.join(VALUE_READINGS)}")
+    if intent_reading not in INTENT_READINGS:
+        fail("--intent-reading", intent_reading, f"must be one of {', '.join(INTENT_READINGS)}")
     if verifier.startswith(LLM_PREFIX):
         check_cache(cache, cache_mode)
     try:
@@ -134,7 +143,7 @@ def narration(
             score=score,
             cache_path=cache,
             cache_mode=cache_mode,
-            value_reading=value_reading,
+            settings=ScoreSettings(value_reading=value_reading, intent_reading=intent_reading),
         )
     except ValueError as error:
         fail("--verifier", verifier, str(error))

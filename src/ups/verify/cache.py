@@ -34,6 +34,9 @@ from ups.verify.backends.base import (
     GeneratedToken,
     ItemReader,
     Prompt,
+    ReplyBrancher,
+    ReplyBranches,
+    check_branching,
     check_candidates,
     check_sampling,
     prompt_to_json,
@@ -425,6 +428,53 @@ class CachedBackend:
         if not self.reads_items:
             raise NotSupportedError(f"{self.inner.name} cannot read listed items")
         return self._distribution("items", prompt, candidates)
+
+    @property
+    def branches_replies(self) -> bool:
+        return isinstance(self.inner, ReplyBrancher) and self.inner.branches_replies
+
+    def reply_branches(
+        self, prompt: Prompt, *, max_tokens: int, min_probability: float, max_branches: int
+    ) -> ReplyBranches:
+        """The inner backend's reply branches (see :class:`ReplyBrancher`), through the cache."""
+        if not self.branches_replies:
+            raise NotSupportedError(f"{self.inner.name} cannot enumerate its replies")
+        check_branching(max_tokens, min_probability, max_branches)
+        request = {
+            "prompt": prompt_to_json(prompt),
+            "max_tokens": int(max_tokens),
+            "min_probability": float(min_probability),
+            "max_branches": int(max_branches),
+        }
+        key, entry = self._lookup("branches", request)
+        if entry is not None:
+            return ReplyBranches(
+                tuple(str(t) for t in entry.response["texts"]),
+                tuple(float(v) for v in entry.response["logprobs"]),
+                prompt_tokens=entry.prompt_tokens,
+                completion_tokens=entry.completion_tokens,
+                cached=True,
+            )
+        assert isinstance(self.inner, ReplyBrancher)
+        branches = self.inner.reply_branches(
+            prompt,
+            max_tokens=max_tokens,
+            min_probability=min_probability,
+            max_branches=max_branches,
+        )
+        self.cache.put(
+            CacheEntry(
+                key=key,
+                backend=self.name,
+                model=self.model,
+                op="branches",
+                request=request,
+                response={"texts": list(branches.texts), "logprobs": list(branches.logprobs)},
+                prompt_tokens=branches.prompt_tokens,
+                completion_tokens=branches.completion_tokens,
+            )
+        )
+        return branches
 
     def _distribution(
         self, op: str, prompt: Prompt, candidates: Sequence[str]

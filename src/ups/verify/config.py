@@ -8,7 +8,10 @@ from ups.config import SettingError, one_of
 from ups.verify.backends.spec import parse_spec
 from ups.verify.paths import default_verifier
 from ups.verify.scores import (
+    DEFAULT_INTENT_READING,
     DEFAULT_VALUE_READING,
+    INTENT_READING_HELP,
+    INTENT_READINGS,
     SCORE_FUNCTIONS,
     VALUE_READING_HELP,
     VALUE_READINGS,
@@ -31,6 +34,9 @@ class VerifierConfig:
     )
 
     value_reading: str = field(default=DEFAULT_VALUE_READING, metadata={"help": VALUE_READING_HELP})
+    intent_reading: str = field(
+        default=DEFAULT_INTENT_READING, metadata={"help": INTENT_READING_HELP}
+    )
 
     def __post_init__(self) -> None:
         try:
@@ -39,7 +45,8 @@ class VerifierConfig:
             raise SettingError("llm", self.llm, str(error).split(": ", 1)[-1]) from None
         one_of("score", self.score, SCORE_FUNCTIONS)
         one_of("value_reading", self.value_reading, VALUE_READINGS)
+        one_of("intent_reading", self.intent_reading, INTENT_READINGS)
 
     def settings(self) -> ScoreSettings:
         """The score functions' settings this configuration chooses."""
-        return ScoreSettings(value_reading=self.value_reading)
+        return ScoreSettings(value_reading=self.value_reading, intent_reading=self.intent_reading)

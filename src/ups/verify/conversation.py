@@ -12,7 +12,13 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Generic, TypeVar
 
-from ups.verify.backends.base import Backend, ChoiceDistribution, Completion, Message
+from ups.verify.backends.base import (
+    Backend,
+    ChoiceDistribution,
+    Completion,
+    Message,
+    ReplyBranches,
+)
 from ups.verify.errors import ReplyParseError, VerifierReplyError
 from ups.verify.prompts import RenderedPrompt, correction
 
@@ -28,7 +34,7 @@ class Usage:
     completion_tokens: int = 0
     cache_hits: int = 0
 
-    def record(self, result: Completion | ChoiceDistribution) -> None:
+    def record(self, result: Completion | ChoiceDistribution | ReplyBranches) -> None:
         self.calls += 1
         self.prompt_tokens += result.prompt_tokens
         self.completion_tokens += result.completion_tokens

@@ -8,6 +8,11 @@
   user's possible intents theta, rates how likely each is given the instruction, and, for each
   intent, the options. The intents and their probabilities depend on the instruction alone, so
   they are computed once per instruction and reused for every phase and every set of samples.
+  Where the backend can enumerate its replies (local models), ``P(theta | L)`` is by default
+  read from the model's own probabilities of its hypothesis lists rather than asked for
+  (``ScoreSettings.intent_reading``): one greedy list commits to one reading of an ambiguous
+  request, and a second prompt asked to rate two listed intents answers near one half whatever
+  the instruction says, where the branches of the list keep what the model weighed.
 - ``logits``: softmax over the next-token log-probabilities of the option letters at
   temperature 4 (the paper's Appendix C ablation); needs a backend that exposes them.
 - ``forewarn``: the uncalibrated baseline: the model picks one option; its "distribution" is
@@ -35,11 +40,17 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
 from ups.types import Query, option_letter
-from ups.verify.backends.base import MAX_TOP_LOGPROBS, Backend, ItemReader
+from ups.verify.backends.base import (
+    MAX_TOP_LOGPROBS,
+    Backend,
+    ItemReader,
+    ReplyBrancher,
+    ReplyBranches,
+)
 from ups.verify.backends.spec import open_backend
 from ups.verify.cache import CacheMode, cached
 from ups.verify.conversation import Answer, Usage, ask
-from ups.verify.errors import NoChoiceProbabilityError, NotSupportedError
+from ups.verify.errors import NoChoiceProbabilityError, NotSupportedError, ReplyParseError
 from ups.verify.item_head import ITEM_ROLES
 from ups.verify.parsing import (
     DEFAULT_TOLERANCE,
@@ -70,6 +81,14 @@ VALUE_READING_HELP = (
     "how reported probabilities are read: head (the backend's item head, where it has one: "
     "local:ups-verifier) | tokens (their expectation under the model's digit distribution, "
     "where the backend reports it) | text (the written numbers); each falls back to the next"
+)
+INTENT_READINGS = ("branches", "reply")
+DEFAULT_INTENT_READING = "branches"
+INTENT_READING_HELP = (
+    "how the Bayesian chain reads P(intent | instruction): branches (the model's own "
+    "probabilities of its hypothesis lists, the greedy one and its likeliest deviations, where "
+    "the backend can enumerate them: local models) | reply (the paper's second prompt, which "
+    "asks for a probability per hypothesised intent); branches falls back to reply"
 )
 T = TypeVar("T")
 logger = logging.getLogger(__name__)
@@ -123,11 +142,24 @@ class ScoreSettings:
     (:class:`~ups.verify.backends.base.ItemReader`), else as ``tokens``; ``tokens``: a
     reported probability is its expectation under the model's digit distribution where the
     backend reports token alternatives, else as ``text``; ``text``: the written number."""
+    intent_reading: str = DEFAULT_INTENT_READING
+    """``branches``: ``P(theta | L)`` is the mass the model gives each intent over its
+    hypothesis lists (:class:`~ups.verify.backends.base.ReplyBrancher`; each list spreads its
+    probability evenly over its intents), else as ``reply``; ``reply``: the paper's
+    intent-probability prompt after one greedy list."""
+    branch_probability: float = 0.05
+    """A token at least this likely, where greedy decoding chose another, starts a branch."""
+    max_branches: int = 4
 
     def __post_init__(self) -> None:
         if self.value_reading not in VALUE_READINGS:
             raise ValueError(
                 f"unknown value reading '{self.value_reading}': use {' or '.join(VALUE_READINGS)}"
+            )
+        if self.intent_reading not in INTENT_READINGS:
+            raise ValueError(
+                f"unknown intent reading '{self.intent_reading}': use "
+                f"{' or '.join(INTENT_READINGS)}"
             )
 
 
@@ -299,6 +331,8 @@ class BayesianIntentScore(_LLMScore):
     def __init__(self, backend: Backend, settings: ScoreSettings | None = None) -> None:
         super().__init__(backend, settings)
         self._beliefs: dict[str, IntentBelief] = {}
+        self._branches_read = self.settings.intent_reading == "branches"
+        """Whether to ask the backend for its reply branches; cleared once it cannot."""
 
     def intents(self, instruction: str) -> tuple[IntentBelief, bool]:
         """The belief over intents for ``instruction``, and whether it was already known."""
@@ -307,8 +341,48 @@ class BayesianIntentScore(_LLMScore):
             return known, True
         most = self.settings.max_intents
         usage = Usage()
+        prompt = render(
+            PromptRole.INTENT_HYPOTHESES, instruction=instruction, max_intents=str(most)
+        )
+        belief = self._branched_belief(instruction, prompt, usage) if self._branches_read else None
+        if belief is None:
+            belief = self._replied_belief(instruction, prompt, usage)
+        self._beliefs[instruction] = belief
+        return belief, False
+
+    def _branched_belief(
+        self, instruction: str, prompt: RenderedPrompt, usage: Usage
+    ) -> IntentBelief | None:
+        """``P(theta | L)`` from the model's probabilities of its hypothesis lists, or None
+        when the backend cannot enumerate them or no branch is a list (the reply path, with
+        its corrective follow-ups, then decides)."""
+        s = self.settings
+        try:
+            if not (isinstance(self.backend, ReplyBrancher) and self.backend.branches_replies):
+                raise NotSupportedError(f"{self.backend.name} cannot enumerate its replies")
+            branches = self.backend.reply_branches(
+                prompt.messages,
+                max_tokens=40 * s.max_intents + 20,
+                min_probability=s.branch_probability,
+                max_branches=s.max_branches,
+            )
+        except NotSupportedError as error:
+            logger.info("%s; asking for intent probabilities instead", error)
+            self._branches_read = False
+            return None
+        usage.record(branches)
+        intents, probs = intent_marginals(branches, s.max_intents)
+        if not intents:
+            return None
+        return IntentBelief(instruction, intents, probs, usage)
+
+    def _replied_belief(
+        self, instruction: str, prompt: RenderedPrompt, usage: Usage
+    ) -> IntentBelief:
+        """The paper's reading: one hypothesis list, then a probability for each intent."""
+        most = self.settings.max_intents
         intents = self._ask(
-            render(PromptRole.INTENT_HYPOTHESES, instruction=instruction, max_intents=str(most)),
+            prompt,
             lambda reply: parse_items(reply, max_items=most),
             usage,
             max_tokens=40 * most + 20,
@@ -328,8 +402,7 @@ class BayesianIntentScore(_LLMScore):
                 format=probability_format(labels),
             )
             belief = IntentBelief(instruction, intents, reported.probs, usage, reported.text_probs)
-        self._beliefs[instruction] = belief
-        return belief, False
+        return belief
 
     def conditional(self, query: Query, intent: str, usage: Usage | None = None) -> Reported:
         """Eq. 6's ``P(y | options, theta)`` for one intent: the options and the intent, not
@@ -371,6 +444,37 @@ class BayesianIntentScore(_LLMScore):
             text_intent_probs=list(belief.text_probs),
             text_conditionals=[None if c is None else list(c) for c in text_conditionals],
         )
+
+
+def intent_marginals(
+    branches: ReplyBranches, max_intents: int
+) -> tuple[tuple[str, ...], tuple[float, ...]]:
+    """Each intent's share of the probability of the hypothesis lists that name it.
+
+    A list spreads its (renormalised) probability evenly over its distinct intents, so a
+    model that lists both sides of an ambiguous request gives each one half, and one that
+    commits to a side in 60% of its mass and to the other in 40% gives 0.6 / 0.4. Intents are
+    matched up to case; replies that are not a list are left out. Empty when none is.
+    """
+    names: dict[str, str] = {}
+    mass: dict[str, float] = {}
+    parsed: list[tuple[tuple[str, ...], float]] = []
+    for text, logprob in zip(branches.texts, branches.logprobs, strict=True):
+        try:
+            parsed.append((parse_items(text, max_items=max_intents), logprob))
+        except ReplyParseError:
+            continue
+    if not parsed:
+        return (), ()
+    top = max(logprob for _, logprob in parsed)
+    for items, logprob in parsed:
+        weight = math.exp(logprob - top) / len(items)
+        for item in items:
+            key = item.casefold()
+            names.setdefault(key, item)
+            mass[key] = mass.get(key, 0.0) + weight
+    total = math.fsum(mass.values())
+    return tuple(names.values()), tuple(mass[key] / total for key in names)
 
 
 def marginalise(

@@ -160,3 +160,41 @@ def test_a_model_without_an_item_head_says_so(local_backend: LocalBackend) -> No
     assert not local_backend.reads_items
     with pytest.raises(NotSupportedError, match="no item head"):
         local_backend.item_distribution(ITEMS, ["A", "B"])
+
+
+def test_reply_branches_are_scored_like_a_teacher_forced_forward_pass(
+    local_model: LocalModel, local_backend: LocalBackend
+) -> None:
+    """Each branch's log-probability is its tokens' plus the end of turn's (every end token
+    together) under transformers' own forward pass of prompt + reply; the first branch is the
+    greedy reply, and the others leave it at one step by a token at least that likely."""
+    ids = chat_ids(local_model, CHAT)
+    branches = local_backend.reply_branches(
+        CHAT, max_tokens=6, min_probability=0.05, max_branches=3
+    )
+    assert branches.texts[0] == local_backend.complete(CHAT, max_tokens=6).text
+    assert 2 <= len(branches.texts) <= 4
+    assert branches.prompt_tokens == len(ids)
+    tokenizer = local_model._tokenizer
+    greedy = tokenizer.encode(branches.texts[0], add_special_tokens=False)
+    for text, logprob in zip(branches.texts, branches.logprobs, strict=True):
+        reply = tokenizer.encode(text, add_special_tokens=False)
+        with torch.inference_mode():
+            logits = local_model._model(input_ids=torch.tensor([ids + reply])).logits[0].double()
+        steps = torch.log_softmax(logits[len(ids) - 1 :], dim=-1)
+        expected = sum(float(steps[i, t]) for i, t in enumerate(reply))
+        ended = len(reply) < 6  # before the budget: the end of turn is part of the reply
+        if ended:
+            expected += float(torch.logsumexp(steps[len(reply), [0, 1, 2]], 0))
+        assert logprob == pytest.approx(expected, abs=2e-3)
+        if reply == greedy:
+            continue
+        # where the branch leaves the greedy path, its token (or its end) had p >= 0.05
+        paths = zip([*reply, -1], [*greedy, -1], strict=False)
+        split = next(i for i, (a, b) in enumerate(paths) if a != b)
+        if split < len(reply):
+            assert math.exp(float(steps[split, reply[split]])) >= 0.05
+        else:
+            assert ended and math.exp(float(torch.logsumexp(steps[split, [0, 1, 2]], 0))) >= 0.05
+    with pytest.raises(ValueError, match="min_probability"):
+        local_backend.reply_branches(CHAT, max_tokens=6, min_probability=1.5, max_branches=3)

@@ -213,6 +213,66 @@ class ItemReader(Protocol):
         ...
 
 
+@dataclass(frozen=True)
+class ReplyBranches:
+    """The greedy reply to a prompt and the replies that branch from it at its least certain
+    tokens, each with its log-probability under the model (end of turn included).
+
+    A truncated enumeration of the model's distribution over whole replies: where one
+    sampled reply commits to one reading (one intent of an ambiguous instruction, say), the
+    branches show which others the model gave weight to, and how much.
+    """
+
+    texts: tuple[str, ...]
+    logprobs: tuple[float, ...]
+    prompt_tokens: int
+    completion_tokens: int
+    cached: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.texts or len(self.texts) != len(self.logprobs):
+            raise ValueError(
+                f"{len(self.texts)} replies but {len(self.logprobs)} log-probabilities "
+                "(at least one reply is needed)"
+            )
+        if len(set(self.texts)) != len(self.texts):
+            raise ValueError("reply branches must be distinct texts")
+        if any(not (math.isfinite(lp) and lp <= 1e-6) for lp in self.logprobs):
+            raise ValueError(f"log-probabilities must be finite and <= 0, got {self.logprobs}")
+
+
+@runtime_checkable
+class ReplyBrancher(Protocol):
+    """A backend that can enumerate its likeliest replies to a prompt with their
+    probabilities (it needs the model's whole next-token distribution at every step, and
+    forced continuations, which hosted APIs do not offer); an optional capability."""
+
+    @property
+    def branches_replies(self) -> bool:
+        """Whether :meth:`reply_branches` can answer (known without asking, as
+        :attr:`ItemReader.reads_items`)."""
+        ...
+
+    def reply_branches(
+        self, prompt: Prompt, *, max_tokens: int, min_probability: float, max_branches: int
+    ) -> ReplyBranches:
+        """The greedy reply and up to ``max_branches`` others, each one token away from the
+        greedy path at a step where that token had at least ``min_probability`` (then
+        continued greedily); raises :class:`~ups.verify.errors.NotSupportedError` when
+        :attr:`branches_replies` is false."""
+        ...
+
+
+def check_branching(max_tokens: int, min_probability: float, max_branches: int) -> None:
+    """Validate :meth:`ReplyBrancher.reply_branches`' arguments, shared by every backend."""
+    if max_tokens < 1:
+        raise ValueError(f"max_tokens must be >= 1, got {max_tokens}")
+    if not 0 < min_probability < 1:
+        raise ValueError(f"min_probability must be in (0, 1), got {min_probability}")
+    if max_branches < 0:
+        raise ValueError(f"max_branches must be >= 0, got {max_branches}")
+
+
 def check_sampling(
     temperature: float, max_tokens: int, stop: Sequence[str], top_logprobs: int = 0
 ) -> tuple[str, ...]:

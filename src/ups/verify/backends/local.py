@@ -11,6 +11,7 @@ several score functions on ``local:smollm2`` loads the weights once.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Sequence
@@ -27,6 +28,8 @@ from ups.verify.backends.base import (
     GeneratedToken,
     Message,
     Prompt,
+    ReplyBranches,
+    check_branching,
     check_candidates,
     check_sampling,
     logsumexp,
@@ -310,6 +313,86 @@ class LocalModel:
                 logits = self._step(token)
         return Generation(text, tuple(tokens), len(ids), finish, stopped_by_text=stopped)
 
+    def reply_branches(
+        self, prompt: Prompt, *, max_tokens: int, min_probability: float, max_branches: int
+    ) -> ReplyBranches:
+        """The greedy reply and its likeliest one-token deviations, each decoded greedily to
+        its end (see :class:`~ups.verify.backends.base.ReplyBranches`).
+
+        Every end-of-turn token counts as one "end" choice, so stopping early is a deviation
+        like any other (a list that ends after its first item, say). Deviations are ranked by
+        the probability of the greedy prefix times the deviating token, before they are
+        decoded.
+        """
+        check_branching(max_tokens, min_probability, max_branches)
+        ids = self.encode(prompt)
+        self._check_length(len(ids), max_tokens)
+        floor = math.log(min_probability)
+        replies: dict[str, float] = {}
+        decoded = 0
+        with self._lock, self._torch.inference_mode():
+            greedy = self._greedy_path(ids, max_tokens, floor)
+            decoded += len(greedy.tokens)
+            replies[self.decode(greedy.tokens)] = greedy.logprob
+            deviations = sorted(
+                (
+                    (greedy.prefix_logprob(step) + logprob, step, token)
+                    for step, alternatives in enumerate(greedy.alternatives)
+                    for token, logprob in alternatives
+                ),
+                reverse=True,
+            )[:max_branches]
+            for start, step, token in deviations:
+                prefix = list(greedy.tokens[:step])
+                if token == _END:
+                    text, logprob = self.decode(prefix), start
+                else:
+                    rest = self._greedy_path([*ids, *prefix, token], max_tokens - step - 1, None)
+                    decoded += len(rest.tokens) + 1
+                    text, logprob = (
+                        self.decode([*prefix, token, *rest.tokens]),
+                        start + rest.logprob,
+                    )
+                known = replies.get(text)
+                replies[text] = logprob if known is None else logsumexp([known, logprob])
+        return ReplyBranches(
+            tuple(replies),
+            tuple(replies.values()),
+            prompt_tokens=len(ids),
+            completion_tokens=decoded,
+        )
+
+    def _greedy_path(self, ids: Sequence[int], budget: int, floor: float | None) -> _GreedyPath:
+        """Greedy decoding of up to ``budget`` tokens after ``ids``; with a ``floor``, the
+        tokens (and the end of turn) whose log-probability reached it at each step."""
+        torch = self._torch
+        end_ids = sorted(self._end_ids)
+        tokens: list[int] = []
+        chosen: list[float] = []
+        alternatives: list[tuple[tuple[int, float], ...]] = []
+        logits = self._prefill(ids, len(ids) + max(budget, 1))
+        for step in range(budget):
+            logprobs = torch.log_softmax(logits, dim=-1)
+            end = float(torch.logsumexp(logprobs[end_ids], dim=0))
+            token = int(torch.argmax(logits))
+            finished = token in self._end_ids
+            chosen.append(end if finished else float(logprobs[token]))
+            if floor is not None:
+                found = [
+                    (int(i), float(logprobs[i]))
+                    for i in torch.nonzero(logprobs >= floor).flatten().tolist()
+                    if int(i) != token and int(i) not in self._end_ids
+                ]
+                if not finished and end >= floor:
+                    found.append((_END, end))
+                alternatives.append(tuple(found))
+            if finished:
+                break
+            tokens.append(token)
+            if step + 1 < budget:
+                logits = self._step(token)
+        return _GreedyPath(tuple(tokens), tuple(chosen), tuple(alternatives))
+
     def _token_record(self, token: int, logprobs: torch.Tensor, k: int) -> GeneratedToken:
         vocab = self._vocab()
         top: tuple[tuple[str, float], ...] = ()
@@ -317,6 +400,27 @@ class LocalModel:
             values, indices = self._torch.topk(logprobs, k)
             top = tuple((vocab[int(i)], float(v)) for v, i in zip(values, indices, strict=True))
         return GeneratedToken(vocab[token], float(logprobs[token]), top)
+
+
+_END = -1
+"""The end of turn as one choice among the next tokens (every end token together)."""
+
+
+@dataclass(frozen=True)
+class _GreedyPath:
+    """A greedy decoding: its tokens, the log-probability of each choice made (the last one
+    the end of turn, when it ended), and per step the alternatives that reached the floor."""
+
+    tokens: tuple[int, ...]
+    chosen: tuple[float, ...]
+    alternatives: tuple[tuple[tuple[int, float], ...], ...]
+
+    @property
+    def logprob(self) -> float:
+        return math.fsum(self.chosen)
+
+    def prefix_logprob(self, step: int) -> float:
+        return math.fsum(self.chosen[:step])
 
 
 def variant_name(base: str, dtype: str, adapter: Path | None, item_head: Path | None = None) -> str:
@@ -451,3 +555,17 @@ class LocalBackend:
 
     def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
         return self._model.item_distribution(prompt, candidates)
+
+    @property
+    def branches_replies(self) -> bool:
+        return True
+
+    def reply_branches(
+        self, prompt: Prompt, *, max_tokens: int, min_probability: float, max_branches: int
+    ) -> ReplyBranches:
+        return self._model.reply_branches(
+            prompt,
+            max_tokens=max_tokens,
+            min_probability=min_probability,
+            max_branches=max_branches,
+        )
