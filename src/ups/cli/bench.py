@@ -9,6 +9,7 @@ from typing import Annotated, Any
 
 import typer
 from rich.markdown import Markdown
+from rich.markup import escape
 from rich.table import Table
 
 from ups import tasks
@@ -327,7 +328,7 @@ def compare(
         ]
         table.add_row(
             run.task,
-            run.verifier,
+            escape(run.verifier),  # a reading label such as "[head]" is text, not markup
             f"{run.informativeness:+.3f}",
             f"{run.unscorable}/{run.episodes}",
             f"{run.qhat:.3f}",
