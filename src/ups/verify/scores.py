@@ -177,6 +177,11 @@ def _probability_budget(n_labels: int) -> int:
     return 24 + 12 * n_labels
 
 
+def _hypotheses_budget(max_intents: int) -> int:
+    """Enough tokens for a numbered list of ``max_intents`` one-sentence intents."""
+    return 40 * max_intents + 20
+
+
 def _stop_after(n_labels: int) -> tuple[str, ...]:
     """Stop when the model starts a line for a label beyond the last one (it is rambling)."""
     return (f"\n{option_letter(n_labels)}",) if n_labels < 26 else ()
@@ -362,7 +367,7 @@ class BayesianIntentScore(_LLMScore):
                 raise NotSupportedError(f"{self.backend.name} cannot enumerate its replies")
             branches = self.backend.reply_branches(
                 prompt.messages,
-                max_tokens=40 * s.max_intents + 20,
+                max_tokens=_hypotheses_budget(s.max_intents),
                 min_probability=s.branch_probability,
                 max_branches=s.max_branches,
             )
@@ -385,7 +390,7 @@ class BayesianIntentScore(_LLMScore):
             prompt,
             lambda reply: parse_items(reply, max_items=most),
             usage,
-            max_tokens=40 * most + 20,
+            max_tokens=_hypotheses_budget(most),
         ).value
         if len(intents) == 1:
             # One hypothesis carries all the mass: asking for it would be a wasted request.
