@@ -357,6 +357,28 @@ class CachedBackend:
             )
         return key, None
 
+    def _store(
+        self,
+        key: str,
+        op: str,
+        request: dict[str, Any],
+        response: dict[str, Any],
+        result: Completion | ChoiceDistribution | ReplyBranches,
+    ) -> None:
+        """Record one answered request with the token counts of its original computation."""
+        self.cache.put(
+            CacheEntry(
+                key=key,
+                backend=self.name,
+                model=self.model,
+                op=op,
+                request=request,
+                response=response,
+                prompt_tokens=result.prompt_tokens,
+                completion_tokens=result.completion_tokens,
+            )
+        )
+
     def complete(
         self,
         prompt: Prompt,
@@ -402,18 +424,7 @@ class CachedBackend:
         }
         if top_logprobs:
             response["tokens"] = [t.to_dict() for t in completion.tokens]
-        self.cache.put(
-            CacheEntry(
-                key=key,
-                backend=self.name,
-                model=self.model,
-                op="complete",
-                request=request,
-                response=response,
-                prompt_tokens=completion.prompt_tokens,
-                completion_tokens=completion.completion_tokens,
-            )
-        )
+        self._store(key, "complete", request, response, completion)
         return completion
 
     def choice_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
@@ -462,18 +473,8 @@ class CachedBackend:
             min_probability=min_probability,
             max_branches=max_branches,
         )
-        self.cache.put(
-            CacheEntry(
-                key=key,
-                backend=self.name,
-                model=self.model,
-                op="branches",
-                request=request,
-                response={"texts": list(branches.texts), "logprobs": list(branches.logprobs)},
-                prompt_tokens=branches.prompt_tokens,
-                completion_tokens=branches.completion_tokens,
-            )
-        )
+        response = {"texts": list(branches.texts), "logprobs": list(branches.logprobs)}
+        self._store(key, "branches", request, response, branches)
         return branches
 
     def _distribution(
@@ -495,19 +496,9 @@ class CachedBackend:
             distribution = self.inner.item_distribution(prompt, names)
         else:
             distribution = self.inner.choice_distribution(prompt, names)
-        self.cache.put(
-            CacheEntry(
-                key=key,
-                backend=self.name,
-                model=self.model,
-                op=op,
-                request=request,
-                # -inf has no JSON form; it is stored as a very large negative number.
-                response={"logprobs": [_json_logprob(v) for v in distribution.logprobs]},
-                prompt_tokens=distribution.prompt_tokens,
-                completion_tokens=distribution.completion_tokens,
-            )
-        )
+        # -inf has no JSON form; it is stored as a very large negative number.
+        response = {"logprobs": [_json_logprob(v) for v in distribution.logprobs]}
+        self._store(key, op, request, response, distribution)
         return distribution
 
 
