@@ -20,6 +20,7 @@ from ups.world_models.ensemble import (
     EnsembleWorldModel,
     EnsembleWorldModelConfig,
     Scales,
+    TiedChange,
 )
 from ups.world_models.ensemble_training import fit_scales, rollout_loss, train_ensemble_world_model
 from world_models.point_mass import point_mass, ten_step_errors
@@ -31,9 +32,20 @@ SCALES = Scales(
 )
 
 
-def _constant_model(biases: list[list[float]]) -> EnsembleWorldModel:
+def _constant_model(
+    biases: list[list[float]],
+    ties: tuple[TiedChange, ...] = (),
+    units: tuple[tuple[int, ...], ...] = (),
+) -> EnsembleWorldModel:
     """Every weight zero; member m predicts the normalised change ``biases[m]`` everywhere."""
-    config = EnsembleWorldModelConfig(obs_dim=3, action_dim=2, members=len(biases), hidden_dim=4)
+    config = EnsembleWorldModelConfig(
+        obs_dim=3,
+        action_dim=2,
+        members=len(biases),
+        hidden_dim=4,
+        tied_changes=ties,
+        unit_vectors=units,
+    )
     model = EnsembleWorldModel.create(config, SCALES, seed=0)
     with torch.no_grad():
         for parameter in model.network.parameters():
@@ -61,6 +73,72 @@ def test_imagination_starts_at_the_last_observation_and_adds_the_predicted_chang
     expected = np.array([[1.1, 2.0, 2.6], [1.2, 2.0, 2.2], [1.3, 2.0, 1.8]])
     np.testing.assert_allclose(imagined[0], expected, rtol=1e-6)
     np.testing.assert_allclose(imagined[1], expected, rtol=1e-6)
+
+
+def test_a_tied_dimension_changes_by_its_sources_changes_not_by_its_own_prediction() -> None:
+    # raw changes (0.1, 0.2, 2.0); dimension 2 tied to dim 0 - dim 1 -> -0.1 a step
+    model = _constant_model([[1.0, 1.0, 5.0]], ties=((2, ((0, 1.0), (1, -1.0))),))
+    _, imagined = model.imagine(model.start(HISTORY, k=1), np.zeros((1, 3, 2)), rng())
+    expected = np.array([[1.1, 2.2, 2.9], [1.2, 2.4, 2.8], [1.3, 2.6, 2.7]])
+    np.testing.assert_allclose(imagined[0], expected, rtol=1e-6)
+    # the relation x2 - x0 + x1 = 4 of the start holds at every imagined step
+    relation = imagined[0, :, 2] - imagined[0, :, 0] + imagined[0, :, 1]
+    np.testing.assert_allclose(relation, 4.0, rtol=1e-6)
+
+
+def test_ties_compose_in_order_and_leave_the_tied_outputs_without_gradient() -> None:
+    # dim 1 := 2 x dim 0 (0.2), then dim 2 := dim 1 + dim 0 (0.3); own predictions ignored
+    ties: tuple[TiedChange, ...] = ((1, ((0, 2.0),)), (2, ((1, 1.0), (0, 1.0))))
+    model = _constant_model([[1.0, -3.0, -3.0]], ties=ties)
+    _, imagined = model.imagine(model.start(HISTORY, k=1), np.zeros((1, 2, 2)), rng())
+    np.testing.assert_allclose(imagined[0], [[1.1, 2.2, 3.3], [1.2, 2.4, 3.6]], rtol=1e-6)
+    obs = torch.from_numpy(np.arange(5, dtype=np.float32)[:, None].repeat(3, axis=1))[None, None]
+    rollout_loss(model.network, SCALES, obs, torch.zeros(1, 1, 5, 2)).backward()
+    gradient = model.network.out.bias.grad
+    assert gradient is not None
+    assert gradient[0, 0, 0].item() != 0.0
+    assert gradient[0, 0, 1:].abs().max().item() == 0.0
+
+
+@pytest.mark.parametrize(
+    ("ties", "message"),
+    [
+        (((2, ((0, 1.0),)), (2, ((1, 1.0),))), "twice"),
+        (((2, ((3, 1.0),)),), "within"),
+        (((2, ()),), "at least one source"),
+        (((1, ((2, 1.0),)), (2, ((0, 1.0),))), "tied at or after it"),
+    ],
+)
+def test_ties_that_cannot_be_applied_in_order_are_refused(
+    ties: tuple[TiedChange, ...], message: str
+) -> None:
+    with pytest.raises(ValueError, match=message):
+        EnsembleWorldModelConfig(obs_dim=3, action_dim=2, tied_changes=ties)
+
+
+def test_unit_vectors_are_projected_back_onto_the_sphere_after_every_step() -> None:
+    # (1, 2) + (0.1, 0.2) = (1.1, 2.2), which points the same way: (1, 2) / sqrt(5) each step
+    model = _constant_model([[1.0, 1.0, 1.0]], units=((0, 1),))
+    _, imagined = model.imagine(model.start(HISTORY, k=1), np.zeros((1, 2, 2)), rng())
+    unit = np.array([1.0, 2.0]) / np.sqrt(5.0)
+    np.testing.assert_allclose(imagined[0, :, :2], [unit, unit], rtol=1e-6)
+    # dimension 2 is not in a unit vector: 3 + 0.4 per step
+    np.testing.assert_allclose(imagined[0, :, 2], [3.4, 3.8], rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("units", "message"),
+    [(((0,),), "at least two"), (((0, 3),), "within"), (((0, 1), (1, 2)), "share")],
+)
+def test_unit_vectors_that_are_not_disjoint_groups_are_refused(
+    units: tuple[tuple[int, ...], ...], message: str
+) -> None:
+    with pytest.raises(ValueError, match=message):
+        EnsembleWorldModelConfig(obs_dim=3, action_dim=2, unit_vectors=units)
+
+
+def rng() -> np.random.Generator:
+    return np.random.default_rng(0)
 
 
 def test_members_forced_to_differ_cancel_in_the_mean_and_show_as_disagreement() -> None:
@@ -140,6 +218,16 @@ def test_training_is_reproducible_and_save_load_round_trips(tmp_path: Path) -> N
         loaded.imagine(loaded.start(history, 2), actions, np.random.default_rng(3))[1],
         first.imagine(first.start(history, 2), actions, np.random.default_rng(3))[1],
     )
+
+
+def test_ties_and_unit_vectors_are_saved_and_applied_after_loading(tmp_path: Path) -> None:
+    ties: tuple[TiedChange, ...] = ((2, ((0, 1.0), (1, -1.0))),)
+    model = _constant_model([[1.0, 1.0, 5.0]], ties=ties, units=((0, 1),))
+    model.save(tmp_path)
+    loaded = EnsembleWorldModel.load(tmp_path)
+    assert (loaded.config.tied_changes, loaded.config.unit_vectors) == (ties, ((0, 1),))
+    _, imagined = loaded.imagine(loaded.start(HISTORY, k=1), np.zeros((1, 1, 2)), rng())
+    np.testing.assert_allclose(imagined[0], [[0.4472136, 0.8944272, 2.9]], rtol=1e-6)
 
 
 def test_loading_another_kind_of_world_model_says_which_it_is(tmp_path: Path) -> None:

@@ -54,6 +54,20 @@ class EnsembleWorldModelConfig:
     simulated task: half the real object rotation for commands below 0.05). On its own it did
     not change the narration agreement beyond sampling noise (README, world-model ablation)."""
     obs_keys: tuple[str, ...] = ()
+    tied_changes: tuple[TiedChange, ...] = ()
+    """Dimensions whose per-step change is not predicted but follows from other dimensions'
+    changes: ``(i, ((j, w), ...))`` sets the change of dimension ``i`` to the sum of ``w`` times
+    the change of dimension ``j``. An observation that holds a quantity twice (an absolute
+    position and the same position relative to the gripper) stays consistent in imagination
+    only if one copy is derived from the other; predicting both lets them drift apart, and a
+    policy reading both then sees a world that cannot exist. Ties are applied in order, so a
+    source may be a dimension tied earlier in the list."""
+    unit_vectors: tuple[tuple[int, ...], ...] = ()
+    """Groups of dimensions that hold a unit vector (a direction, a (sin, cos) pair), each
+    imagined step projected back onto the unit sphere. Predicted component by component, a
+    vector turning through a large angle cuts the corner and shrinks (measured on the
+    simulated task: a (sin, cos) yaw of norm 0.68 after a half turn), and its components then
+    no longer say which way it points."""
 
     def __post_init__(self) -> None:
         if self.members < 1 or self.layers < 1 or self.hidden_dim < 1:
@@ -61,10 +75,71 @@ class EnsembleWorldModelConfig:
                 f"members, layers and hidden_dim must be positive, got {self.members}, "
                 f"{self.layers}, {self.hidden_dim}"
             )
+        _check_ties(self.tied_changes, self.obs_dim)
+        _check_unit_vectors(self.unit_vectors, self.obs_dim)
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> EnsembleWorldModelConfig:
-        return cls(**{**data, "obs_keys": tuple(data.get("obs_keys", ()))})
+        ties = tuple(
+            (int(i), tuple((int(j), float(w)) for j, w in sources))
+            for i, sources in data.get("tied_changes", ())
+        )
+        units = tuple(tuple(int(d) for d in group) for group in data.get("unit_vectors", ()))
+        return cls(
+            **{
+                **data,
+                "obs_keys": tuple(data.get("obs_keys", ())),
+                "tied_changes": ties,
+                "unit_vectors": units,
+            }
+        )
+
+
+TiedChange = tuple[int, tuple[tuple[int, float], ...]]
+"""``(dimension, ((source dimension, weight), ...))``, see
+:attr:`EnsembleWorldModelConfig.tied_changes`."""
+
+
+def _check_ties(ties: tuple[TiedChange, ...], obs_dim: int) -> None:
+    tied = [i for i, _ in ties]
+    if len(set(tied)) != len(tied):
+        raise ValueError(f"tied_changes ties a dimension twice: {tied}")
+    for position, (i, sources) in enumerate(ties):
+        dimensions = [i] + [j for j, _ in sources]
+        if not sources or any(not 0 <= d < obs_dim for d in dimensions):
+            raise ValueError(
+                f"tied change of dimension {i} must name at least one source, all within "
+                f"0..{obs_dim - 1}: got {sources}"
+            )
+        later = set(tied[position:])
+        if any(j in later for j, _ in sources):
+            raise ValueError(
+                f"tied change of dimension {i} reads a dimension tied at or after it: list "
+                "each tie after the ties of its sources"
+            )
+
+
+def _check_unit_vectors(groups: tuple[tuple[int, ...], ...], obs_dim: int) -> None:
+    members = [d for group in groups for d in group]
+    if any(len(group) < 2 for group in groups) or any(not 0 <= d < obs_dim for d in members):
+        raise ValueError(
+            f"each unit vector needs at least two dimensions within 0..{obs_dim - 1}: {groups}"
+        )
+    if len(set(members)) != len(members):
+        raise ValueError(f"unit vectors must not share dimensions: {groups}")
+
+
+def change_map(config: EnsembleWorldModelConfig) -> torch.Tensor:
+    """``(D, D)`` matrix taking predicted changes to changes with the ties applied
+    (``change @ map``): a free dimension keeps its column of the identity, a tied one the
+    weighted sum of its sources' columns, composed in the order of the ties."""
+    mapping = torch.eye(config.obs_dim)
+    for i, sources in config.tied_changes:
+        column = torch.zeros(config.obs_dim)
+        for j, weight in sources:
+            column += weight * mapping[:, j]
+        mapping[:, i] = column
+    return mapping
 
 
 class EnsembleLinear(nn.Module):
@@ -83,6 +158,10 @@ class EnsembleLinear(nn.Module):
 class EnsembleDynamics(nn.Module):
     """The members' networks; inputs and outputs are normalised (see :class:`Scales`)."""
 
+    change_map: torch.Tensor
+    unit_membership: torch.Tensor
+    """``(D, groups)``: 1 where a dimension belongs to a unit vector."""
+
     def __init__(self, config: EnsembleWorldModelConfig) -> None:
         super().__init__()
         self.config = config
@@ -93,6 +172,12 @@ class EnsembleDynamics(nn.Module):
         )
         self.out = EnsembleLinear(c.members, c.hidden_dim, c.obs_dim)
         self.linear = EnsembleLinear(c.members, sizes[0], c.obs_dim) if c.linear_path else None
+        # Derived from the config, so not saved with the weights.
+        self.register_buffer("change_map", change_map(c), persistent=False)
+        membership = torch.zeros(c.obs_dim, len(c.unit_vectors))
+        for group, dimensions in enumerate(c.unit_vectors):
+            membership[list(dimensions), group] = 1.0
+        self.register_buffer("unit_membership", membership, persistent=False)
 
     def forward(
         self, obs: torch.Tensor, velocity: torch.Tensor, action: torch.Tensor
@@ -171,7 +256,16 @@ def ensemble_step(
     change: torch.Tensor = network(
         (current - obs_offset) * obs_scale, (current - previous) / delta_std, normalised_action
     )
-    return current + change * delta_std
+    change = change * delta_std
+    if network.config.tied_changes:
+        change = change @ network.change_map
+    predicted = current + change
+    if not network.config.unit_vectors:
+        return predicted
+    membership = network.unit_membership
+    # each dimension's group norm; a dimension in no group gets 0 here and is divided by 1
+    norms = ((predicted**2) @ membership).sqrt().clamp_min(1e-6) @ membership.T
+    return predicted / (norms + (1.0 - membership.sum(dim=1)))
 
 
 class EnsembleWorldModel:

@@ -1,16 +1,23 @@
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
 from ups.tasks.nut_square.layout import (
+    NUT_POSITION_TIES,
     OBS_DIM,
     OBS_LAYOUT,
     join_obs,
     obs_field,
     obs_slice,
     split_obs,
+    tied_dimensions,
+    unit_vector_dimensions,
 )
+from ups.tasks.nut_square.presets import WORLD_MODEL
+from ups.world_models.ensemble import change_map
 
 
 def test_fields_tile_the_vector_in_order() -> None:
@@ -44,3 +51,34 @@ def test_bad_inputs_are_named() -> None:
     del fields["nut_yaw"]
     with pytest.raises(KeyError, match="nut_yaw"):
         join_obs(fields)
+
+
+def test_field_ties_become_per_dimension_ties_in_order() -> None:
+    ties = {"nut_pos": (("eef_pos", 1.0), ("nut_to_eef", 1.0)), "nut_to_peg": (("nut_pos", 1.0),)}
+    # nut_pos is 11-13, eef_pos 0-2, nut_to_eef 19-21, nut_to_peg 25-27
+    assert tied_dimensions(ties) == (
+        (11, ((0, 1.0), (19, 1.0))),
+        (12, ((1, 1.0), (20, 1.0))),
+        (13, ((2, 1.0), (21, 1.0))),
+        (25, ((11, 1.0),)),
+        (26, ((12, 1.0),)),
+        (27, ((13, 1.0),)),
+    )
+    with pytest.raises(ValueError, match="'nut_pos' can only be tied to fields of size 3"):
+        tied_dimensions({"nut_pos": (("nut_yaw", 1.0),)})
+
+
+def test_what_the_shipped_world_model_imposes_on_imagination_holds_in_the_simulator(
+    expert_rollouts: dict[tuple[str, int], Any],
+) -> None:
+    config = WORLD_MODEL
+    assert config.tied_changes == tied_dimensions(NUT_POSITION_TIES)
+    assert config.unit_vectors == unit_vector_dimensions() != ()
+    mapping = change_map(config).numpy().astype(np.float64)
+    for rollout in expert_rollouts.values():
+        changes = np.diff(rollout.low_dim, axis=0)
+        np.testing.assert_allclose(changes @ mapping, changes, atol=1e-6)
+        for group in config.unit_vectors:
+            np.testing.assert_allclose(
+                np.linalg.norm(rollout.low_dim[:, list(group)], axis=-1), 1.0, atol=1e-5
+            )

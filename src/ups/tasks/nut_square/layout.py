@@ -101,3 +101,52 @@ def join_obs(fields: Mapping[str, npt.NDArray[np.floating[Any]]]) -> npt.NDArray
             raise ValueError(f"field '{key}' must have size {size} in its last axis: {part.shape}")
         parts.append(part)
     return np.concatenate(parts, axis=-1)
+
+
+FieldTies = Mapping[str, tuple[tuple[str, float], ...]]
+"""``field -> ((source field, weight), ...)``: the field's change is the weighted sum of its
+sources' changes, component by component (fields of equal size)."""
+
+
+NUT_POSITION_TIES: FieldTies = {
+    "nut_to_eef": (("nut_pos", 1.0), ("eef_pos", -1.0)),
+    "nut_to_peg": (("nut_pos", 1.0),),
+}
+"""The layout's own definitions as ties of changes: the relative fields follow the nut's and
+the gripper's positions (the peg does not move)."""
+
+
+def tied_dimensions(ties: FieldTies) -> tuple[tuple[int, tuple[tuple[int, float], ...]], ...]:
+    """Field-level ties as the per-dimension ties of
+    :attr:`ups.world_models.ensemble.EnsembleWorldModelConfig.tied_changes`, in the given order.
+
+    The layout holds the nut's position three times (absolute, relative to the gripper,
+    relative to the peg); the peg does not move, so the three change together, and a world
+    model that predicts each on its own lets them drift apart.
+    """
+    result = []
+    for target, sources in ties.items():
+        size = _size(target)
+        if any(_size(source) != size for source, _ in sources):
+            raise ValueError(f"field '{target}' can only be tied to fields of size {size}")
+        start = obs_slice(target).start
+        for k in range(size):
+            tied = tuple((obs_slice(source).start + k, float(w)) for source, w in sources)
+            result.append((start + k, tied))
+    return tuple(result)
+
+
+def _size(key: str) -> int:
+    field = obs_slice(key)
+    return int(field.stop) - int(field.start)
+
+
+def unit_vector_dimensions() -> tuple[tuple[int, ...], ...]:
+    """The layout's unit vectors as groups of dimensions: the two columns of the grip site's
+    rotation, the (sin, cos) of the nut's yaw and the nut's up axis."""
+    rotation = int(obs_slice("eef_rot6").start)
+    groups = [tuple(range(rotation, rotation + 3)), tuple(range(rotation + 3, rotation + 6))]
+    for key in ("nut_yaw", "nut_up"):
+        field = obs_slice(key)
+        groups.append(tuple(range(int(field.start), int(field.stop))))
+    return tuple(groups)
