@@ -11,7 +11,13 @@ from ups.policies.denoisers import DenoiserConfig
 from ups.policies.diffusion import DiffusionPolicyConfig
 from ups.policies.training import TrainConfig
 from ups.tasks.nut_square.env import ACTION_DIM
-from ups.tasks.nut_square.layout import OBS_DIM, OBS_LAYOUT
+from ups.tasks.nut_square.layout import (
+    NUT_POSITION_TIES,
+    OBS_DIM,
+    OBS_LAYOUT,
+    tied_dimensions,
+    unit_vector_dimensions,
+)
 from ups.world_models.ensemble import EnsembleWorldModelConfig
 
 POLICY = DiffusionPolicyConfig(
@@ -47,10 +53,14 @@ WORLD_MODEL = EnsembleWorldModelConfig(
     layers=3,
     linear_path=True,
     obs_keys=tuple(key for key, _ in OBS_LAYOUT),
+    # The imagined nut stays where the layout says it is relative to the gripper and the peg,
+    # and its rotations stay rotations (README, world-model ablation).
+    tied_changes=tied_dimensions(NUT_POSITION_TIES),
+    unit_vectors=unit_vector_dimensions(),
 )
 
 WORLD_MODEL_TRAINING = TrainConfig(
-    steps=3_000,
+    steps=6_000,
     batch_size=64,
     learning_rate=1e-3,
     weight_decay=1e-6,
