@@ -11,10 +11,13 @@ camera (which looks at the table from the far side, towards the robot) and +z up
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
+
+if TYPE_CHECKING:  # the world model's torch is not needed to read a layout
+    from ups.world_models.ensemble import TiedChange
 
 OBS_LAYOUT: tuple[tuple[str, int], ...] = (
     # Position of the gripper's grip site (the point between the fingertips).
@@ -116,7 +119,7 @@ NUT_POSITION_TIES: FieldTies = {
 the gripper's positions (the peg does not move)."""
 
 
-def tied_dimensions(ties: FieldTies) -> tuple[tuple[int, tuple[tuple[int, float], ...]], ...]:
+def tied_dimensions(ties: FieldTies) -> tuple[TiedChange, ...]:
     """Field-level ties as the per-dimension ties of
     :attr:`ups.world_models.ensemble.EnsembleWorldModelConfig.tied_changes`, in the given order.
 
@@ -124,7 +127,7 @@ def tied_dimensions(ties: FieldTies) -> tuple[tuple[int, tuple[tuple[int, float]
     relative to the peg); the peg does not move, so the three change together, and a world
     model that predicts each on its own lets them drift apart.
     """
-    result = []
+    result: list[TiedChange] = []
     for target, sources in ties.items():
         size = _size(target)
         if any(_size(source) != size for source, _ in sources):

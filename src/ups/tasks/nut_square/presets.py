@@ -70,7 +70,7 @@ WORLD_MODEL_TRAINING = TrainConfig(
     checkpoint_every=500,
 )
 """Batches of 64 windows per member. The measured recipes (narration agreement of closed-loop
-replayed proposals, 50 grasp / 50 place cases from 5 held-out states) are in the README's
+replayed proposals, chosen on held-out states 10-19 and reported on 0-9) are in the README's
 world-model section."""
 
 ROLLOUT_STEPS = 16
