@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
+from bench.narration_runs import results, write
 from ups.bench.sim import SimBenchConfig
 from ups.cli import bench
 from ups.cli.main import app
@@ -219,23 +220,7 @@ def test_compare_rejects_what_is_not_a_narration_run(
 def test_compare_prints_the_reading_label_as_text(tmp_path: Path) -> None:
     """Rich would take "[head]" for a markup tag and print nothing of it."""
     folder = tmp_path / "run" / "nut_square"
-    folder.mkdir(parents=True)
-    cell = {"coverage": 0.9, "clarification_rate": 0.2, "episode_set_size": 1.5}
-    results = {
-        "config": {"task": "nut_square", "epsilon": 0.15},
-        "verifier": "vanilla (local:ups-verifier)",
-        "qhat": {"CP": 0.7},
-        "composition": {
-            "calibration": {"n": 80, "unscorable": 0},
-            "test": {"n": 40, "unscorable": 0},
-        },
-        "informativeness": {"true_mass_over_uniform": 0.4},
-        "metrics": {
-            m: {c: cell for c in ("overall", "straightforward", "ambiguous", "incapable")}
-            for m in ("Simple Set", "APS", "CP", "Forewarn")
-        },
-    }
-    (folder / "results.json").write_text(json.dumps(results))
+    write(folder, results("nut_square", "vanilla (local:ups-verifier)", 0.9, 1.5))
     verifier = {"llm": "local:ups-verifier", "value_reading": "head"}
     (folder / "manifest.json").write_text(json.dumps({"config": {"verifier": verifier}}))
     result = runner.invoke(
