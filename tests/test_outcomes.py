@@ -10,9 +10,11 @@ from ups.outcomes import (
     PhaseOutcomes,
     TaskOutcomes,
     correct_option,
+    realised_episode,
+    realised_option_set,
     true_option_set,
 )
-from ups.types import Query
+from ups.types import Category, Episode, Query
 
 NONE: frozenset[str] = frozenset()
 OUTCOMES = TaskOutcomes(
@@ -104,3 +106,50 @@ def test_tables_are_checked_when_built() -> None:
         OUTCOMES.check_intent("up")
     with pytest.raises(KeyError, match="phases: grasp, place"):
         OUTCOMES.phase("insert")
+
+
+def _sampled(*keys: str, phase: str = "place") -> Query:
+    """A query of K samples imagined as ``keys``, grouped by outcome in order of appearance."""
+    distinct = list(dict.fromkeys(keys))
+    groups = [[i for i, k in enumerate(keys) if k == key] for key in distinct]
+    return Query.from_narrations(
+        "instr", [TEXT[k] for k in distinct], groups, outcomes=distinct, phase=phase
+    )
+
+
+def test_real_truth_asks_half_of_an_options_samples_to_really_achieve_the_intent() -> None:
+    # imagined: samples 0, 2, 3 left; sample 1 right -> options 0 left, 1 right, 2 none
+    query = _sampled("left", "right", "left", "left")
+    assert [o.samples for o in query.options[:-1]] == [(0, 2, 3), (1,)]
+    # two of the three "left" samples really go left: the option stays true for "left"
+    assert realised_option_set(query, ["left", "right", "drop", "left"], OUTCOMES, ["left"]) == {0}
+    # one of three: executing it fails more often than not, so only "none" is really true
+    assert realised_option_set(query, ["left", "right", "drop", "drop"], OUTCOMES, ["left"]) == {2}
+    # the imagined "right" sample really went left: true for "left", and "right" has none
+    real = ["drop", "left", "drop", "drop"]
+    assert realised_option_set(query, real, OUTCOMES, ["left", "right"]) == {1, 2}
+    with pytest.raises(ValueError, match="one real outcome key per sample"):
+        realised_option_set(query, ["left"], OUTCOMES, ["left"])
+    with pytest.raises(ValueError, match="no samples"):
+        realised_option_set(_query("left"), [], OUTCOMES, ["left"])
+
+
+def test_a_realised_episode_keeps_its_queries_and_category() -> None:
+    queries = (_sampled("grasp", "grasp", phase="grasp"), _sampled("left", "drop"))
+    metadata = {"plausible_intents": ["left"], "sample_outcomes": [["miss", "miss"], None]}
+    episode = Episode(
+        queries,
+        (frozenset({0}), frozenset({0})),
+        Category.STRAIGHTFORWARD,
+        episode_id="e",
+        metadata=metadata,
+    )
+    with pytest.raises(ValueError, match="no real outcome"):
+        realised_episode(episode, OUTCOMES)
+    real = {**metadata, "sample_outcomes": [["miss", "miss"], ["drop", "left"]]}
+    realised = realised_episode(
+        Episode(queries, episode.true_sets, episode.category, "e", metadata=real), OUTCOMES
+    )
+    # the grasp really missed twice -> none; the imagined drop (sample 1) really went left
+    assert realised.true_sets == (frozenset({1}), frozenset({1}))
+    assert realised.queries == queries and realised.category is Category.STRAIGHTFORWARD

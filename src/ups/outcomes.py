@@ -15,9 +15,9 @@ outcome achieves it, or "none of the above" when no option does.
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
-from ups.types import Option, Query
+from ups.types import Episode, Option, Query, ScoredEpisode
 
 ANY_INTENT: frozenset[str] = frozenset({"*"})
 """Marker for a mode-neutral success (a grasp): it achieves whatever the user intends."""
@@ -177,3 +177,69 @@ def correct_option(query: Query, outcomes: TaskOutcomes, intent: str) -> int | N
     """The first option whose outcome fulfils ``intent``, if any."""
     achieving = achieving_options(query, outcomes, intent)
     return achieving[0] if achieving else None
+
+
+def realised_option_set(
+    query: Query, sample_outcomes: Sequence[str], outcomes: TaskOutcomes, intents: Sequence[str]
+) -> frozenset[int]:
+    """The annotator's rule applied to what the options' samples really did.
+
+    The options stay the imagined ones (they are what the verifier scored); only their truth is
+    judged by the real outcome of each sample. An option achieves an intent when at least half
+    of its samples really did: executing an option runs one of its samples at random, so it
+    then succeeds at least as often as not. This is the ground truth that coverage "against
+    real outcomes" is measured with.
+    """
+    if not intents:
+        raise ValueError("the true set needs at least one plausible intent")
+    n_samples = 1 + max((s for o in query.options for s in o.samples), default=-1)
+    if len(sample_outcomes) != n_samples:
+        raise ValueError(
+            f"the query's options hold {n_samples} samples but {len(sample_outcomes)} real "
+            "outcomes were given: pass one real outcome key per sample"
+        )
+    empty = [o.letter for o in query.options[:-1] if not o.samples]
+    if empty:
+        raise ValueError(
+            f"options {', '.join(empty)} have no samples: real truth is judged by the samples "
+            "an option groups (build the query with its sample groups)"
+        )
+    phase = _phase_of(query, outcomes)
+    labels: set[int] = set()
+    for intent in intents:
+        achieving = {
+            option.index
+            for option in query.options[:-1]
+            if 2 * sum(phase.achieves(sample_outcomes[s], intent) for s in option.samples)
+            >= len(option.samples)
+        }
+        labels |= achieving or {query.none_index}
+    return frozenset(labels)
+
+
+def realised_episode(episode: Episode, outcomes: TaskOutcomes) -> Episode:
+    """``episode`` with its true sets judged by real outcomes (:func:`realised_option_set`).
+
+    Needs the real outcome of every sample, which an oracle records when it replays them
+    (``metadata["sample_outcomes"]``). The category is kept as collected, so that metrics per
+    category compare the same episodes under both ground truths.
+    """
+    real = episode.metadata.get("sample_outcomes")
+    intents = episode.metadata.get("plausible_intents")
+    if not real or any(keys is None for keys in real) or not intents:
+        raise ValueError(
+            f"episode '{episode.episode_id}' has no real outcome for its samples: collect it "
+            "with an oracle (`ups bench sim` without --no-oracle)"
+        )
+    true_sets = tuple(
+        realised_option_set(query, keys, outcomes, intents)
+        for query, keys in zip(episode.queries, real, strict=True)
+    )
+    return replace(episode, true_sets=true_sets)
+
+
+def realised_scores(
+    episodes: Sequence[ScoredEpisode], outcomes: TaskOutcomes
+) -> list[ScoredEpisode]:
+    """The same scores, with every episode's true sets judged by real outcomes."""
+    return [replace(s, episode=realised_episode(s.episode, outcomes)) for s in episodes]

@@ -13,6 +13,7 @@ import pytest
 from ups import tasks
 from ups.bench.sim import SimBenchConfig, SimBenchmark, scenario_seeds, scenarios
 from ups.config import SettingError, with_overrides
+from ups.conformal.metrics import OVERALL
 from ups.parallel import Parallelism
 from ups.records import read_records
 from ups.steer.config import Method
@@ -54,6 +55,13 @@ def test_settings_are_checked_before_anything_runs() -> None:
         replace(SimBenchConfig(), methods=("base", "magic"))
     with pytest.raises(SettingError, match="task = 'pnp_cup'"):
         replace(SimBenchConfig(), task="pnp_cup")  # narration only: no simulator
+    real = {"calibration": {"calibrate_on": "real"}}
+    with pytest.raises(SettingError, match="calibrate_on = 'real': needs a learned world model"):
+        with_overrides(SimBenchConfig(), {"steering": {**real, "proposer": {"oracle": False}}})
+    with pytest.raises(SettingError, match="calibrate_on = 'real'"):
+        with_overrides(
+            SimBenchConfig(), {"steering": {**real, "proposer": {"world_model": "simulator"}}}
+        )
     assert SimBenchConfig().task == tasks.default_simulated()
 
 
@@ -164,3 +172,34 @@ def test_two_workers_write_the_records_of_one(tmp_path: Path) -> None:
     assert set(files[2]) >= {"episodes/calibration.jsonl", "traces/base.jsonl"}
     traces = [json.loads(line) for line in files[2]["traces/base.jsonl"].splitlines()]
     assert [t["execution_id"] for t in traces] == ["test/000", "test/001"]  # scenario order
+
+
+def test_with_an_oracle_the_report_measures_coverage_against_real_outcomes(
+    tmp_path: Path,
+) -> None:
+    config = with_overrides(
+        TINY,
+        {
+            "methods": ("base",),
+            "steering": {
+                "proposer": {"oracle": True, "horizons": (("grasp", 16), ("place", 16))},
+            },
+        },
+    )
+    benchmark = SimBenchmark(config, tmp_path / "run", progress=False)
+    episodes = benchmark.episodes("calibration")
+    for episode in episodes:
+        # K = 2 real outcomes and ensemble uncertainties per phase, recorded by the collection
+        assert [len(keys) for keys in episode.metadata["sample_outcomes"]] == [2, 2]
+        spread = episode.metadata["sample_uncertainty"]
+        assert [len(u) for u in spread] == [2, 2] and min(min(u) for u in spread) > 0
+    report = benchmark.report({"logits": benchmark.uq("logits")}, {})
+    reality = report["reality"]["logits"]["metrics"]
+    assert set(reality) == {"CP, imagined labels", "CP, real labels", "CP + uncertainty gate"}
+    # the imagined-label coverage, computed episode by episode, is the UQ table's CP coverage
+    cp = report["uq"]["logits"]["metrics"]["CP"]
+    for category, metrics in reality["CP, imagined labels"].items():
+        expected = cp[OVERALL if category == "all" else category]["coverage"]
+        assert metrics["coverage_imagined"] == pytest.approx(expected)
+    assert "## Coverage against real outcomes (logits" in (tmp_path / "run/results.md").read_text()
+    assert (tmp_path / "run" / "logits_reality.png").exists()

@@ -105,6 +105,8 @@ def test_interleaving_matches_hand_computation() -> None:
     # K futures are batched: one policy call and one world-model call per chunk
     assert policy.calls == [(2, 2, 1), (2, 2, 1)]
     assert world.calls == 2
+    # a world model whose state reports no uncertainty records none
+    assert proposals.uncertainty is None
 
 
 def test_longer_history_uses_the_last_observations_and_short_history_is_refused() -> None:

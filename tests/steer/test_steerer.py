@@ -16,8 +16,11 @@ import numpy as np
 import pytest
 
 from ups import tasks
+from ups.config import SettingError
+from ups.conformal.predictors import SequenceConformalPredictor
 from ups.imagine.protocols import ImaginedOutcome, Narration, Observation
 from ups.steer.config import (
+    CalibrationConfig,
     ClarifyMode,
     Method,
     ProposerConfig,
@@ -376,6 +379,37 @@ def test_a_verifier_without_scores_asks_for_help_and_says_why() -> None:
         assert phase.decision.kind is DecisionKind.INTERVENE and phase.decision.empty
         assert "none of the candidates" in phase.verifier_error
     assert parts.env.teleoperated == [("grasp", "left"), ("place", "left")]  # type: ignore[attr-defined]
+
+
+def test_calibrating_on_real_outcomes_judges_the_calibration_options_by_their_samples() -> None:
+    query = Query.from_narrations("i", ["grasp"], [[0, 1]], outcomes=["grasp"], phase="grasp")
+    metadata = {"plausible_intents": ["left"], "sample_outcomes": [["miss", "miss"]]}
+    # imagined truth {grasp}: score 1 - 0.7; both samples really missed -> {none}: 1 - 0.3
+    episode = Episode((query,), (frozenset({0}),), Category.STRAIGHTFORWARD, "c", metadata=metadata)
+    calibration = [ScoredEpisode(episode, ((0.7, 0.3),))]
+    parts = SteeringParts(
+        RecordingEnv(), FakePolicy(), FakeWorldModel(), ScriptedNarrator({}), OUTCOMES, None
+    )
+    qhats = {}
+    for truth in ("imagined", "real"):
+        config = SteeringConfig(
+            method=Method.UPS, calibration=CalibrationConfig(epsilon=0.5, calibrate_on=truth)
+        )
+        steerer = make_steerer(
+            config,
+            TASK,
+            calibration=calibration,
+            parts=parts,
+            backend=FakeQuestionBackend(),  # type: ignore[arg-type]
+            score=FakeLetterlessScore(),
+        )
+        assert steerer.verifier is not None
+        predictor = steerer.verifier.predictor
+        assert isinstance(predictor, SequenceConformalPredictor)
+        qhats[truth] = predictor.qhat
+    assert qhats == pytest.approx({"imagined": 0.3, "real": 0.7})
+    with pytest.raises(SettingError, match="calibrate_on = 'dreamt'"):
+        CalibrationConfig(calibrate_on="dreamt")
 
 
 class OffsetSeededPolicy:

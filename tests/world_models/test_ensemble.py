@@ -5,11 +5,14 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 import torch
 
+from ups.imagine.interleave import propose
 from ups.imagine.protocols import Observation
 from ups.policies.normalizer import MinMaxNormalizer
 from ups.policies.training import TrainConfig
@@ -154,6 +157,25 @@ def test_members_forced_to_differ_cancel_in_the_mean_and_show_as_disagreement() 
         agreeing.start(HISTORY, k=1), np.zeros((1, 4, 2)), np.random.default_rng(0)
     )
     assert state.disagreement.item() == pytest.approx(0.0, abs=1e-7)
+
+
+class StillPolicy:
+    """Zero actions, chunks of 2 steps, conditioned on the last observation only."""
+
+    obs_horizon, action_horizon = 1, 2
+
+    def sample(
+        self, obs_history: npt.NDArray[np.floating[Any]], k: int, generator: np.random.Generator
+    ) -> npt.NDArray[np.float64]:
+        return np.zeros((obs_history.shape[0], k, 2, 2))
+
+
+def test_the_proposer_records_each_plans_disagreement_over_the_whole_phase() -> None:
+    model = _constant_model([[1.0, 1.0, 0.0], [-1.0, -1.0, 0.0]])
+    proposals = propose(StillPolicy(), model, HISTORY, 3, 4, np.random.default_rng(0))
+    # two chunks of two steps, each step adding sqrt(0.05) as in the test above
+    assert proposals.uncertainty is not None
+    np.testing.assert_allclose(proposals.uncertainty, [4 * np.sqrt(0.05)] * 3, rtol=1e-5)
 
 
 def test_rollout_loss_is_zero_for_a_model_that_predicts_the_true_motion() -> None:

@@ -156,3 +156,35 @@ def plot_success(
         axis.set_title(f"{condition}, {category}", fontsize=9)
     axes[0][0].set_ylabel("success (TP)")
     return save_figure(figure, path, "re-deployment success")
+
+
+def plot_reality(
+    metrics: Mapping[str, Mapping[str, Mapping[str, float]]],
+    epsilon: float,
+    path: Path,
+    *,
+    title: str = "",
+) -> Path:
+    """Coverage against real outcomes, against imagined ones, and how often the robot asks,
+    per category, one bar per predictor (:mod:`ups.bench.reality`)."""
+    predictors = list(metrics)
+    categories = [c for c in ("all", *CATEGORIES) if any(c in m for m in metrics.values())]
+    panels = [
+        ("Coverage against real outcomes", "coverage_real", 1 - epsilon),
+        ("Coverage against imagined outcomes", "coverage_imagined", 1 - epsilon),
+        ("Asks for help or clarification", "asks", None),
+    ]
+    figure, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    width = 0.8 / max(len(predictors), 1)
+    x = np.arange(len(categories))
+    for axis, (label, field, target) in zip(axes, panels, strict=True):
+        for p, predictor in enumerate(predictors):
+            values = [metrics[predictor].get(c, {}).get(field, np.nan) for c in categories]
+            axis.bar(x + (p - (len(predictors) - 1) / 2) * width, values, width, label=predictor)
+        if target is not None:
+            axis.axhline(target, color="k", linestyle="dashed", linewidth=1)
+        axis.set_xticks(x, categories)
+        axis.set_title(label)
+        axis.set_ylim(0, 1.05)
+    axes[0].legend(fontsize=8, loc="lower left")
+    return save_figure(figure, path, title)

@@ -33,11 +33,12 @@ from rich.progress import Progress
 from ups import tasks
 from ups.bench.collect import score_episodes
 from ups.bench.fidelity import episode_fidelity, trace_fidelity
-from ups.bench.figures import plot_steering
+from ups.bench.figures import plot_reality, plot_steering
+from ups.bench.reality import RealityEvaluation, evaluate_reality, has_real_outcomes
 from ups.bench.scorers import LanguageModelScorer
 from ups.bench.tables import steering_markdown
 from ups.bench.uq import UQEvaluation, UQSettings, evaluate_uq, write_uq
-from ups.config import all_of, at_least, one_of
+from ups.config import SettingError, all_of, at_least, one_of
 from ups.learn.deploy import LearnedProposal
 from ups.parallel import SEQUENTIAL, Parallelism, Workers
 from ups.records import append_record, read_records
@@ -120,6 +121,16 @@ class SimBenchConfig:
         simulated = tasks.get(self.task).simulated()
         one_of("world_model", self.steering.proposer.world_model, simulated.world_model_kinds)
         one_of("condition", self.steering.proposer.condition, simulated.conditions)
+        proposer = self.steering.proposer
+        if self.steering.calibration.calibrate_on == "real" and (
+            not proposer.oracle or proposer.world_model == SIMULATOR
+        ):
+            raise SettingError(
+                "calibrate_on",
+                "real",
+                "needs a learned world model and the oracle that replays its samples (with the "
+                "simulator as world model the imagined outcomes are the real ones: use imagined)",
+            )
 
     @classmethod
     def quick(cls) -> SimBenchConfig:
@@ -416,6 +427,26 @@ class SimBenchmark:
         path.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
         return path
 
+    @staticmethod
+    def _reality_section(score: str, evaluation: RealityEvaluation, epsilon: float) -> str:
+        gate = (
+            "never gates (CP reaches 1 - eps against real outcomes on the calibration "
+            "episodes without it)"
+            if np.isinf(evaluation.threshold)
+            else "gates a phase when its largest sample uncertainty is "
+            f">= {evaluation.threshold:.3f}"
+        )
+        qhat = ", ".join(f"{name} {value:.3f}" for name, value in evaluation.qhat.items())
+        return "\n".join(
+            [
+                f"## Coverage against real outcomes ({score}, 1-eps = {1 - epsilon:.2f})\n",
+                "Every sample was replayed in the simulator; an option is really true for an "
+                "intent when at least half of its samples really achieve it "
+                "(`ups.bench.reality`). q-hat: " + qhat + f"; the uncertainty gate {gate}.\n",
+                evaluation.markdown(),
+            ]
+        )
+
     # ------------------------------------------------------------------ 4. everything + report
     def run_all(self) -> dict[str, Any]:
         """Every step, on one set of workers (each started once, not once per step)."""
@@ -448,6 +479,23 @@ class SimBenchmark:
             )
             sections.append(section)
             outputs.update(files)
+        reality: dict[str, Any] = {}
+        for score in uq:
+            calibration, test = self.scored(score, "calibration")[0], self.scored(score, "test")[0]
+            if has_real_outcomes(calibration) and has_real_outcomes(test):
+                against_real = evaluate_reality(
+                    calibration, test, self.task.outcomes, epsilon, steering.calibration.rule
+                )
+                reality[score] = against_real.to_dict()
+                sections.append(self._reality_section(score, against_real, epsilon))
+                figure = f"{score}_reality.png"
+                plot_reality(
+                    against_real.metrics,
+                    epsilon,
+                    self.run.file(figure),
+                    title=f"coverage against real outcomes: {score}",
+                )
+                outputs[figure] = "CP's coverage against the real outcomes of the options"
         ran = [t for method in traces.values() for t in method]
         summary = summarize_by(ran, self.task.outcomes) if ran else {}
         sections.append("## Closed-loop steering on the test scenarios\n")
@@ -495,6 +543,7 @@ class SimBenchmark:
             },
             "unavailable": self._unavailable,
             "fidelity": fidelity,
+            "reality": reality,
         }
         self.run.file("results.json").write_text(json.dumps(payload, indent=2) + "\n")
         self.run.file("results.md").write_text("\n".join(sections) + "\n")

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ups.imagine.protocols import Observation, Policy, SeededPolicy, WorldModel
+from ups.imagine.protocols import Observation, Policy, SeededPolicy, UncertainState, WorldModel
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,9 @@ class Proposals:
     sources: tuple[str, ...] | None = None
     """Per sample, the name of the policy that drew it, when several did
     (:mod:`ups.imagine.mixture`)."""
+    uncertainty: npt.NDArray[np.float64] | None = None
+    """Per sample, the world model's uncertainty about its imagined future, ``(K,)``, when
+    its state reports one (:class:`~ups.imagine.protocols.UncertainState`)."""
 
     @property
     def k(self) -> int:
@@ -111,6 +114,7 @@ def propose(
         actions=np.concatenate(action_parts, axis=1),
         observations=np.concatenate(observation_parts, axis=1),
         noises=np.stack(noise_parts, axis=1) if noise_parts else None,
+        uncertainty=state.uncertainty if isinstance(state, UncertainState) else None,
     )
 
 

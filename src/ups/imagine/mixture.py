@@ -80,11 +80,15 @@ def propose_mixed(
         for (_, policy), share in zip(mix.policies, mix.shares(k), strict=True)
     ]
     noises = [p.noises for p in parts]
+    uncertainties = [p.uncertainty for p in parts]
     return Proposals(
         actions=np.concatenate([p.actions for p in parts]),
         observations=np.concatenate([p.observations for p in parts]),
         noises=None if any(n is None for n in noises) else np.concatenate(noises),  # type: ignore[arg-type]
         sources=mix.sources(k),
+        uncertainty=(
+            None if any(u is None for u in uncertainties) else np.concatenate(uncertainties)  # type: ignore[arg-type]
+        ),
     )
 
 

@@ -100,6 +100,20 @@ StateT = TypeVar("StateT", bound=WorldState)
 
 
 @runtime_checkable
+class UncertainState(WorldState, Protocol):
+    """A state that knows how unsure its imagination has been (an ensemble's spread).
+
+    Optional: the proposer records it per plan when the world model provides it, so that the
+    steering loop and the benchmarks can tell imagined outcomes to trust from ones to doubt.
+    """
+
+    @property
+    def uncertainty(self) -> npt.NDArray[np.float64]:
+        """Shape ``(K,)``, accumulated since :meth:`WorldModel.start`; 0 means certain."""
+        ...
+
+
+@runtime_checkable
 class WorldModel(Protocol[StateT]):
     """Predicts the outcome of action chunks, batched over K independent samples.
 

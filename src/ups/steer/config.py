@@ -75,16 +75,28 @@ class ProposerConfig:
             raise SettingError("world_model", self.world_model, "name a world model")
 
 
+GROUND_TRUTHS: tuple[str, ...] = ("imagined", "real")
+
+
 @dataclass(frozen=True)
 class CalibrationConfig:
     epsilon: float = field(
         default=0.15, metadata={"help": "error budget; the coverage target is 1 - epsilon"}
     )
     rule: Rule = field(default="ups", metadata={"help": f"coverage rule: {' | '.join(RULES)}"})
+    calibrate_on: str = field(
+        default="imagined",
+        metadata={
+            "help": "ground truth of the calibration episodes: imagined (the annotator's labels "
+            "of the imagined outcomes, the paper) | real (each sample's real outcome, recorded "
+            "by an oracle; covers real outcomes when the world model errs)"
+        },
+    )
 
     def __post_init__(self) -> None:
         open_unit("epsilon", self.epsilon)
         one_of("rule", self.rule, RULES)
+        one_of("calibrate_on", self.calibrate_on, GROUND_TRUTHS)
 
 
 @dataclass(frozen=True)

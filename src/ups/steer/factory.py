@@ -15,7 +15,7 @@ from typing import Any, Protocol
 from ups.conformal.predictors import ForewarnPredictor, SequenceConformalPredictor
 from ups.imagine.mixture import PolicyMix
 from ups.imagine.protocols import Narrator, Policy, WorldModel
-from ups.outcomes import TaskOutcomes
+from ups.outcomes import TaskOutcomes, realised_scores
 from ups.steer.clarifiers import Clarifier, FreeTextClarifier, StructuredClarifier
 from ups.steer.config import SIMULATOR, ClarifyMode, Method, ProposerConfig, SteeringConfig
 from ups.steer.environment import SteeringEnv
@@ -144,6 +144,8 @@ def make_steerer(
                 raise ValueError(
                     "UPS steers with a calibrated threshold: pass the scored calibration episodes"
                 )
+            if config.calibration.calibrate_on == "real":
+                calibration = realised_scores(calibration, task.outcomes)
             predictor = SequenceConformalPredictor(
                 config.calibration.epsilon, config.calibration.rule
             ).fit(calibration)

@@ -105,6 +105,8 @@ class PhaseProposal:
     """Each sample's policy noise (seeded policies): executing a sample replays it."""
     sources: tuple[str, ...] | None = None
     """Which policy of the mix drew each sample (None: the base policy drew them all)."""
+    uncertainty: npt.NDArray[np.float64] | None = None
+    """The world model's uncertainty about each sample's imagined future, when it has one."""
 
 
 @dataclass(frozen=True)
@@ -265,6 +267,7 @@ class Steerer:
             outcomes,
             proposals.noises,
             proposals.sources,
+            proposals.uncertainty,
         )
         self._emit(EventKind.PROPOSAL, phase, proposal=proposal)
         return proposal
@@ -520,6 +523,9 @@ class Steerer:
             "sample_outcomes": [
                 None if p.sample_outcomes is None else list(p.sample_outcomes)
                 for p in run.proposals
+            ],
+            "sample_uncertainty": [
+                None if p.uncertainty is None else p.uncertainty.tolist() for p in run.proposals
             ],
             **spec.metadata,
         }

@@ -224,7 +224,7 @@ class Scales:
 class EnsembleState:
     """K imaginations: the last two observations (raw units) and the spread accumulated so far.
 
-    Implements :class:`ups.imagine.protocols.WorldState`.
+    Implements :class:`ups.imagine.protocols.UncertainState`.
     """
 
     previous: torch.Tensor
@@ -237,6 +237,12 @@ class EnsembleState:
     @property
     def batch_size(self) -> int:
         return int(self.current.shape[0])
+
+    @property
+    def uncertainty(self) -> npt.NDArray[np.float64]:
+        """:attr:`disagreement` as the proposer records it
+        (:class:`ups.imagine.protocols.UncertainState`)."""
+        return self.disagreement.numpy().astype(np.float64)
 
 
 def ensemble_step(
