@@ -412,6 +412,68 @@ def test_calibrating_on_real_outcomes_judges_the_calibration_options_by_their_sa
         CalibrationConfig(calibrate_on="dreamt")
 
 
+@dataclass
+class UncertainFakeState:
+    batch_size: int
+    uncertainty: np.ndarray
+
+
+class UncertainFakeWorldModel(FakeWorldModel):
+    """Each imagined chunk adds 1 to sample 0's uncertainty and nothing to the others'."""
+
+    def start(self, obs_history: list[Observation], k: int) -> UncertainFakeState:  # type: ignore[override]
+        return UncertainFakeState(k, np.zeros(k))
+
+    def imagine(  # type: ignore[override]
+        self, state: UncertainFakeState, actions: np.ndarray, generator: np.random.Generator
+    ) -> tuple[UncertainFakeState, np.ndarray]:
+        added = np.eye(1, state.batch_size)[0]
+        return UncertainFakeState(state.batch_size, state.uncertainty + added), np.zeros(
+            (*actions.shape[:2], 1)
+        )
+
+
+def test_the_uncertainty_gate_hands_unsure_phases_to_a_person_unscored() -> None:
+    script = {"grasp": ["grasp"] * K, "place": ["left"] * K}
+    calls = {}
+    for gate in (0.0, 1.0, 1e9):
+        parts = SteeringParts(
+            RecordingEnv(),
+            FakePolicy(),
+            UncertainFakeWorldModel(),
+            ScriptedNarrator(script),
+            OUTCOMES,
+            None,
+        )
+        config = SteeringConfig(
+            method=Method.UPS,
+            proposer=ProposerConfig(k=K),
+            resolution=ResolutionConfig(uncertainty_gate=gate),
+            calibration=CalibrationConfig(epsilon=0.5),
+        )
+        score = FakeModeScore("first")
+        result = make_steerer(
+            config,
+            TASK,
+            calibration=_calibration_with_qhat(0.6),
+            parts=parts,
+            backend=FakeQuestionBackend(),  # type: ignore[arg-type]
+            score=score,
+        ).run(SPEC, _user(), np.random.default_rng(0))
+        # sample 0's uncertainty is its number of chunks (>= 1): gate 1 fires, 1e9 and 0 do not
+        gated = [p.uncertainty_gated for p in result.trace.phases]
+        assert gated == [gate == 1.0] * 2
+        kinds = {p.decision.kind for p in result.trace.phases}
+        assert kinds == {DecisionKind.INTERVENE if gate == 1.0 else DecisionKind.EXECUTE}
+        calls[gate] = len(score.seen)
+        if gate == 1.0:
+            assert parts.env.teleoperated == [("grasp", "left"), ("place", "left")]  # type: ignore[attr-defined]
+            assert all(p.prediction_set.size == p.query.n_options for p in result.trace.phases)
+    assert calls == {0.0: 2, 1.0: 0, 1e9: 2}  # a gated phase never reaches the verifier
+    with pytest.raises(SettingError, match="uncertainty_gate = -1"):
+        ResolutionConfig(uncertainty_gate=-1)
+
+
 class OffsetSeededPolicy:
     """A seeded fake whose chunk is its noise plus ``offset``: who drew a plan shows in it."""
 

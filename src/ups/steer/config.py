@@ -107,11 +107,20 @@ class ResolutionConfig:
     max_rounds: int = field(
         default=2, metadata={"help": "free-text rounds before the multiple-choice fallback"}
     )
+    uncertainty_gate: float = field(
+        default=0.0,
+        metadata={
+            "help": "ask for an intervention, without consulting the verifier, when a sample's "
+            "world-model uncertainty reaches this value (0: never; `ups bench sim` reports the "
+            "threshold calibrated against real outcomes)"
+        },
+    )
 
     def __post_init__(self) -> None:
         one_of("clarify", self.clarify, [m.value for m in ClarifyMode])
         object.__setattr__(self, "clarify", ClarifyMode(self.clarify))
         at_least("max_rounds", self.max_rounds, 0)
+        at_least("uncertainty_gate", self.uncertainty_gate, 0.0)
 
 
 @dataclass(frozen=True)

@@ -164,6 +164,7 @@ def make_steerer(
         method=config.method,
         k=config.proposer.k,
         max_rounds=config.resolution.max_rounds,
+        uncertainty_gate=config.resolution.uncertainty_gate,
         oracle=parts.oracle,
         observer=observer,
         mix=parts.mix,

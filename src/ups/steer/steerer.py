@@ -152,6 +152,8 @@ class Resolution:
     """The final decision: a set that stayed ambiguous becomes an intervention."""
     rounds: tuple[ClarificationRound, ...] = ()
     usage: Usage = field(default_factory=Usage)
+    gated: bool = False
+    """The world model was too uncertain for the verifier to be consulted."""
 
 
 @dataclass(frozen=True)
@@ -204,13 +206,16 @@ class Steerer:
         method: Method,
         k: int = 10,
         max_rounds: int = 2,
+        uncertainty_gate: float = 0.0,
         oracle: WorldModel[Any] | None = None,
         observer: Callable[[SteeringEvent], None] | None = None,
         mix: PolicyMix | None = None,
     ) -> None:
         """``mix``: draw the proposals in shares from several policies (after learning, the
         combined and the base policy) instead of from ``policy`` alone; ``policy`` stays the
-        base policy the human's interventions are shadowed with."""
+        base policy the human's interventions are shadowed with. ``uncertainty_gate``: a phase
+        in which some sample's world-model uncertainty reaches it goes to a person unscored
+        (0: never)."""
         if tuple(env.phases) != outcomes.names:
             raise ValueError(
                 f"the environment's phases {list(env.phases)} are not the outcome table's "
@@ -225,6 +230,7 @@ class Steerer:
         self.method = Method(method)
         self.k = k
         self.max_rounds = max_rounds
+        self.uncertainty_gate = uncertainty_gate
         self.oracle = oracle
         self.mix = mix
         self._observer = observer
@@ -285,6 +291,29 @@ class Steerer:
         usage.add(result.usage)
         prediction = self.verifier.predictor.predict_set(result.probs)
         return Scored(result.probs, prediction, Decision.from_set(prediction))
+
+    def gates(self, proposal: PhaseProposal) -> bool:
+        """Whether the world model is too unsure of this phase's imagined outcomes for the
+        verifier's judgement of them to mean anything (only for a method with a verifier)."""
+        return (
+            self.verifier is not None
+            and self.uncertainty_gate > 0
+            and proposal.uncertainty is not None
+            and float(proposal.uncertainty.max()) >= self.uncertainty_gate
+        )
+
+    def resolve_proposal(
+        self, proposal: PhaseProposal, user: User, rng: np.random.Generator
+    ) -> Resolution:
+        """:meth:`resolve`, unless the uncertainty gate hands the phase to a person: the
+        prediction set is then every option, nothing having been ruled out."""
+        query = proposal.query
+        if not self.gates(proposal):
+            return self.resolve(query, user, rng)
+        everything = PredictionSet(frozenset(range(query.n_options)), query.n_options)
+        decision = Decision(DecisionKind.INTERVENE, candidates=everything.members)
+        unscored = Scored((), everything, decision)
+        return Resolution(query, unscored, unscored, decision, gated=True)
 
     def resolve(self, query: Query, user: User, rng: np.random.Generator) -> Resolution:
         """Score the options and decide; clarify with the user while the set is ambiguous."""
@@ -449,7 +478,7 @@ class Steerer:
     def run(self, spec: ExecutionSpec, user: User, rng: np.random.Generator) -> ExecutionResult:
         """One execution with this steerer's method, against ``user``."""
         run = self._phases(
-            spec, rng, lambda proposal: self.resolve(proposal.query, user, rng), record=True
+            spec, rng, lambda proposal: self.resolve_proposal(proposal, user, rng), record=True
         )
         phases = [
             _phase_trace(p, r, a)
@@ -566,6 +595,7 @@ def _phase_trace(proposal: PhaseProposal, resolution: Resolution, acted: Acted) 
         sample_sources=proposal.sources,
         usage=resolution.usage,
         verifier_error=resolution.initial.error or resolution.final.error,
+        uncertainty_gated=resolution.gated,
     )
 
 

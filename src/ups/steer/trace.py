@@ -85,6 +85,8 @@ class PhaseTrace:
     """Verifier calls and tokens spent on this phase (scoring and clarification)."""
     verifier_error: str = ""
     """Why the verifier produced no scores, if it did not (the robot then asked for help)."""
+    uncertainty_gated: bool = False
+    """The world model's uncertainty reached the gate, so a person took the phase unscored."""
 
     @property
     def intervened(self) -> bool:
@@ -107,6 +109,7 @@ class PhaseTrace:
             "sample_sources": None if self.sample_sources is None else list(self.sample_sources),
             "usage": self.usage.to_dict(),
             "verifier_error": self.verifier_error,
+            "uncertainty_gated": self.uncertainty_gated,
         }
 
     @classmethod
@@ -130,6 +133,7 @@ class PhaseTrace:
             sample_sources=None if sources is None else tuple(sources),
             usage=Usage.from_dict(data.get("usage", {})),
             verifier_error=data.get("verifier_error", ""),
+            uncertainty_gated=bool(data.get("uncertainty_gated", False)),
         )
 
 
