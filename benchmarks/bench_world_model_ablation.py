@@ -1,0 +1,130 @@
+"""The world-model ablation: train each recipe variant, then measure its proposals in reality.
+
+    .venv/bin/python benchmarks/bench_world_model_ablation.py [--variants shipped,unconstrained]
+        [--steps 6000] [--first 10] [--starts 10] [--k 10] [--workers 1] [--out runs/wm-ablation]
+
+Each variant is the shipped recipe (``presets.WORLD_MODEL``, ``WORLD_MODEL_TRAINING``) with one
+change; all are trained on the pipeline root's demos and rollouts (``ups reproduce sim`` makes
+them) with one torch thread. From each held-out phase start in ``[first, first + starts)`` the
+shipped policy proposes K interleaved plans with the variant, and the simulator executes them
+closed loop: the table is how often the imagined narration is the real one, per phase. The
+default starts, 10-19, are the ones recipes were selected on; starts 0-9 are the report's
+(``ups task nut-square fidelity``), so selecting here does not touch the reported figures.
+
+``unconstrained`` with ``--steps 3000`` is the recipe shipped before the constraints. Trained
+variants and their measurements are kept under ``--out`` and reused when rerun.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from ups.parallel import Parallelism
+from ups.policies.dataset import load_trajectories
+from ups.tasks.nut_square.fidelity import phase_start_histories
+from ups.tasks.nut_square.layout import OBS_LAYOUT, FieldTies, tied_dimensions
+from ups.tasks.nut_square.narrator import NutSquareNarrator
+from ups.tasks.nut_square.outcomes import PHASE_HORIZONS
+from ups.tasks.nut_square.pipeline import TaskRoot, load_policy, single_thread
+from ups.tasks.nut_square.presets import ROLLOUT_STEPS, WORLD_MODEL, WORLD_MODEL_TRAINING
+from ups.tasks.nut_square.simulator import SimulatorWorldModel
+from ups.world_models.ensemble import WEIGHTS_FILE, EnsembleWorldModel, EnsembleWorldModelConfig
+from ups.world_models.ensemble_training import train_ensemble_world_model
+from ups.world_models.fidelity import proposal_comparisons, score
+
+# The nut's position follows the gripper's (rather than the relative fields the absolute ones).
+FOLLOW_THE_GRIPPER: FieldTies = {
+    "nut_pos": (("eef_pos", 1.0), ("nut_to_eef", 1.0)),
+    "nut_to_peg": (("nut_pos", 1.0),),
+}
+VARIANTS: dict[str, tuple[EnsembleWorldModelConfig, int]] = {
+    "shipped": (WORLD_MODEL, ROLLOUT_STEPS),
+    "unconstrained": (replace(WORLD_MODEL, tied_changes=(), unit_vectors=()), ROLLOUT_STEPS),
+    "follow-the-gripper": (
+        replace(WORLD_MODEL, tied_changes=tied_dimensions(FOLLOW_THE_GRIPPER)),
+        ROLLOUT_STEPS,
+    ),
+    "window-32": (WORLD_MODEL, 32),
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--variants", default=",".join(VARIANTS))
+    parser.add_argument("--steps", type=int, default=WORLD_MODEL_TRAINING.steps)
+    parser.add_argument("--root", type=Path, default=Path("runs/nut-square"))
+    parser.add_argument("--first", type=int, default=10)
+    parser.add_argument("--starts", type=int, default=10)
+    parser.add_argument("--k", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=1234)
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=Path("runs/wm-ablation"))
+    args = parser.parse_args()
+    names = args.variants.split(",")
+    unknown = [n for n in names if n not in VARIANTS]
+    if unknown:
+        parser.error(f"unknown variants {unknown}: choose from {', '.join(VARIANTS)}")
+    root = TaskRoot(args.root)
+    data = [root.demos, root.rollouts / "rollouts.hdf5", root.held_out / "rollouts.hdf5"]
+    missing = [str(p) for p in data if not p.exists()]
+    if missing:
+        parser.error(f"{', '.join(missing)} missing: run `ups reproduce sim` to make the data")
+    single_thread()
+    trajectories = [
+        t for path in data[:2] for t in load_trajectories(path, OBS_LAYOUT, executed_actions=True)
+    ]
+    held_out = load_trajectories(data[2], OBS_LAYOUT, with_states=True)
+    histories = phase_start_histories(held_out[args.first : args.first + args.starts])
+    policy, _ = load_policy("shipped", root)
+    results = {}
+    for name in names:
+        config, window = VARIANTS[name]
+        folder = args.out / f"{name}-{args.steps}"
+        measured = folder / "agreement.json"
+        if not measured.exists():
+            if (folder / WEIGHTS_FILE).exists():
+                model = EnsembleWorldModel.load(folder)
+            else:
+                training = replace(WORLD_MODEL_TRAINING, steps=args.steps)
+                model, _ = train_ensemble_world_model(
+                    trajectories, config, training, window, folder, progress=True
+                )
+            comparisons = proposal_comparisons(
+                policy,
+                model,
+                SimulatorWorldModel,
+                histories,
+                args.k,
+                PHASE_HORIZONS,
+                np.random.default_rng(args.seed),
+                Parallelism(workers=args.workers),
+            )
+            fidelity = [f.to_dict() for f in score(comparisons, NutSquareNarrator())]
+            measured.write_text(json.dumps(fidelity, indent=1) + "\n")
+        results[name] = {f["phase"]: f for f in json.loads(measured.read_text())}
+    last = args.first + args.starts - 1
+    table = Table(title=f"proposal agreement, held-out starts {args.first}-{last}")
+    for column in ("variant", "grasp", "place", "place confusions"):
+        table.add_column(column)
+    for name, phases in results.items():
+        grasp, place = phases.get("grasp", {}), phases.get("place", {})
+        confusions = sorted(place.get("confusion", {}).items(), key=lambda item: -item[1])
+        table.add_row(
+            name,
+            f"{grasp.get('agreement', float('nan')):.0%} of {grasp.get('compared', 0)}",
+            f"{place.get('agreement', float('nan')):.0%} of {place.get('compared', 0)}",
+            ", ".join(f"{pair} {count}" for pair, count in confusions[:4]),
+        )
+    Console().print(table)
+    (args.out / "ablation.json").write_text(json.dumps(results, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
