@@ -499,6 +499,16 @@ class SimBenchmark:
         ran = [t for method in traces.values() for t in method]
         summary = summarize_by(ran, self.task.outcomes) if ran else {}
         sections.append("## Closed-loop steering on the test scenarios\n")
+        gate = steering.resolution.uncertainty_gate
+        sections.append(
+            f"- UPS's q-hat is calibrated against the {steering.calibration.calibrate_on} "
+            "outcomes of the calibration episodes; "
+            + (
+                f"a phase whose largest sample uncertainty reaches {gate:g} goes to a person."
+                if gate > 0
+                else "no uncertainty gate."
+            )
+        )
         for method, reason in self._unavailable.items():
             sections.append(f"- **{method} not run**: {reason}.")
         errors = sum(1 for t in ran for p in t.phases if p.verifier_error)
