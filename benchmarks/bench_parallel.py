@@ -50,30 +50,41 @@ def _records(run_dir: Path) -> dict[str, bytes]:
 
 
 def bench_sim(config: SimBenchConfig, workers: list[int], root: Path) -> Table:
-    table = Table(title=f"ups bench sim --world-model simulator, K={config.steering.proposer.k}")
-    for header in ("workers", "wall time (s)", "speed-up", "records identical"):
-        table.add_column(header, justify="right")
-    first: tuple[float, dict[str, bytes]] | None = None
+    """One run per worker count; a row each with every step's wall time beside the total, so
+    that the steps which do not scale (the verifier's scoring in this process, a step's last
+    episodes running alone) show."""
+    runs: list[tuple[int, float, dict[str, float], dict[str, bytes]]] = []
     for count in workers:
         run_dir = root / f"workers-{count}"
-        started = time.perf_counter()
-        SimBenchmark(
+        bench = SimBenchmark(
             config,
             run_dir,
             progress=False,
             cache_path=run_dir / "responses.sqlite3",
             parallelism=Parallelism(workers=count, ray=""),
-        ).run_all()
+        )
+        started = time.perf_counter()
+        bench.run_all()
         seconds = time.perf_counter() - started
-        records = _records(run_dir)
-        first = first or (seconds, records)
+        runs.append((count, seconds, dict(bench.step_seconds), _records(run_dir)))
+        Console().print(f"{count} worker(s): {seconds:.0f} s, records in {run_dir}")
+    table = Table(title=f"ups bench sim --world-model simulator, K={config.steering.proposer.k}")
+    steps = list(runs[0][2])
+    for header in ("workers", *[f"{step} (s)" for step in steps], "wall time (s)", "speed-up"):
+        table.add_column(header, justify="right")
+    table.add_column("records identical")
+    _, first_seconds, first_steps, first_records = runs[0]
+    for count, seconds, step_seconds, records in runs:
         table.add_row(
             str(count),
+            *[
+                f"{step_seconds[step]:.0f} ({first_steps[step] / step_seconds[step]:.2f}x)"
+                for step in steps
+            ],
             f"{seconds:.0f}",
-            f"{first[0] / seconds:.2f}x",
-            "yes" if records == first[1] else "NO",
+            f"{first_seconds / seconds:.2f}x",
+            "yes" if records == first_records else "NO",
         )
-        Console().print(f"{count} worker(s): {seconds:.0f} s, records in {run_dir}")
     return table
 
 

@@ -174,6 +174,7 @@ def test_two_workers_write_the_records_of_one(tmp_path: Path) -> None:
     assert [t["execution_id"] for t in traces] == ["test/000", "test/001"]  # scenario order
 
 
+@pytest.mark.slow  # every sample replayed in the simulator: about 30 seconds on one core
 def test_with_an_oracle_the_report_measures_coverage_against_real_outcomes(
     tmp_path: Path,
 ) -> None:

@@ -20,12 +20,13 @@ from __future__ import annotations
 
 import functools
 import json
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from rich.progress import Progress
@@ -260,6 +261,8 @@ class ClosedLoop:
         return execute
 
 
+StepT = TypeVar("StepT")
+
 EPISODES_MANIFEST = "manifest.json"
 
 
@@ -289,6 +292,9 @@ class SimBenchmark:
     parallelism: Parallelism = SEQUENTIAL
     _unavailable: dict[str, str] = field(default_factory=dict)
     _workers: Workers | None = field(default=None, init=False, repr=False)
+    step_seconds: dict[str, float] = field(default_factory=dict, init=False)
+    """Wall seconds of each step of the last :meth:`run_all` (where a parallel run loses its
+    speed-up); kept off the records, which must not depend on how fast the machine was."""
 
     def __post_init__(self) -> None:
         self.task = tasks.get(self.config.task)
@@ -450,15 +456,30 @@ class SimBenchmark:
     # ------------------------------------------------------------------ 4. everything + report
     def run_all(self) -> dict[str, Any]:
         """Every step, on one set of workers (each started once, not once per step)."""
+        self.step_seconds = {}
         with Workers(self.parallelism) as self._workers:
             try:
                 for split in SPLITS:
-                    self.episodes(split)
-                uq = {score: self.uq(score) for score in self.config.scores}
-                traces = {method: self.traces(Method(method)) for method in self.config.methods}
+                    self._timed(f"collect {split}", functools.partial(self.episodes, split))
+                uq = {
+                    score: self._timed(f"score {score}", functools.partial(self.uq, score))
+                    for score in self.config.scores
+                }
+                traces = {
+                    method: self._timed(
+                        f"steer {method}", functools.partial(self.traces, Method(method))
+                    )
+                    for method in self.config.methods
+                }
             finally:
                 self._workers = None
         return self.report(uq, traces)
+
+    def _timed(self, step: str, run: Callable[[], StepT]) -> StepT:
+        started = time.perf_counter()
+        result = run()
+        self.step_seconds[step] = time.perf_counter() - started
+        return result
 
     def report(
         self, uq: dict[str, UQEvaluation], traces: dict[str, list[ExecutionTrace]]

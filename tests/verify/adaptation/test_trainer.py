@@ -107,6 +107,7 @@ def test_training_reduces_the_loss_and_resumes_exactly(
     assert (tmp_path / "resumed" / ADAPTER_FILE).read_bytes() == whole
 
 
+@pytest.mark.slow  # a tiny training of the real model in float32: about 40 seconds on one core
 def test_a_float32_base_with_weighted_digits_learns_too(
     base: Path, examples: list[Example], tmp_path: Path
 ) -> None:
