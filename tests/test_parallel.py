@@ -107,6 +107,55 @@ class CountsStarts:
         return run
 
 
+@dataclass(frozen=True)
+class WaitsForMarker:
+    """Each item leaves a marker ``<label>-<item>`` in ``folder`` when it finishes; with
+    ``waits_for`` set, an item first waits (a minute at most) for that marker to appear."""
+
+    folder: str
+    label: str
+    waits_for: str = ""
+
+    def start(self) -> Callable[[int], tuple[str, int]]:
+        folder = Path(self.folder)
+
+        def run(item: int) -> tuple[str, int]:
+            deadline = time.monotonic() + 60
+            while self.waits_for and not (folder / self.waits_for).exists():
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"{self.waits_for} never finished")
+                time.sleep(0.02)
+            (folder / f"{self.label}-{item}").touch()
+            return self.label, item
+
+        return run
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_items_of_several_jobs_in_one_pass_come_back_in_task_order(
+    tmp_path: Path, workers: int
+) -> None:
+    first, second = CountsStarts(str(tmp_path), "a"), CountsStarts(str(tmp_path), "b")
+    tasks = [(first, 0), (first, 1), (second, 0), (first, 2), (second, 1)]
+    with Workers(Parallelism(workers=workers)) as session:
+        results = list(session.run_tasks_in_order(tasks))
+    assert results == [("a", 0), ("a", 1), ("b", 0), ("a", 2), ("b", 1)]
+    starts = [p.name.split("-")[0] for p in tmp_path.iterdir()]
+    assert 1 <= starts.count("a") <= workers and 1 <= starts.count("b") <= workers
+
+
+def test_a_free_worker_takes_the_next_jobs_item_before_the_last_of_the_first_is_done(
+    tmp_path: Path,
+) -> None:
+    # the first job's item can only finish once the second job's item has run: with one pass
+    # over two workers it does; with a barrier between the jobs it would time out
+    blocked = WaitsForMarker(str(tmp_path), "a", waits_for="b-0")
+    unblocking = WaitsForMarker(str(tmp_path), "b")
+    with Workers(Parallelism(workers=2)) as session:
+        results = list(session.run_tasks_in_order([(blocked, 0), (unblocking, 0)]))
+    assert results == [("a", 0), ("b", 0)]
+
+
 def test_results_come_in_item_order_though_later_items_finish_first(tmp_path: Path) -> None:
     job = OddItemsFinishFirst(str(tmp_path))
     results = list(run_in_order(job, range(4), Parallelism(workers=2)))
@@ -240,3 +289,8 @@ def test_ray_actors_hand_results_back_in_item_order(local_ray: str, tmp_path: Pa
     with pytest.raises(ValueError, match="item 2 is bad"):
         received.extend(run_in_order(FailsOn(2), range(5), on_ray))
     assert received == [0, 1]
+    blocked = WaitsForMarker(str(tmp_path), "a", waits_for="b-0")
+    unblocking = WaitsForMarker(str(tmp_path), "b")
+    with Workers(on_ray) as session:  # two jobs in one pass: each job in the store once
+        mixed = list(session.run_tasks_in_order([(blocked, 0), (unblocking, 0), (blocked, 1)]))
+    assert mixed == [("a", 0), ("b", 0), ("a", 1)]

@@ -106,6 +106,10 @@ class Job(Protocol[ItemT_contra, ResultT_co]):
     def start(self) -> Callable[[ItemT_contra], ResultT_co]: ...
 
 
+Task = tuple[Job[Any, Any], Any]
+"""One item and the job that runs it (:meth:`Workers.run_tasks_in_order`)."""
+
+
 def run_in_order(
     job: Job[ItemT, ResultT], items: Iterable[ItemT], parallelism: Parallelism = SEQUENTIAL
 ) -> Iterator[ResultT]:
@@ -168,15 +172,24 @@ class Workers:
         """The result of every item, in item order, each as soon as it and all before it are
         done. An item that raises raises here when its turn comes, after the results of every
         item before it (which the caller can record first)."""
-        todo = list(items)
+        yield from self.run_tasks_in_order((job, item) for item in items)
+
+    def run_tasks_in_order(self, tasks: Iterable[Task]) -> Iterator[Any]:
+        """:meth:`run_in_order` for items of several jobs at once, ``(job, item)`` pairs.
+
+        Steps of a run that do not depend on one another (collecting episodes, steering with a
+        method that needs no calibration) run as one pass: a worker done with one job's items
+        takes the next job's instead of waiting, idle, for the other worker's last item.
+        """
+        todo = list(tasks)
         if not todo:
             return
         if self.parallelism.ray:
-            yield from in_order(self._on_ray(pickle.dumps(job), todo))
+            yield from in_order(self._on_ray(_pickled(todo)))
         elif self.parallelism.workers == 1:
-            yield from self._in_this_process(job, todo)
+            yield from self._in_this_process(todo)
         else:
-            yield from in_order(self._in_processes(pickle.dumps(job), todo))
+            yield from in_order(self._in_processes(_pickled(todo)))
 
     def close(self, *, now: bool = False) -> None:
         """Shut the workers down once they are idle, or (``now``: after an error, an interrupt,
@@ -197,21 +210,20 @@ class Workers:
     def __exit__(self, kind: type[BaseException] | None, *_: object) -> None:
         self.close(now=kind is not None)
 
-    def _in_this_process(self, job: Job[ItemT, ResultT], items: list[ItemT]) -> Iterator[ResultT]:
+    def _in_this_process(self, tasks: list[Task]) -> Iterator[Any]:
         """On one torch thread, as a worker would be (the caller's count restored after)."""
-        if id(job) not in self._here:
-            self._here[id(job)] = (job, job.start())  # the job kept, so its id stays its own
-        _, function = self._here[id(job)]
         before = _torch_threads(1)
         try:
-            for item in items:
-                yield function(item)
+            for job, item in tasks:
+                if id(job) not in self._here:  # the job kept, so its id stays its own
+                    self._here[id(job)] = (job, job.start())
+                yield self._here[id(job)][1](item)
         finally:
             if before is not None:
                 _torch_threads(before)
 
     def _in_processes(
-        self, job: bytes, items: list[Any]
+        self, tasks: list[tuple[bytes, Any]]
     ) -> Iterator[tuple[int, Callable[[], Any]]]:
         if self._pool is None:
             self._pool = ProcessPoolExecutor(
@@ -220,7 +232,8 @@ class Workers:
                 initializer=_start_process,
             )
         pending = {
-            self._pool.submit(_run_in_process, job, item): index for index, item in enumerate(items)
+            self._pool.submit(_run_in_process, job, item): index
+            for index, (job, item) in enumerate(tasks)
         }
         try:
             while pending:
@@ -231,7 +244,7 @@ class Workers:
             for future in pending:  # a caller that stopped reading: drop what has not started
                 future.cancel()
 
-    def _on_ray(self, job: bytes, items: list[Any]) -> Iterator[tuple[int, Callable[[], Any]]]:
+    def _on_ray(self, tasks: list[tuple[bytes, Any]]) -> Iterator[tuple[int, Callable[[], Any]]]:
         """Each item a task on the next free actor (one actor per worker, started once). An
         already initialised Ray (``ray.init()`` by the caller) is used as it is."""
         ray = _import_ray()
@@ -240,15 +253,15 @@ class Workers:
                 ray.init(address=self.parallelism.ray)
             actor_class = ray.remote(num_cpus=1)(_Worker)
             self._actors = [actor_class.remote() for _ in range(self.parallelism.workers)]
-        shared = ray.put(job)
-        queue = iter(enumerate(items))
+        shared = {job: ray.put(job) for job, _ in tasks}  # each job in the object store once
+        queue = iter(enumerate(tasks))
         pending: dict[Any, tuple[int, Any]] = {}
 
         def give(actor: Any) -> None:
             following = next(queue, None)
             if following is not None:
-                index, item = following
-                pending[actor.run.remote(shared, item)] = (index, actor)
+                index, (job, item) = following
+                pending[actor.run.remote(shared[job], item)] = (index, actor)
 
         for actor in self._actors:
             give(actor)
@@ -257,6 +270,15 @@ class Workers:
             index, actor = pending.pop(ready)
             give(actor)
             yield index, functools.partial(ray.get, ready)
+
+
+def _pickled(tasks: list[Task]) -> list[tuple[bytes, Any]]:
+    """Each task with its job pickled, a job shared by many items pickled once."""
+    blobs: dict[int, bytes] = {}
+    for job, _ in tasks:
+        if id(job) not in blobs:
+            blobs[id(job)] = pickle.dumps(job)
+    return [(blobs[id(job)], item) for job, item in tasks]
 
 
 def _stop(pool: ProcessPoolExecutor, now: bool) -> None:

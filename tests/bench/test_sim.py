@@ -16,7 +16,6 @@ from ups.config import SettingError, with_overrides
 from ups.conformal.metrics import OVERALL
 from ups.parallel import Parallelism
 from ups.records import read_records
-from ups.steer.config import Method
 from ups.steer.evaluation import summarize_by
 from ups.steer.steerer import Steerer
 from ups.steer.trace import ExecutionTrace
@@ -146,8 +145,9 @@ def test_exported_episodes_name_their_command_and_models(collected: Path, tmp_pa
 
 @pytest.mark.slow  # a worker pool of simulators: about 40 seconds on one core
 def test_two_workers_write_the_records_of_one(tmp_path: Path) -> None:
-    """Calibration episodes and closed-loop traces collected by two worker processes are, byte
-    for byte, those of one process: each scenario carries its own seeds."""
+    """Calibration episodes and closed-loop traces collected by two worker processes, in the
+    one pass over both splits and the base policy that :meth:`run_all` makes, are, byte for
+    byte, those of one process: each scenario carries its own seeds."""
     config = with_overrides(
         TINY,
         {
@@ -161,15 +161,21 @@ def test_two_workers_write_the_records_of_one(tmp_path: Path) -> None:
         benchmark = SimBenchmark(
             config, run_dir, progress=False, parallelism=Parallelism(workers=workers)
         )
-        assert len(benchmark.episodes("calibration")) == 2
-        assert len(benchmark.traces(Method.BASE)) == 2
+        benchmark.run_all()
+        assert list(benchmark.step_seconds) == ["collect, steer base", "score logits"]
         files[workers] = {
             str(p.relative_to(run_dir)): p.read_bytes()
             for p in sorted(run_dir.rglob("*"))
-            if p.is_file() and p.name != "manifest.json"
+            if p.is_file() and p.parent.name in ("episodes", "traces", "scored", "logits")
         }
     assert files[1] == files[2]
-    assert set(files[2]) >= {"episodes/calibration.jsonl", "traces/base.jsonl"}
+    assert set(files[2]) == {
+        "episodes/calibration.jsonl",
+        "episodes/test.jsonl",
+        "scored/logits/calibration.jsonl",
+        "scored/logits/test.jsonl",
+        "traces/base.jsonl",
+    }
     traces = [json.loads(line) for line in files[2]["traces/base.jsonl"].splitlines()]
     assert [t["execution_id"] for t in traces] == ["test/000", "test/001"]  # scenario order
 

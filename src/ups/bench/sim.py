@@ -13,7 +13,9 @@ The paper's simulation protocol (Section V-A, Appendices C-E), end to end:
 
 Every step appends its records as it goes and resumes where it stopped. Scenarios are
 independent (each has its own seeds), so collection and closed-loop steering run on several
-workers (:mod:`ups.parallel`) with the same records as one.
+workers (:mod:`ups.parallel`) with the same records as one. :meth:`SimBenchmark.run_all`
+collects both splits and steers the methods that need no q-hat in one pass, so that no worker
+waits at the end of one step for the other's last scenario.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ from ups.bench.tables import steering_markdown
 from ups.bench.uq import UQEvaluation, UQSettings, evaluate_uq, write_uq
 from ups.config import SettingError, all_of, at_least, one_of
 from ups.learn.deploy import LearnedProposal
-from ups.parallel import SEQUENTIAL, Parallelism, Workers
+from ups.parallel import SEQUENTIAL, Job, Parallelism, Workers
 from ups.records import append_record, read_records
 from ups.runs import RunDir, file_sha256
 from ups.steer.config import (
@@ -263,6 +265,23 @@ class ClosedLoop:
 
 StepT = TypeVar("StepT")
 
+
+def needs_calibration(method: Method) -> bool:
+    """Whether ``method`` steers with a q-hat, so its executions wait for the calibration
+    episodes to be collected and scored."""
+    return method is Method.UPS
+
+
+@dataclass(frozen=True)
+class RecordedWork:
+    """The items of one step still to run, on one job, and where each result is recorded."""
+
+    description: str
+    job: Job[Any, Any]
+    items: list[Any]
+    record: Callable[[Any], None]
+
+
 EPISODES_MANIFEST = "manifest.json"
 
 
@@ -314,7 +333,7 @@ class SimBenchmark:
         """The closed-loop executions of ``method``, or None when it cannot run (said why)."""
         config = replace(self.config.steering, method=method)
         calibration: list[ScoredEpisode] = []
-        if method is Method.UPS:
+        if needs_calibration(method):
             calibration, _ = self.scored(config.verifier.score, "calibration")
             if not calibration:
                 self._unavailable[method.value] = (
@@ -340,22 +359,42 @@ class SimBenchmark:
         with Workers(self.parallelism) as workers:
             yield workers
 
+    def _run(self, works: list[RecordedWork]) -> None:
+        """The items of every work in one pass over the workers, each result recorded as it
+        comes (in item order, so each record file is what a sequential run writes)."""
+        works = [work for work in works if work.items]
+        if not works:
+            return
+        owners = [work for work in works for _ in work.items]
+        tasks = [(work.job, item) for work in works for item in work.items]
+        with self._started() as workers, Progress(disable=not self.progress, transient=True) as bar:
+            bars = {
+                id(work): bar.add_task(work.description, total=len(work.items)) for work in works
+            }
+            for work, result in zip(owners, workers.run_tasks_in_order(tasks), strict=True):
+                work.record(result)
+                bar.advance(bars[id(work)])
+
     # ------------------------------------------------------------------ 1. labelled episodes
     def episodes(self, split: Split) -> list[Episode]:
+        stored, work = self._episode_work(split)
+        self._run([work])
+        return [stored[s.spec.execution_id] for s in scenarios(self.config, split)]
+
+    def _episode_work(self, split: Split) -> tuple[dict[str, Episode], RecordedWork]:
+        """The episodes of ``split`` already recorded, and the collection of the others."""
         path = self.run.file(f"episodes/{split}.jsonl")
         stored = {r["episode_id"]: Episode.from_dict(r) for r in read_records(path)}
+
+        def record(episode: Episode) -> None:
+            append_record(path, episode.to_dict())
+            stored[episode.episode_id] = episode
+
         todo = [s for s in scenarios(self.config, split) if s.spec.execution_id not in stored]
-        if todo:
-            with (
-                self._started() as workers,
-                Progress(disable=not self.progress, transient=True) as bar,
-            ):
-                task = bar.add_task(f"collecting {split} episodes", total=len(todo))
-                for episode in workers.run_in_order(EpisodeCollection(self.config), todo):
-                    append_record(path, episode.to_dict())
-                    stored[episode.episode_id] = episode
-                    bar.advance(task)
-        return [stored[s.spec.execution_id] for s in scenarios(self.config, split)]
+        work = RecordedWork(
+            f"collecting {split} episodes", EpisodeCollection(self.config), todo, record
+        )
+        return stored, work
 
     # ------------------------------------------------------------------ 2. UQ comparison
     def scored(self, score: str, split: Split) -> tuple[list[ScoredEpisode], dict[str, str]]:
@@ -385,26 +424,34 @@ class SimBenchmark:
 
     # ------------------------------------------------------------------ 3. closed loop
     def traces(self, method: Method) -> list[ExecutionTrace]:
+        stored, work = self._trace_work(method)
+        if work is not None:
+            self._run([work])
+        ids = [s.spec.execution_id for s in scenarios(self.config, "test")]
+        return [stored[i] for i in ids if i in stored]
+
+    def _trace_work(self, method: Method) -> tuple[dict[str, ExecutionTrace], RecordedWork | None]:
+        """The traces of ``method`` already recorded, and the executions of the other test
+        scenarios (None: nothing left to run; no traces either when the method cannot run,
+        said why)."""
         path = self.run.file(f"traces/{method.value}.jsonl")
         stored = {r["execution_id"]: ExecutionTrace.from_dict(r) for r in read_records(path)}
+
+        def record(executed: Executed) -> None:
+            trace, interventions = executed
+            for intervention in interventions:
+                name = f"{intervention.execution_id.replace('/', '-')}-{intervention.phase}.npz"
+                intervention.save(self.run.file(f"interventions/{method.value}/{name}"))
+            append_record(path, trace.to_dict())
+            stored[trace.execution_id] = trace
+
         todo = [s for s in scenarios(self.config, "test") if s.spec.execution_id not in stored]
-        if todo:
-            job = self.closed_loop(method)
-            if job is None:
-                return []
-            with (
-                self._started() as workers,
-                Progress(disable=not self.progress, transient=True) as bar,
-            ):
-                task = bar.add_task(f"steering with {method.value}", total=len(todo))
-                for trace, interventions in workers.run_in_order(job, todo):
-                    for record in interventions:
-                        name = f"{record.execution_id.replace('/', '-')}-{record.phase}.npz"
-                        record.save(self.run.file(f"interventions/{method.value}/{name}"))
-                    append_record(path, trace.to_dict())
-                    stored[trace.execution_id] = trace
-                    bar.advance(task)
-        return [stored[s.spec.execution_id] for s in scenarios(self.config, "test")]
+        if not todo:
+            return stored, None
+        job = self.closed_loop(method)
+        if job is None:
+            return {}, None
+        return stored, RecordedWork(f"steering with {method.value}", job, todo, record)
 
     def export_episodes(self, target: Path, command: str) -> Path:
         """Write the labelled episodes to ``target`` with a manifest saying what made them: the
@@ -457,20 +504,25 @@ class SimBenchmark:
     def run_all(self) -> dict[str, Any]:
         """Every step, on one set of workers (each started once, not once per step)."""
         self.step_seconds = {}
+        uncalibrated = [m for m in self.config.methods if not needs_calibration(Method(m))]
         with Workers(self.parallelism) as self._workers:
             try:
-                for split in SPLITS:
-                    self._timed(f"collect {split}", functools.partial(self.episodes, split))
+                # the episodes of both splits, and the methods that need no q-hat, in one pass
+                works = [self._episode_work(split)[1] for split in SPLITS]
+                works += [w for m in uncalibrated if (w := self._trace_work(Method(m))[1])]
+                self._timed(
+                    f"collect, steer {'/'.join(uncalibrated) or 'nothing'}",
+                    functools.partial(self._run, works),
+                )
                 uq = {
                     score: self._timed(f"score {score}", functools.partial(self.uq, score))
                     for score in self.config.scores
                 }
-                traces = {
-                    method: self._timed(
-                        f"steer {method}", functools.partial(self.traces, Method(method))
-                    )
-                    for method in self.config.methods
-                }
+                traces = {}
+                for method in self.config.methods:  # those in the pass above are recorded
+                    steer = functools.partial(self.traces, Method(method))
+                    done = method in uncalibrated
+                    traces[method] = steer() if done else self._timed(f"steer {method}", steer)
             finally:
                 self._workers = None
         return self.report(uq, traces)
