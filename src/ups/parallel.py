@@ -253,7 +253,7 @@ class Workers:
                 ray.init(address=self.parallelism.ray)
             actor_class = ray.remote(num_cpus=1)(_Worker)
             self._actors = [actor_class.remote() for _ in range(self.parallelism.workers)]
-        shared = {job: ray.put(job) for job, _ in tasks}  # each job in the object store once
+        shared = {job: ray.put(job) for job in dict.fromkeys(job for job, _ in tasks)}
         queue = iter(enumerate(tasks))
         pending: dict[Any, tuple[int, Any]] = {}
 
