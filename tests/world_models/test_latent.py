@@ -63,6 +63,7 @@ def test_front_padding_repeats_the_first_step_like_a_fresh_history() -> None:
     np.testing.assert_array_equal(obs[..., 0], [[0, 0, 1, 2], [10, 10, 11, 12], [10, 11, 12, 13]])
 
 
+@pytest.mark.slow  # shares a trained latent model: about 50 seconds on one core
 def test_imagination_shapes_and_reproducibility(trained: LatentWorldModel) -> None:
     assert isinstance(trained, WorldModel)
     history = [
@@ -80,6 +81,7 @@ def test_imagination_shapes_and_reproducibility(trained: LatentWorldModel) -> No
         trained.imagine(state, actions[:3], np.random.default_rng(1))
 
 
+@pytest.mark.slow  # shares a trained latent model: about 50 seconds on one core
 def test_posterior_reconstructs_far_better_than_chance(trained: LatentWorldModel) -> None:
     held_out = point_mass(4, 30, seed=99)
     errors, chance = [], []
@@ -96,6 +98,7 @@ def test_posterior_reconstructs_far_better_than_chance(trained: LatentWorldModel
     assert np.mean(errors) < 0.1 * np.mean(chance)
 
 
+@pytest.mark.slow  # shares a trained latent model: about 50 seconds on one core
 def test_imagined_motion_follows_the_actions(trained: LatentWorldModel) -> None:
     """Open loop over 10 steps, the imagined position beats assuming the mass stands still."""
     model_error, still_error = ten_step_errors(trained)
