@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from ups.conformal.metrics import Metrics
@@ -36,6 +37,16 @@ def save_figure(figure: Figure, path: Path, title: str = "") -> Path:
     return path
 
 
+def grouped_bars(axis: Axes, groups: Sequence[str], series: Mapping[str, Sequence[float]]) -> None:
+    """One bar per series in each group, side by side and labelled for the legend (the
+    paper's UQ bars: a group per category, a bar per method)."""
+    width = 0.8 / max(len(series), 1)
+    x = np.arange(len(groups))
+    for s, (name, values) in enumerate(series.items()):
+        axis.bar(x + (s - (len(series) - 1) / 2) * width, values, width, label=name)
+    axis.set_xticks(x, groups)
+
+
 def plot_uq_bars(
     metrics: Mapping[str, Mapping[str, Metrics]],
     epsilon: float,
@@ -51,18 +62,17 @@ def plot_uq_bars(
         ("Set size (largest per episode)", "episode_set_size", SET_SIZE_TARGET),
     ]
     figure, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    width = 0.8 / max(len(methods), 1)
-    x = np.arange(len(CATEGORIES))
     for axis, (label, field, targets) in zip(axes, panels, strict=True):
-        for m, method in enumerate(methods):
-            values = [
+        series = {
+            method: [
                 getattr(metrics[method][c], field) if c in metrics[method] else np.nan
                 for c in CATEGORIES
             ]
-            axis.bar(x + (m - (len(methods) - 1) / 2) * width, values, width, label=method)
+            for method in methods
+        }
+        grouped_bars(axis, CATEGORIES, series)
         for c, category in enumerate(CATEGORIES):
             axis.hlines(targets[category], c - 0.45, c + 0.45, colors="k", linestyles="dashed")
-        axis.set_xticks(x, CATEGORIES)
         axis.set_title(label)
         if field != "episode_set_size":
             axis.set_ylim(0, 1.05)
@@ -175,15 +185,14 @@ def plot_reality(
         ("Asks for help or clarification", "asks", None),
     ]
     figure, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    width = 0.8 / max(len(predictors), 1)
-    x = np.arange(len(categories))
     for axis, (label, field, target) in zip(axes, panels, strict=True):
-        for p, predictor in enumerate(predictors):
-            values = [metrics[predictor].get(c, {}).get(field, np.nan) for c in categories]
-            axis.bar(x + (p - (len(predictors) - 1) / 2) * width, values, width, label=predictor)
+        series = {
+            predictor: [metrics[predictor].get(c, {}).get(field, np.nan) for c in categories]
+            for predictor in predictors
+        }
+        grouped_bars(axis, categories, series)
         if target is not None:
             axis.axhline(target, color="k", linestyle="dashed", linewidth=1)
-        axis.set_xticks(x, categories)
         axis.set_title(label)
         axis.set_ylim(0, 1.05)
     axes[0].legend(fontsize=8, loc="lower left")
