@@ -73,6 +73,13 @@ BACK_OFF = np.array([0.0, 0.0, 0.05])
 Q7_LIMIT = 2.8973
 Q7_MARGIN = 0.45
 Q7_TAKEOVER_MARGIN = 0.1
+Q7_PER_CCW_YAW = 1.15
+Q7_PER_CW_YAW = 0.9
+"""How far joint 7 moves per radian the held nut turns counter-clockwise (it falls) and
+clockwise (it rises), measured over the peg: the other joints take up more of a clockwise turn.
+A half turn from a wrist near the middle of its range therefore fits clockwise only (the half
+turns of reset seeds 0-299: every clockwise one from joint 7 near 0 placed the nut; the one
+counter-clockwise, seed 17 "left", ran joint 7 into its limit 0.56 rad short)."""
 MAX_YAW_STEP = 0.6
 ROTATE_WITHIN = 0.15
 """The nut is turned to its placement yaw only within this distance of the peg: close to the
@@ -233,14 +240,22 @@ class ScriptedExpert:
 
     def _plan_place_from_grasp(self, obs: npt.NDArray[np.float64], q7: float) -> None:
         """Turn the held nut the short way to its target yaw, unless that runs joint 7 into its
-        limit (e.g. taking over a nut turned for the other mode); then the long way."""
+        limit (e.g. taking over a nut turned for the other mode); then the long way.
+
+        When neither fits the one-to-one model (a half turn, from a wrist near the middle of its
+        range: taking over a missed grasp, or a grasp whose wrist turn the other joints took up
+        in part), turn the way that ends joint 7 nearest the middle by the measured rates
+        (:data:`Q7_PER_CW_YAW`, :data:`Q7_PER_CCW_YAW`), not the short way: that may be the
+        way that stalls at the limit with the handle across the peg until the teleoperator's
+        step budget runs out (the ``ups demo`` execution that dropped the nut by the peg).
+        """
         shortest = _wrap(MODE_YAW[self.mode] - float(nut_yaw(obs)))
-        feasible = [
-            r
-            for r in (shortest, shortest - 2 * np.pi, shortest + 2 * np.pi)
-            if abs(q7 - r) <= Q7_LIMIT - Q7_TAKEOVER_MARGIN
-        ]
-        rotation = min(feasible, key=abs) if feasible else shortest
+        candidates = (shortest, shortest - 2 * np.pi, shortest + 2 * np.pi)
+        feasible = [r for r in candidates if abs(q7 - r) <= Q7_LIMIT - Q7_TAKEOVER_MARGIN]
+        if feasible:
+            rotation = min(feasible, key=abs)
+        else:
+            rotation = min(candidates, key=lambda r: abs(q7 - _q7_change(r)))
         self._place_yaw = self._yaw_unwrapped + rotation
 
     def _enter(self, stage: Stage) -> None:
@@ -402,6 +417,12 @@ class ScriptedExpert:
         error = rotation_vector(desired @ _current_rotation(obs).T)
         ori = np.clip(GAIN * error / ORI_SCALE, -1.0, 1.0)
         return np.concatenate([pos, ori, [gripper]])
+
+
+def _q7_change(rotation: float) -> float:
+    """How far joint 7 falls while the held nut turns by ``rotation`` (rad, counter-clockwise
+    positive)."""
+    return rotation * (Q7_PER_CCW_YAW if rotation > 0 else Q7_PER_CW_YAW)
 
 
 def _finger_gap(obs: npt.NDArray[np.float64]) -> float:
