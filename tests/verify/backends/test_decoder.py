@@ -342,3 +342,34 @@ def test_steps_stay_within_the_reserved_positions(
         decoder.step(13)
     with pytest.raises(ValueError, match="exceed the model's context of 8192"):
         decoder.prefill(ids, reserve=9000)
+
+
+def test_a_rewound_sequence_continues_as_it_was_computed_the_first_time(
+    local_model: LocalModel,
+) -> None:
+    network = local_model._model
+    decoder = LlamaDecoder.from_state_dict(network.config, network.state_dict(), torch.float32)
+    ids = local_model.encode(PROMPTS[1])
+    decoder.prefill(ids, reserve=len(ids) + 4)
+    first = [decoder.step(token) for token in (11, 12, 13)]
+    assert decoder.tokens == (*ids, 11, 12, 13)
+    decoder.rewind(len(ids) + 1)  # back to the prompt and the first token
+    assert decoder.tokens == (*ids, 11) and decoder.length == len(ids) + 1
+    assert torch.equal(decoder.step(12), first[1])  # bit for bit: nothing depends on history
+    other = decoder.step(14)  # a different continuation from there
+    expected = reference_logprobs(network, [*ids, 11, 12, 14])
+    assert float((torch.log_softmax(other.double(), -1) - expected).abs().max()) < 1e-3
+    for wrong in (0, len(ids) + 4):
+        with pytest.raises(ValueError, match="can rewind to"):
+            decoder.rewind(wrong)
+
+
+def test_no_step_follows_hidden_states(local_model: LocalModel) -> None:
+    """Hidden states run only the first blocks: the later ones hold nothing to continue."""
+    network = local_model._model
+    decoder = LlamaDecoder.from_state_dict(network.config, network.state_dict(), torch.float32)
+    ids = local_model.encode(PROMPTS[1])
+    decoder.prefill(ids, reserve=len(ids) + 2)
+    decoder.hidden_states(ids, 7)
+    with pytest.raises(RuntimeError, match="call prefill"):
+        decoder.step(13)

@@ -126,7 +126,7 @@ ITEMS = (Message("user", "Goal: left.\nA) The cup goes left.\nB) The cup goes ri
 
 
 def test_item_features_are_the_states_after_the_blocks_at_each_line_end(
-    local_model: LocalModel,
+    local_model: LocalModel, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     ids = local_model.encode(ITEMS)
     tokens = [local_model.decode([i]) for i in ids]
@@ -136,7 +136,16 @@ def test_item_features_are_the_states_after_the_blocks_at_each_line_end(
     with torch.inference_mode():
         states = local_model._model(input_ids=torch.tensor([ids]), output_hidden_states=True)
     expected = states.hidden_states[7][0, ends[1:]]
+    passed: list[int] = []
+    hidden_states = local_model._decoder.hidden_states
+
+    def recorded(ids: list[int], blocks: int) -> torch.Tensor:
+        passed.append(len(ids))
+        return hidden_states(ids, blocks)
+
+    monkeypatch.setattr(local_model._decoder, "hidden_states", recorded)
     features = local_model.item_features(ITEMS, ["A", "B"], 7)
+    assert passed == [ends[-1] + 1]  # causal: what follows the last item line changes nothing
     assert features.shape == (2, expected.shape[1])
     assert float((torch.from_numpy(features) - expected).abs().max()) < 1e-3
 

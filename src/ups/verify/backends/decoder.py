@@ -192,6 +192,8 @@ class LlamaDecoder:
         self._context: _Context | None = None
         self.length = 0
         """Positions in the cache: the prompt plus the tokens stepped since."""
+        self._tokens: list[int] = []
+        """The token at each of those positions."""
 
     @classmethod
     def from_state_dict(
@@ -239,6 +241,7 @@ class LlamaDecoder:
             raise ValueError("prefill needs at least one token")
         self._ensure_capacity(max(reserve, len(ids)))
         self.length = 0
+        self._tokens = [int(token) for token in ids]
         return self._forward(self._embeddings[torch.tensor(list(ids))])
 
     @torch.inference_mode()
@@ -251,7 +254,23 @@ class LlamaDecoder:
                 f"the sequence already fills the {self._context.capacity} positions reserved "
                 "by prefill(); reserve more"
             )
+        self._tokens.append(int(token))
         return self._forward(self._embeddings[token])
+
+    @property
+    def tokens(self) -> tuple[int, ...]:
+        """The sequence the cache holds: the prompt and every token stepped since."""
+        return tuple(self._tokens)
+
+    def rewind(self, length: int) -> None:
+        """Go back to the sequence's first ``length`` positions, which stay cached, so that a
+        different continuation can be stepped from there (a reply branch that leaves the greedy
+        reply). Nothing is recomputed, and what follows is computed as it was the first time:
+        a request's results do not depend on how often it rewinds."""
+        if not 0 < length <= self.length:
+            raise ValueError(f"can rewind to 1..{self.length} positions, not {length}")
+        self.length = length
+        del self._tokens[length:]
 
     @torch.inference_mode()
     def hidden_states(self, ids: Sequence[int], blocks: int) -> torch.Tensor:
@@ -267,7 +286,9 @@ class LlamaDecoder:
         hidden = self._embeddings[torch.tensor(list(ids))]
         for index, layer in enumerate(self._layers[:blocks]):
             hidden = self._block(index, layer, hidden, 0, len(ids))
-        self.length = len(ids)
+        # the blocks after ``blocks`` hold nothing for these positions: no step may follow
+        self.length = 0
+        self._tokens = []
         return hidden
 
     def _ensure_capacity(self, positions: int) -> None:

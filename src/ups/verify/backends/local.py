@@ -223,7 +223,11 @@ class LocalModel:
 
     def item_features(self, prompt: Prompt, labels: Sequence[str], blocks: int) -> npt.NDArray[Any]:
         """The residual stream after ``blocks`` blocks at the end of each item line ``A) ...``
-        of the prompt's last message (``[items, hidden]``)."""
+        of the prompt's last message (``[items, hidden]``).
+
+        Attention is causal, so nothing after the last item line changes these states: the
+        prompt goes through the blocks only up to there (the reply format that follows the
+        options in the verifier's prompts is a third of their tokens)."""
         text = prompt if isinstance(prompt, str) else self._chat_text(prompt)
         content = prompt if isinstance(prompt, str) else prompt[-1].content
         offset = text.rfind(content)
@@ -239,7 +243,7 @@ class LocalModel:
         self._check_length(len(ids), 0)
         with self._lock:
             start = time.perf_counter()
-            hidden = self._decoder.hidden_states(ids, blocks)
+            hidden = self._decoder.hidden_states(ids[: max(positions) + 1], blocks)
             self.model_seconds += time.perf_counter() - start
         return hidden[positions].numpy()
 
@@ -347,7 +351,7 @@ class LocalModel:
                 if token == _END:
                     text, logprob = self.decode(prefix), start
                 else:
-                    rest = self._greedy_path([*ids, *prefix, token], max_tokens - step - 1, None)
+                    rest = self._branch_path(ids, [*prefix, token], max_tokens - step - 1)
                     decoded += len(rest.tokens) + 1
                     text, logprob = (
                         self.decode([*prefix, token, *rest.tokens]),
@@ -365,12 +369,36 @@ class LocalModel:
     def _greedy_path(self, ids: Sequence[int], budget: int, floor: float | None) -> _GreedyPath:
         """Greedy decoding of up to ``budget`` tokens after ``ids``; with a ``floor``, the
         tokens (and the end of turn) whose log-probability reached it at each step."""
+        logits = self._prefill(ids, len(ids) + max(budget, 1))
+        return self._greedy_from(logits, budget, floor)
+
+    def _branch_path(self, ids: Sequence[int], start: Sequence[int], budget: int) -> _GreedyPath:
+        """Greedy decoding of up to ``budget`` tokens after the prompt ``ids`` and the reply's
+        ``start``, continuing the request's cached sequence: it keeps what ``start`` shares
+        with it and steps the rest, as the greedy reply's own tokens were stepped, instead of
+        prefilling the whole prompt again for every branch."""
+        if budget <= 0:
+            return _GreedyPath((), (), ())
+        target = [*ids, *start]
+        cached = self._decoder.tokens
+        shared = next(
+            (i for i, (a, b) in enumerate(zip(cached, target, strict=False)) if a != b),
+            min(len(cached), len(target)),
+        )
+        if shared < len(ids):
+            raise RuntimeError("a reply branch continues its own prompt: decode the reply first")
+        self._decoder.rewind(min(shared, len(target) - 1))
+        for token in target[self._decoder.length : -1]:
+            self._step(token)
+        return self._greedy_from(self._step(target[-1]), budget, None)
+
+    def _greedy_from(self, logits: torch.Tensor, budget: int, floor: float | None) -> _GreedyPath:
+        """:meth:`_greedy_path` from the logits of its first token on."""
         torch = self._torch
         end_ids = sorted(self._end_ids)
         tokens: list[int] = []
         chosen: list[float] = []
         alternatives: list[tuple[tuple[int, float], ...]] = []
-        logits = self._prefill(ids, len(ids) + max(budget, 1))
         for step in range(budget):
             logprobs = torch.log_softmax(logits, dim=-1)
             end = float(torch.logsumexp(logprobs[end_ids], dim=0))
