@@ -1,3 +1,6 @@
+"""The square-nut steering environment's teleoperator on states the robot left it: a missed
+grasp must still end in the intended placement."""
+
 from __future__ import annotations
 
 import numpy as np
