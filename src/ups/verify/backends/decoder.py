@@ -276,19 +276,18 @@ class LlamaDecoder:
     def hidden_states(self, ids: Sequence[int], blocks: int) -> torch.Tensor:
         """The residual stream (float32, ``[tokens, hidden]``) after the first ``blocks``
         blocks, for reading features of a prompt (``transformers``' ``hidden_states[blocks]``).
-        It starts a new sequence, as :meth:`prefill` does."""
+        It ends the cached sequence and leaves none: the blocks after ``blocks`` hold nothing
+        for these positions, so no step may follow (call :meth:`prefill` first)."""
         if not ids:
             raise ValueError("hidden_states needs at least one token")
         if not 0 <= blocks <= len(self._layers):
             raise ValueError(f"blocks must be in 0..{len(self._layers)}, got {blocks}")
         self._ensure_capacity(len(ids))
         self.length = 0
+        self._tokens = []
         hidden = self._embeddings[torch.tensor(list(ids))]
         for index, layer in enumerate(self._layers[:blocks]):
             hidden = self._block(index, layer, hidden, 0, len(ids))
-        # the blocks after ``blocks`` hold nothing for these positions: no step may follow
-        self.length = 0
-        self._tokens = []
         return hidden
 
     def _ensure_capacity(self, positions: int) -> None:
