@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_world_model_ablation.py [--variants shipped,unconstrained]
         [--steps 6000] [--first 10] [--starts 10] [--k 10] [--workers 1] [--out runs/wm-ablation]
+        [--data DEMOS ROLLOUTS ...]
 
 Each variant is the shipped recipe (``presets.WORLD_MODEL``, ``WORLD_MODEL_TRAINING``) with one
 change; all are trained on the pipeline root's demos and rollouts (``ups reproduce sim`` makes
@@ -52,6 +53,10 @@ VARIANTS: dict[str, tuple[EnsembleWorldModelConfig, int]] = {
         ROLLOUT_STEPS,
     ),
     "window-32": (WORLD_MODEL, 32),
+    # one transition per executed chunk of the policy (its action horizon, 4): the same
+    # 16 transitions a window as the shipped recipe cover 64 steps, or 128 at twice the cost
+    "chunk-4": (replace(WORLD_MODEL, chunk_steps=4), 64),
+    "chunk-4-window-128": (replace(WORLD_MODEL, chunk_steps=4), 128),
 }
 
 
@@ -60,6 +65,12 @@ def main() -> None:
     parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--steps", type=int, default=WORLD_MODEL_TRAINING.steps)
     parser.add_argument("--root", type=Path, default=Path("runs/nut-square"))
+    parser.add_argument(
+        "--data",
+        type=Path,
+        nargs="+",
+        help="training trajectories (default: the root's demos and rollouts)",
+    )
     parser.add_argument("--first", type=int, default=10)
     parser.add_argument("--starts", type=int, default=10)
     parser.add_argument("--k", type=int, default=10)
@@ -72,15 +83,16 @@ def main() -> None:
     if unknown:
         parser.error(f"unknown variants {unknown}: choose from {', '.join(VARIANTS)}")
     root = TaskRoot(args.root)
-    data = [root.demos, root.rollouts / "rollouts.hdf5", root.held_out / "rollouts.hdf5"]
-    missing = [str(p) for p in data if not p.exists()]
+    data = args.data or [root.demos, root.rollouts / "rollouts.hdf5"]
+    held_out_file = root.held_out / "rollouts.hdf5"
+    missing = [str(p) for p in [*data, held_out_file] if not p.exists()]
     if missing:
         parser.error(f"{', '.join(missing)} missing: run `ups reproduce sim` to make the data")
     single_thread()
     trajectories = [
-        t for path in data[:2] for t in load_trajectories(path, OBS_LAYOUT, executed_actions=True)
+        t for path in data for t in load_trajectories(path, OBS_LAYOUT, executed_actions=True)
     ]
-    held_out = load_trajectories(data[2], OBS_LAYOUT, with_states=True)
+    held_out = load_trajectories(held_out_file, OBS_LAYOUT, with_states=True)
     histories = phase_start_histories(held_out[args.first : args.first + args.starts])
     policy, _ = load_policy("shipped", root)
     results = {}

@@ -39,8 +39,10 @@ def _constant_model(
     biases: list[list[float]],
     ties: tuple[TiedChange, ...] = (),
     units: tuple[tuple[int, ...], ...] = (),
+    chunk_steps: int = 1,
 ) -> EnsembleWorldModel:
-    """Every weight zero; member m predicts the normalised change ``biases[m]`` everywhere."""
+    """Every weight zero; member m predicts the normalised change ``biases[m]`` everywhere (one
+    change of 3 values per step of the chunk)."""
     config = EnsembleWorldModelConfig(
         obs_dim=3,
         action_dim=2,
@@ -48,6 +50,7 @@ def _constant_model(
         hidden_dim=4,
         tied_changes=ties,
         unit_vectors=units,
+        chunk_steps=chunk_steps,
     )
     model = EnsembleWorldModel.create(config, SCALES, seed=0)
     with torch.no_grad():
@@ -193,6 +196,46 @@ def test_rollout_loss_is_zero_for_a_model_that_predicts_the_true_motion() -> Non
     assert rollout_loss(wrong.network, SCALES, obs, actions).item() == pytest.approx(expected)
 
 
+def test_a_chunk_transition_imagines_each_of_its_steps_and_cuts_a_short_last_piece() -> None:
+    # per chunk: +0.1 on dimension 0, then +0.2 on dimension 1 (normalised 1 x delta_std)
+    model = _constant_model([[1.0, 0.0, 0.0, 0.0, 1.0, 0.0]], chunk_steps=2)
+    state, imagined = model.imagine(model.start(HISTORY, k=1), np.zeros((1, 3, 2)), rng())
+    expected = [[1.1, 2.0, 3.0], [1.1, 2.2, 3.0], [1.2, 2.2, 3.0]]
+    np.testing.assert_allclose(imagined[0], expected, rtol=1e-6)
+    # the state after a one-step piece: the step before it and the step it imagined
+    np.testing.assert_allclose(state.previous[0], expected[1], rtol=1e-6)
+    np.testing.assert_allclose(state.current[0], expected[2], rtol=1e-6)
+
+
+def test_a_short_last_piece_is_filled_with_its_last_action_not_with_zeros() -> None:
+    model = _constant_model([[0.0] * 6], chunk_steps=2)
+    # the first step's change of dimension 0 reads the chunk's *second* action's first value
+    # (inputs: obs 3, velocity 3, action 1, action 2)
+    assert model.network.linear is not None
+    with torch.no_grad():
+        model.network.linear.weight[0, 8, 0] = 1.0
+    actions = np.array([[[0.0, 0.0], [0.5, 0.0], [-0.3, 0.0]]])
+    _, imagined = model.imagine(model.start(HISTORY, k=1), actions, rng())
+    # steps 1-2 read 0.5 (x delta_std 0.1); step 3's piece is [-0.3] filled to [-0.3, -0.3]
+    np.testing.assert_allclose(imagined[0, :, 0], [1.05, 1.05, 1.02], rtol=1e-6)
+
+
+def test_rollout_loss_unrolls_chunks_and_refuses_windows_that_do_not_split_into_them() -> None:
+    steps = np.arange(6, dtype=np.float32)[:, None] * np.array([0.1, 0.2, 0.4], np.float32)
+    obs, actions = torch.from_numpy(steps)[None, None], torch.zeros(1, 1, 6, 2)
+    exact = _constant_model([[1.0] * 6], chunk_steps=2)
+    assert rollout_loss(exact.network, SCALES, obs, actions, one_step_scale=1.0).item() == (
+        pytest.approx(0.0, abs=1e-10)
+    )
+    # standing still is as wrong after t steps whatever the chunk: t^2 x 0.21
+    still = _constant_model([[0.0] * 6], chunk_steps=2)
+    expected = np.mean([t**2 * 0.21 for t in range(1, 5)])
+    assert rollout_loss(still.network, SCALES, obs, actions).item() == pytest.approx(expected)
+    # 5 imagined steps are not whole chunks of 2
+    with pytest.raises(ValueError, match="multiple of the world model's chunk_steps"):
+        rollout_loss(still.network, SCALES, torch.zeros(1, 1, 7, 3), torch.zeros(1, 1, 7, 2))
+
+
 def test_scales_are_the_data_range_and_the_spread_of_per_step_changes() -> None:
     trajectories = point_mass(4, 20, seed=0)
     scales = fit_scales(trajectories)
@@ -203,8 +246,10 @@ def test_scales_are_the_data_range_and_the_spread_of_per_step_changes() -> None:
     np.testing.assert_allclose(normalised.max(axis=0), 1.0, atol=1e-5)
 
 
-def _train(out: Path, steps: int) -> EnsembleWorldModel:
-    config = EnsembleWorldModelConfig(obs_dim=4, action_dim=2, members=3, hidden_dim=32, layers=2)
+def _train(out: Path, steps: int, chunk_steps: int = 1) -> EnsembleWorldModel:
+    config = EnsembleWorldModelConfig(
+        obs_dim=4, action_dim=2, members=3, hidden_dim=32, layers=2, chunk_steps=chunk_steps
+    )
     train_config = TrainConfig(
         steps=steps,
         batch_size=16,
@@ -220,10 +265,11 @@ def _train(out: Path, steps: int) -> EnsembleWorldModel:
     return model
 
 
+@pytest.mark.parametrize("chunk_steps", [1, 2])
 def test_trained_ensemble_imagines_ten_steps_far_better_than_standing_still(
-    tmp_path: Path,
+    tmp_path: Path, chunk_steps: int
 ) -> None:
-    model_error, still_error = ten_step_errors(_train(tmp_path, 300))
+    model_error, still_error = ten_step_errors(_train(tmp_path, 300, chunk_steps))
     assert model_error < 0.2 * still_error
 
 

@@ -6,8 +6,10 @@ from the history and decoded loses that precision at the very first step (measur
 trajectories of the simulated task: 15 cm gripper and 5 cm object decoding error at step 0),
 and the policy, planning on a world where it has not arrived yet, never closes. Here the state
 *is* the last two real observations, so imagination starts exactly where reality is, and each
-step predicts the change ``o[t+1] - o[t]`` from ``(o[t], o[t] - o[t-1], a[t])`` (the
-difference stands in for the velocities the observation lacks).
+transition predicts the changes ``o[t+1] - o[t], ..., o[t+c] - o[t+c-1]`` from
+``(o[t], o[t] - o[t-1], a[t], ..., a[t+c-1])`` (the difference stands in for the velocities
+the observation lacks; ``c`` is :attr:`EnsembleWorldModelConfig.chunk_steps`, one step or one
+chunk of the policy's actions).
 
 Each member is an MLP; the members differ by initialisation and by the minibatches they are
 trained on, and the imagined step is the members' mean. Their spread is the model's own
@@ -21,6 +23,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -69,11 +72,20 @@ class EnsembleWorldModelConfig:
     simulated task: a (sin, cos) yaw of norm 0.68 after a half turn), and its components then
     no longer say which way it points."""
 
+    chunk_steps: int = 1
+    """Steps one transition predicts: the next ``chunk_steps`` observations at once, from the
+    last two and the chunk's actions. A policy that executes chunks of actions needs the
+    imagined world only at their ends, and a model applied once per chunk compounds its error
+    over a quarter of the steps (with chunks of 4), so a training window of the same cost covers
+    four times the horizon. Imagination in pieces that are not whole chunks repeats the piece's
+    last action to fill the chunk (a proposer whose policy executes chunks of this size never
+    does)."""
+
     def __post_init__(self) -> None:
-        if self.members < 1 or self.layers < 1 or self.hidden_dim < 1:
+        if min(self.members, self.layers, self.hidden_dim, self.chunk_steps) < 1:
             raise ValueError(
-                f"members, layers and hidden_dim must be positive, got {self.members}, "
-                f"{self.layers}, {self.hidden_dim}"
+                f"members, layers, hidden_dim and chunk_steps must be positive, got "
+                f"{self.members}, {self.layers}, {self.hidden_dim}, {self.chunk_steps}"
             )
         _check_ties(self.tied_changes, self.obs_dim)
         _check_unit_vectors(self.unit_vectors, self.obs_dim)
@@ -166,12 +178,13 @@ class EnsembleDynamics(nn.Module):
         super().__init__()
         self.config = config
         c = config
-        sizes = [2 * c.obs_dim + c.action_dim] + [c.hidden_dim] * c.layers
+        sizes = [2 * c.obs_dim + c.chunk_steps * c.action_dim] + [c.hidden_dim] * c.layers
         self.hidden = nn.ModuleList(
             EnsembleLinear(c.members, a, b) for a, b in itertools.pairwise(sizes)
         )
-        self.out = EnsembleLinear(c.members, c.hidden_dim, c.obs_dim)
-        self.linear = EnsembleLinear(c.members, sizes[0], c.obs_dim) if c.linear_path else None
+        outputs = c.chunk_steps * c.obs_dim
+        self.out = EnsembleLinear(c.members, c.hidden_dim, outputs)
+        self.linear = EnsembleLinear(c.members, sizes[0], outputs) if c.linear_path else None
         # Derived from the config, so not saved with the weights.
         self.register_buffer("change_map", change_map(c), persistent=False)
         membership = torch.zeros(c.obs_dim, len(c.unit_vectors))
@@ -180,10 +193,11 @@ class EnsembleDynamics(nn.Module):
         self.register_buffer("unit_membership", membership, persistent=False)
 
     def forward(
-        self, obs: torch.Tensor, velocity: torch.Tensor, action: torch.Tensor
+        self, obs: torch.Tensor, velocity: torch.Tensor, actions: torch.Tensor
     ) -> torch.Tensor:
-        """Normalised change of each member, ``(members, N, D)`` from ``(members, N, .)``."""
-        inputs = torch.cat([obs, velocity, action], dim=-1)
+        """Normalised change of each member over each step of the chunk, ``(members, N,
+        chunk_steps * D)``, from ``(members, N, .)`` (the chunk's actions flattened)."""
+        inputs = torch.cat([obs, velocity, actions], dim=-1)
         x = inputs
         for layer in self.hidden:
             x = nn.functional.silu(nn.functional.layer_norm(layer(x), (self.config.hidden_dim,)))
@@ -245,33 +259,43 @@ class EnsembleState:
         return self.disagreement.numpy().astype(np.float64)
 
 
-def ensemble_step(
+def ensemble_transition(
     network: EnsembleDynamics,
     scales: Scales,
     previous: torch.Tensor,
     current: torch.Tensor,
-    action: torch.Tensor,
+    actions: torch.Tensor,
 ) -> torch.Tensor:
-    """Each member's next observation ``(members, N, D)`` from raw ``(members, N, .)`` inputs."""
+    """Each member's next ``chunk_steps`` observations ``(members, N, chunk_steps, D)`` from raw
+    ``(members, N, D)`` observations and the chunk's actions ``(members, N, chunk_steps, A)``."""
     obs_scale = torch.from_numpy(scales.obs.scale)
     obs_offset = torch.from_numpy(scales.obs.offset)
     delta_std = torch.from_numpy(scales.delta_std)
-    normalised_action = (action - torch.from_numpy(scales.action.offset)) * torch.from_numpy(
+    normalised_actions = (actions - torch.from_numpy(scales.action.offset)) * torch.from_numpy(
         scales.action.scale
     )
     change: torch.Tensor = network(
-        (current - obs_offset) * obs_scale, (current - previous) / delta_std, normalised_action
+        (current - obs_offset) * obs_scale,
+        (current - previous) / delta_std,
+        normalised_actions.flatten(-2),
     )
-    change = change * delta_std
+    change = change.reshape(*change.shape[:-1], actions.shape[-2], -1) * delta_std
     if network.config.tied_changes:
         change = change @ network.change_map
-    predicted = current + change
+    predicted = current.unsqueeze(-2) + change.cumsum(dim=-2)
     if not network.config.unit_vectors:
         return predicted
     membership = network.unit_membership
     # each dimension's group norm; a dimension in no group gets 0 here and is divided by 1
     norms = ((predicted**2) @ membership).sqrt().clamp_min(1e-6) @ membership.T
     return predicted / (norms + (1.0 - membership.sum(dim=1)))
+
+
+def last_two(current: torch.Tensor, predicted: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The history after a transition: its last two observations, the one before it
+    (``current``) standing in for the first when the transition imagined a single step."""
+    previous = predicted[..., -2, :] if predicted.shape[-2] > 1 else current
+    return previous, predicted[..., -1, :]
 
 
 class EnsembleWorldModel:
@@ -324,25 +348,24 @@ class EnsembleWorldModel:
         generator: np.random.Generator,
     ) -> tuple[EnsembleState, npt.NDArray[np.float32]]:
         """The members' mean, step by step; the generator is unused (the model is deterministic)."""
-        actions = self._checked(state, actions)
         members = self.config.members
-        inputs = torch.from_numpy(actions)
         obs_scale = torch.from_numpy(self.scales.obs.scale)
         previous, current, disagreement = state.previous, state.current, state.disagreement
         decoded = []
-        for t in range(actions.shape[1]):
-            predicted = ensemble_step(
+        for piece, steps in self._chunks(state, actions):
+            predicted = ensemble_transition(
                 self.network,
                 self.scales,
                 previous.expand(members, -1, -1),
                 current.expand(members, -1, -1),
-                inputs[:, t].expand(members, -1, -1),
-            )
-            previous, current = current, predicted.mean(dim=0)
+                piece.expand(members, -1, -1, -1),
+            )[:, :, :steps]
+            mean = predicted.mean(dim=0)
             spread = predicted.std(dim=0, correction=0)
-            disagreement = disagreement + (spread * obs_scale).norm(dim=-1)
-            decoded.append(current)
-        observations = torch.stack(decoded, dim=1).numpy()
+            disagreement = disagreement + (spread * obs_scale).norm(dim=-1).sum(dim=-1)
+            previous, current = last_two(current, mean)
+            decoded.append(mean)
+        observations = torch.cat(decoded, dim=1).numpy()
         return EnsembleState(previous, current, disagreement), observations
 
     @torch.no_grad()
@@ -355,30 +378,37 @@ class EnsembleWorldModel:
         prediction, so a plan the members disagree about ends in different outcomes: the
         narrations of these rollouts are the model's uncertainty in the verifier's terms.
         """
-        actions = self._checked(state, actions)
         members = self.config.members
-        inputs = torch.from_numpy(actions)
         previous = state.previous.expand(members, -1, -1)
         current = state.current.expand(members, -1, -1)
         decoded = []
-        for t in range(actions.shape[1]):
-            predicted = ensemble_step(
-                self.network, self.scales, previous, current, inputs[:, t].expand(members, -1, -1)
-            )
-            previous, current = current, predicted
-            decoded.append(current)
-        return torch.stack(decoded, dim=2).numpy()
+        for piece, steps in self._chunks(state, actions):
+            predicted = ensemble_transition(
+                self.network, self.scales, previous, current, piece.expand(members, -1, -1, -1)
+            )[:, :, :steps]
+            previous, current = last_two(current, predicted)
+            decoded.append(predicted)
+        return torch.cat(decoded, dim=2).numpy()
 
-    def _checked(
+    def _chunks(
         self, state: EnsembleState, actions: npt.NDArray[np.floating[Any]]
-    ) -> npt.NDArray[np.float32]:
+    ) -> Iterator[tuple[torch.Tensor, int]]:
+        """``actions`` ``(K, H, A)``, checked, in whole chunks ``(K, chunk_steps, A)`` with the
+        number of real steps in each: a last piece shorter than a chunk repeats its last
+        action (:attr:`EnsembleWorldModelConfig.chunk_steps`)."""
         checked = np.asarray(actions, dtype=np.float32)
         expected = (state.batch_size, self.config.action_dim)
         if checked.ndim != 3 or (checked.shape[0], checked.shape[2]) != expected:
             raise ValueError(
                 f"actions must have shape ({expected[0]}, H, {expected[1]}), got {checked.shape}"
             )
-        return checked
+        inputs, size = torch.from_numpy(checked), self.config.chunk_steps
+        for start in range(0, inputs.shape[1], size):
+            piece = inputs[:, start : start + size]
+            steps = piece.shape[1]
+            if steps < size:
+                piece = torch.cat([piece, piece[:, -1:].expand(-1, size - steps, -1)], dim=1)
+            yield piece, steps
 
     def save(self, directory: Path | str, metadata: dict[str, Any] | None = None) -> None:
         directory = Path(directory)

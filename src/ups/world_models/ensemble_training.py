@@ -16,7 +16,8 @@ from ups.world_models.ensemble import (
     EnsembleWorldModel,
     EnsembleWorldModelConfig,
     Scales,
-    ensemble_step,
+    ensemble_transition,
+    last_two,
 )
 from ups.world_models.training import SequenceWindows, fit_and_save
 
@@ -46,32 +47,60 @@ def rollout_loss(
     ``obs`` ``(members, B, L + 2, D)`` and ``actions`` ``(members, B, L + 2, A)`` in raw
     units: ``obs[:, :, 0]`` is the observation before the first one the member starts from
     (``obs[:, :, 1]``); ``actions[:, :, t]`` follows ``obs[:, :, t]``. The member never sees a
-    real observation after the start, so the loss is the error of imagining L steps.
+    real observation after the start, so the loss is the error of imagining L steps, L a
+    multiple of the model's chunk (:attr:`EnsembleWorldModelConfig.chunk_steps`).
 
-    ``one_step_scale`` adds the error of every step predicted from the real previous two
+    ``one_step_scale`` adds the error of every transition predicted from the real previous two
     observations, in units of each dimension's typical change (:class:`Scales`): there a
     0.05-degree rotation counts as much as a centimetre of travel, which the multi-step error
     in observation units, dominated by large motions, does not ask for.
     """
+    chunk, steps = network.config.chunk_steps, obs.shape[2] - 2
+    if steps < chunk or steps % chunk:
+        raise ValueError(
+            f"windows of {steps} imagined steps do not split into chunks of {chunk}: make the "
+            "rollout steps a multiple of the world model's chunk_steps"
+        )
     obs_scale = torch.from_numpy(scales.obs.scale)
     one_step = torch.tensor(0.0)
     if one_step_scale:
-        members = obs.shape[0]
-
-        def steps(x: torch.Tensor) -> torch.Tensor:
-            return x.reshape(members, -1, x.shape[-1])
-
-        previous, current = steps(obs[:, :, :-2]), steps(obs[:, :, 1:-1])
-        predicted = ensemble_step(network, scales, previous, current, steps(actions[:, :, 1:-1]))
-        delta_std = torch.from_numpy(scales.delta_std)
-        one_step = (((predicted - steps(obs[:, :, 2:])) / delta_std) ** 2).mean()
+        one_step = _one_step_error(network, scales, obs, actions)
     previous, current = obs[:, :, 0], obs[:, :, 1]
     errors = []
-    for t in range(1, obs.shape[2] - 1):
-        predicted = ensemble_step(network, scales, previous, current, actions[:, :, t])
-        errors.append((((predicted - obs[:, :, t + 1]) * obs_scale) ** 2).sum(-1).mean())
-        previous, current = current, predicted
+    for t in range(1, steps + 1, chunk):
+        predicted = ensemble_transition(
+            network, scales, previous, current, actions[:, :, t : t + chunk]
+        )
+        target = obs[:, :, t + 1 : t + 1 + chunk]
+        errors.append((((predicted - target) * obs_scale) ** 2).sum(-1).mean())
+        previous, current = last_two(current, predicted)
     return torch.stack(errors).mean() + one_step_scale * one_step
+
+
+def _one_step_error(
+    network: EnsembleDynamics, scales: Scales, obs: torch.Tensor, actions: torch.Tensor
+) -> torch.Tensor:
+    """Error of a transition from every real pair of observations of the windows that leaves a
+    whole chunk to compare with, in units of each dimension's typical change."""
+    members, chunk = obs.shape[0], network.config.chunk_steps
+    starts = obs.shape[2] - 1 - chunk
+
+    def flat(x: torch.Tensor) -> torch.Tensor:
+        return x.reshape(members, -1, *x.shape[3:])
+
+    def chunks(x: torch.Tensor, first: int) -> torch.Tensor:
+        # (members, B, starts, chunk, .): the chunk beginning at each of `starts` positions
+        return x.unfold(2, chunk, 1)[:, :, first : first + starts].transpose(-1, -2)
+
+    predicted = ensemble_transition(
+        network,
+        scales,
+        flat(obs[:, :, :starts]),
+        flat(obs[:, :, 1 : 1 + starts]),
+        flat(chunks(actions, 1)),
+    )
+    delta_std = torch.from_numpy(scales.delta_std)
+    return (((predicted - flat(chunks(obs, 2))) / delta_std) ** 2).mean()
 
 
 def train_ensemble_world_model(
@@ -90,8 +119,11 @@ def train_ensemble_world_model(
     were fitted in."""
     if not trajectories:
         raise ValueError("no trajectories to train on")
-    if rollout_steps < 1:
-        raise ValueError(f"rollout_steps must be at least 1, got {rollout_steps}")
+    if rollout_steps < 1 or rollout_steps % config.chunk_steps:
+        raise ValueError(
+            f"rollout_steps must be a positive multiple of the model's chunk_steps "
+            f"({config.chunk_steps}), got {rollout_steps}"
+        )
     if initial is None:
         model = EnsembleWorldModel.create(config, fit_scales(trajectories), seed=train_config.seed)
     elif initial.config != config:
