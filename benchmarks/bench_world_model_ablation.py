@@ -54,9 +54,9 @@ VARIANTS: dict[str, tuple[EnsembleWorldModelConfig, int]] = {
     ),
     "window-32": (WORLD_MODEL, 32),
     # one transition per executed chunk of the policy (its action horizon, 4): the same
-    # 16 transitions a window as the shipped recipe cover 64 steps, or 128 at twice the cost
+    # 16 transitions a window as the shipped recipe cover 64 steps; 8 cover 32
     "chunk-4": (replace(WORLD_MODEL, chunk_steps=4), 64),
-    "chunk-4-window-128": (replace(WORLD_MODEL, chunk_steps=4), 128),
+    "chunk-4-window-32": (replace(WORLD_MODEL, chunk_steps=4), 32),
 }
 
 
