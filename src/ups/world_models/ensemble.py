@@ -79,7 +79,8 @@ class EnsembleWorldModelConfig:
     over a quarter of the steps (with chunks of 4), so a training window of the same cost covers
     four times the horizon. Imagination in pieces that are not whole chunks repeats the piece's
     last action to fill the chunk (a proposer whose policy executes chunks of this size never
-    does)."""
+    does). On the simulated task chunks of 4 were less precise per step and imagined fewer
+    real placements (README, world-model ablation), so its preset keeps 1."""
 
     def __post_init__(self) -> None:
         if min(self.members, self.layers, self.hidden_dim, self.chunk_steps) < 1:
@@ -347,7 +348,8 @@ class EnsembleWorldModel:
         actions: npt.NDArray[np.floating[Any]],
         generator: np.random.Generator,
     ) -> tuple[EnsembleState, npt.NDArray[np.float32]]:
-        """The members' mean, step by step; the generator is unused (the model is deterministic)."""
+        """The members' mean, a transition at a time; the generator is unused (the model is
+        deterministic)."""
         members = self.config.members
         obs_scale = torch.from_numpy(self.scales.obs.scale)
         previous, current, disagreement = state.previous, state.current, state.disagreement
