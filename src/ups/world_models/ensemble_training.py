@@ -35,6 +35,15 @@ def fit_scales(trajectories: Sequence[Trajectory]) -> Scales:
     )
 
 
+def check_window(steps: int, chunk: int) -> None:
+    """Refuse training windows of ``steps`` imagined steps that are not whole chunks."""
+    if steps < chunk or steps % chunk:
+        raise ValueError(
+            f"windows of {steps} imagined steps do not split into chunks of {chunk}: make the "
+            "rollout steps a positive multiple of the world model's chunk_steps"
+        )
+
+
 def rollout_loss(
     network: EnsembleDynamics,
     scales: Scales,
@@ -56,11 +65,7 @@ def rollout_loss(
     in observation units, dominated by large motions, does not ask for.
     """
     chunk, steps = network.config.chunk_steps, obs.shape[2] - 2
-    if steps < chunk or steps % chunk:
-        raise ValueError(
-            f"windows of {steps} imagined steps do not split into chunks of {chunk}: make the "
-            "rollout steps a multiple of the world model's chunk_steps"
-        )
+    check_window(steps, chunk)
     obs_scale = torch.from_numpy(scales.obs.scale)
     one_step = torch.tensor(0.0)
     if one_step_scale:
@@ -119,11 +124,7 @@ def train_ensemble_world_model(
     were fitted in."""
     if not trajectories:
         raise ValueError("no trajectories to train on")
-    if rollout_steps < 1 or rollout_steps % config.chunk_steps:
-        raise ValueError(
-            f"rollout_steps must be a positive multiple of the model's chunk_steps "
-            f"({config.chunk_steps}), got {rollout_steps}"
-        )
+    check_window(rollout_steps, config.chunk_steps)
     if initial is None:
         model = EnsembleWorldModel.create(config, fit_scales(trajectories), seed=train_config.seed)
     elif initial.config != config:
