@@ -22,6 +22,7 @@ import argparse
 import json
 from dataclasses import replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from rich.console import Console
@@ -30,7 +31,12 @@ from rich.table import Table
 from ups.parallel import Parallelism
 from ups.policies.dataset import load_trajectories
 from ups.tasks.nut_square.fidelity import phase_start_histories
-from ups.tasks.nut_square.layout import OBS_LAYOUT, FieldTies, tied_dimensions
+from ups.tasks.nut_square.layout import (
+    OBS_LAYOUT,
+    FieldTies,
+    nut_pose_dimensions,
+    tied_dimensions,
+)
 from ups.tasks.nut_square.narrator import NutSquareNarrator
 from ups.tasks.nut_square.outcomes import PHASE_HORIZONS
 from ups.tasks.nut_square.pipeline import TaskRoot, load_policy, single_thread
@@ -45,18 +51,32 @@ FOLLOW_THE_GRIPPER: FieldTies = {
     "nut_pos": (("eef_pos", 1.0), ("nut_to_eef", 1.0)),
     "nut_to_peg": (("nut_pos", 1.0),),
 }
-VARIANTS: dict[str, tuple[EnsembleWorldModelConfig, int]] = {
-    "shipped": (WORLD_MODEL, ROLLOUT_STEPS),
-    "unconstrained": (replace(WORLD_MODEL, tied_changes=(), unit_vectors=()), ROLLOUT_STEPS),
-    "follow-the-gripper": (
-        replace(WORLD_MODEL, tied_changes=tied_dimensions(FOLLOW_THE_GRIPPER)),
-        ROLLOUT_STEPS,
+
+
+class Variant(NamedTuple):
+    config: EnsembleWorldModelConfig
+    window: int
+    """Steps a training window is unrolled over."""
+    moving_scale: float = 0.0
+    """Weight of the moving-group loss (``rollout_loss``)."""
+
+
+MOVING_NUT = replace(WORLD_MODEL, moving_groups=nut_pose_dimensions())
+VARIANTS: dict[str, Variant] = {
+    "shipped": Variant(WORLD_MODEL, ROLLOUT_STEPS),
+    "unconstrained": Variant(replace(WORLD_MODEL, tied_changes=(), unit_vectors=()), ROLLOUT_STEPS),
+    "follow-the-gripper": Variant(
+        replace(WORLD_MODEL, tied_changes=tied_dimensions(FOLLOW_THE_GRIPPER)), ROLLOUT_STEPS
     ),
-    "window-32": (WORLD_MODEL, 32),
+    "window-32": Variant(WORLD_MODEL, 32),
     # one transition per executed chunk of the policy (its action horizon, 4): the same
     # 16 transitions a window as the shipped recipe cover 64 steps; 8 cover 32
-    "chunk-4": (replace(WORLD_MODEL, chunk_steps=4), 64),
-    "chunk-4-window-32": (replace(WORLD_MODEL, chunk_steps=4), 32),
+    "chunk-4": Variant(replace(WORLD_MODEL, chunk_steps=4), 64),
+    "chunk-4-window-32": Variant(replace(WORLD_MODEL, chunk_steps=4), 32),
+    # the nut's pose changes in proportion to the predicted probability that it moves,
+    # learned from the loss alone or also from whether the real nut moved
+    "moving-nut-unsupervised": Variant(MOVING_NUT, ROLLOUT_STEPS),
+    "moving-nut": Variant(MOVING_NUT, ROLLOUT_STEPS, moving_scale=1.0),
 }
 
 
@@ -97,7 +117,7 @@ def main() -> None:
     policy, _ = load_policy("shipped", root)
     results = {}
     for name in names:
-        config, window = VARIANTS[name]
+        variant = VARIANTS[name]
         folder = args.out / f"{name}-{args.steps}"
         measured = folder / "agreement.json"
         if not measured.exists():
@@ -106,7 +126,13 @@ def main() -> None:
             else:
                 training = replace(WORLD_MODEL_TRAINING, steps=args.steps)
                 model, _ = train_ensemble_world_model(
-                    trajectories, config, training, window, folder, progress=True
+                    trajectories,
+                    variant.config,
+                    training,
+                    variant.window,
+                    folder,
+                    moving_scale=variant.moving_scale,
+                    progress=True,
                 )
             comparisons = proposal_comparisons(
                 policy,

@@ -14,6 +14,7 @@ import torch
 
 from ups.imagine.interleave import propose
 from ups.imagine.protocols import Observation
+from ups.policies.dataset import Trajectory
 from ups.policies.normalizer import MinMaxNormalizer
 from ups.policies.training import TrainConfig
 from ups.world_models.ensemble import (
@@ -25,7 +26,12 @@ from ups.world_models.ensemble import (
     Scales,
     TiedChange,
 )
-from ups.world_models.ensemble_training import fit_scales, rollout_loss, train_ensemble_world_model
+from ups.world_models.ensemble_training import (
+    fit_scales,
+    moved,
+    rollout_loss,
+    train_ensemble_world_model,
+)
 from world_models.point_mass import point_mass, ten_step_errors
 
 SCALES = Scales(
@@ -40,9 +46,10 @@ def _constant_model(
     ties: tuple[TiedChange, ...] = (),
     units: tuple[tuple[int, ...], ...] = (),
     chunk_steps: int = 1,
+    moving: tuple[tuple[int, ...], ...] = (),
 ) -> EnsembleWorldModel:
     """Every weight zero; member m predicts the normalised change ``biases[m]`` everywhere (one
-    change of 3 values per step of the chunk)."""
+    change of 3 values, then one logit per moving group, per step of the chunk)."""
     config = EnsembleWorldModelConfig(
         obs_dim=3,
         action_dim=2,
@@ -51,6 +58,7 @@ def _constant_model(
         tied_changes=ties,
         unit_vectors=units,
         chunk_steps=chunk_steps,
+        moving_groups=moving,
     )
     model = EnsembleWorldModel.create(config, SCALES, seed=0)
     with torch.no_grad():
@@ -321,3 +329,126 @@ def test_plans_of_the_wrong_shape_are_refused_before_imagining() -> None:
         model.imagine(state, np.zeros((2, 3, 5)), np.random.default_rng(0))
     with pytest.raises(ValueError, match=r"got \(1, 3, 2\)"):
         model.imagine_members(state, np.zeros((1, 3, 2)))
+
+
+@pytest.mark.parametrize(("logit", "moving_change"), [(0.0, 0.5), (-40.0, 0.0), (40.0, 1.0)])
+def test_a_moving_group_changes_by_its_prediction_times_the_probability_that_it_moves(
+    logit: float, moving_change: float
+) -> None:
+    # normalised change (1, 1, 1) -> raw (0.1, 0.2, 0.4); dimensions 1 and 2 gated together
+    model = _constant_model([[1.0, 1.0, 1.0, logit]], moving=((1, 2),))
+    _, imagined = model.imagine(model.start(HISTORY, k=1), np.zeros((1, 2, 2)), rng())
+    step = np.array([0.1, 0.2 * moving_change, 0.4 * moving_change])
+    start = np.array([1.0, 2.0, 3.0])
+    np.testing.assert_allclose(imagined[0], [start + step, start + 2 * step], rtol=1e-6, atol=1e-9)
+
+
+def test_a_tied_dimension_follows_a_resting_source() -> None:
+    # dimension 2 := dimension 1's change; dimension 1 at rest, so both stay
+    model = _constant_model([[1.0, 1.0, 5.0, -40.0]], ties=((2, ((1, 1.0),)),), moving=((1,),))
+    _, imagined = model.imagine(model.start(HISTORY, k=1), np.zeros((1, 1, 2)), rng())
+    np.testing.assert_allclose(imagined[0], [[1.1, 2.0, 3.0]], rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("moving", "message"),
+    [(((0, 1), (1,)), "share"), (((3,),), "within"), (((),), "within"), (((2,),), "tied")],
+)
+def test_moving_groups_that_overlap_leave_the_range_or_hold_a_tied_dimension_are_refused(
+    moving: tuple[tuple[int, ...], ...], message: str
+) -> None:
+    with pytest.raises(ValueError, match=message):
+        EnsembleWorldModelConfig(
+            obs_dim=3, action_dim=2, tied_changes=((2, ((0, 1.0),)),), moving_groups=moving
+        )
+
+
+def test_a_group_moved_when_a_dimension_changed_by_over_a_twentieth_of_its_typical_change() -> None:
+    config = EnsembleWorldModelConfig(obs_dim=3, action_dim=2, moving_groups=((0,), (1, 2)))
+    before = torch.zeros(3, 3)
+    # delta_std (0.1, 0.2, 0.4): 0.004 is 0.04 of dimension 0's, 0.006 is 0.06; 0.03 is 0.075
+    # of dimension 2's and 0.015 is 0.0375 of dimension 2's
+    after = torch.tensor([[0.004, 0.0, 0.0], [0.006, 0.0, 0.03], [0.0, 0.0, 0.015]])
+    np.testing.assert_array_equal(
+        moved(config, SCALES, before, after).numpy(), [[0, 0], [1, 1], [0, 0]]
+    )
+
+
+def test_the_moving_loss_adds_the_cross_entropy_of_the_probability_against_what_moved() -> None:
+    """Dimension 0 moves 0.1 a step, 1 and 2 stand still; the model moves 1 and 2 with
+    probability p = 1/2 of their predicted change (0.2, 0.4)."""
+    steps = np.arange(6, dtype=np.float32)[:, None] * np.array([0.1, 0.0, 0.0], np.float32)
+    obs, actions = torch.from_numpy(steps)[None, None], torch.zeros(1, 1, 6, 2)
+    model = _constant_model([[1.0, 1.0, 1.0, 0.0]], moving=((1, 2),))
+    # after t steps the error is t x (0, 0.1, 0.2) in observation units x (2, 0.5, 1) scale
+    # -> t^2 x 0.17 x p^2; the groups never moved, so each step costs -log(1 - p)
+    squared = np.mean([t**2 * 0.17 * 0.25 for t in range(1, 5)])
+    assert rollout_loss(model.network, SCALES, obs, actions).item() == pytest.approx(squared)
+    assert rollout_loss(model.network, SCALES, obs, actions, moving_scale=2.0).item() == (
+        pytest.approx(squared + 2.0 * np.log(2.0))
+    )
+    plain = _constant_model([[1.0, 1.0, 1.0]])
+    with pytest.raises(ValueError, match="needs a model with moving_groups"):
+        rollout_loss(plain.network, SCALES, obs, actions, moving_scale=1.0)
+
+
+def _pushed_block(count: int, length: int, seed: int) -> list[Trajectory]:
+    """obs = (hand x, block x); action = hand velocity. The hand pushes the block along while
+    it is within 0.1 to its left; otherwise the block rests where it is."""
+    rng = np.random.default_rng(seed)
+    trajectories = []
+    for index in range(count):
+        hand, block = rng.uniform(-1.0, 0.0), rng.uniform(0.0, 0.5)
+        commands = np.repeat(rng.uniform(-0.5, 1.0, size=(length // 5 + 1, 1)), 5, axis=0)
+        observations = []
+        for command in commands[:length]:
+            observations.append([hand, block])
+            hand = hand + 0.1 * float(command[0])
+            if block - 0.1 < hand < block:
+                block = hand + 0.1
+        trajectories.append(
+            Trajectory(
+                f"push_{index}",
+                np.asarray(observations, np.float32),
+                commands[:length].astype(np.float32),
+            )
+        )
+    return trajectories
+
+
+def _block_drift(out: Path, moving_scale: float) -> tuple[float, float]:
+    """Where the hand ends and how far the block strays while the trained model imagines the
+    hand, to the block's left, moving away from it for 10 steps (0.05 a step)."""
+    config = EnsembleWorldModelConfig(
+        obs_dim=2,
+        action_dim=1,
+        members=2,
+        hidden_dim=32,
+        layers=2,
+        moving_groups=((1,),) if moving_scale else (),
+    )
+    train_config = TrainConfig(
+        steps=300,
+        batch_size=16,
+        learning_rate=3e-3,
+        warmup_steps=10,
+        seed=0,
+        checkpoint_every=300,
+        log_every=100,
+    )
+    model, _ = train_ensemble_world_model(
+        _pushed_block(48, 30, seed=0), config, train_config, 8, out, moving_scale=moving_scale
+    )
+    history = [Observation(np.array([-0.3, 0.4])), Observation(np.array([-0.35, 0.4]))]
+    _, imagined = model.imagine(model.start(history, 1), -0.5 * np.ones((1, 10, 1)), rng())
+    return float(imagined[0, -1, 0]), float(np.abs(imagined[0, :, 1] - 0.4).max())
+
+
+def test_a_trained_moving_probability_keeps_a_block_at_rest_while_the_hand_moves_away(
+    tmp_path: Path,
+) -> None:
+    hand, drift = _block_drift(tmp_path / "moving", moving_scale=1.0)
+    _, plain_drift = _block_drift(tmp_path / "plain", moving_scale=0.0)
+    assert hand < -0.6  # the hand did move away
+    assert drift < 0.005
+    assert drift < 0.1 * plain_drift

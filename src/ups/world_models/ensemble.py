@@ -72,6 +72,18 @@ class EnsembleWorldModelConfig:
     simulated task: a (sin, cos) yaw of norm 0.68 after a half turn), and its components then
     no longer say which way it points."""
 
+    moving_groups: tuple[tuple[int, ...], ...] = ()
+    """Groups of dimensions (an object's pose) that change only while the object moves: each
+    transition also predicts, per group, the probability that the object moves, and the
+    group's predicted change is scaled by it. An object at rest stays at rest unless something
+    moves it, but a network that predicts its change from the gripper's learns the carried
+    object's motion and leaks it to the released one: on the simulated task the imagined nut,
+    let go on the peg, rose with the retreating gripper, 5 cm while the gripper was 15 cm away,
+    and a real placement was imagined as a drop. The probability can be trained on whether the
+    object really moved (``moving_scale`` of
+    :func:`ups.world_models.ensemble_training.rollout_loss`). Tied dimensions derive their
+    change and cannot be in a group."""
+
     chunk_steps: int = 1
     """Steps one transition predicts: the next ``chunk_steps`` observations at once, from the
     last two and the chunk's actions. A policy that executes chunks of actions needs the
@@ -90,6 +102,7 @@ class EnsembleWorldModelConfig:
             )
         _check_ties(self.tied_changes, self.obs_dim)
         _check_unit_vectors(self.unit_vectors, self.obs_dim)
+        _check_moving_groups(self.moving_groups, self.tied_changes, self.obs_dim)
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> EnsembleWorldModelConfig:
@@ -97,13 +110,17 @@ class EnsembleWorldModelConfig:
             (int(i), tuple((int(j), float(w)) for j, w in sources))
             for i, sources in data.get("tied_changes", ())
         )
-        units = tuple(tuple(int(d) for d in group) for group in data.get("unit_vectors", ()))
+
+        def groups(key: str) -> tuple[tuple[int, ...], ...]:
+            return tuple(tuple(int(d) for d in group) for group in data.get(key, ()))
+
         return cls(
             **{
                 **data,
                 "obs_keys": tuple(data.get("obs_keys", ())),
                 "tied_changes": ties,
-                "unit_vectors": units,
+                "unit_vectors": groups("unit_vectors"),
+                "moving_groups": groups("moving_groups"),
             }
         )
 
@@ -142,6 +159,30 @@ def _check_unit_vectors(groups: tuple[tuple[int, ...], ...], obs_dim: int) -> No
         raise ValueError(f"unit vectors must not share dimensions: {groups}")
 
 
+def _check_moving_groups(
+    groups: tuple[tuple[int, ...], ...], ties: tuple[TiedChange, ...], obs_dim: int
+) -> None:
+    members = [d for group in groups for d in group]
+    if any(not group for group in groups) or any(not 0 <= d < obs_dim for d in members):
+        raise ValueError(f"each moving group needs dimensions within 0..{obs_dim - 1}: {groups}")
+    if len(set(members)) != len(members):
+        raise ValueError(f"moving groups must not share dimensions: {groups}")
+    tied = sorted(set(members) & {i for i, _ in ties})
+    if tied:
+        raise ValueError(
+            f"dimensions {tied} are tied (their change is derived): take them out of the "
+            "moving groups and gate their sources instead"
+        )
+
+
+def group_membership(groups: tuple[tuple[int, ...], ...], obs_dim: int) -> torch.Tensor:
+    """``(D, groups)``: 1 where a dimension belongs to a group."""
+    membership = torch.zeros(obs_dim, len(groups))
+    for group, dimensions in enumerate(groups):
+        membership[list(dimensions), group] = 1.0
+    return membership
+
+
 def change_map(config: EnsembleWorldModelConfig) -> torch.Tensor:
     """``(D, D)`` matrix taking predicted changes to changes with the ties applied
     (``change @ map``): a free dimension keeps its column of the identity, a tied one the
@@ -174,6 +215,8 @@ class EnsembleDynamics(nn.Module):
     change_map: torch.Tensor
     unit_membership: torch.Tensor
     """``(D, groups)``: 1 where a dimension belongs to a unit vector."""
+    moving_membership: torch.Tensor
+    """``(D, groups)``: 1 where a dimension belongs to a moving group."""
 
     def __init__(self, config: EnsembleWorldModelConfig) -> None:
         super().__init__()
@@ -183,21 +226,24 @@ class EnsembleDynamics(nn.Module):
         self.hidden = nn.ModuleList(
             EnsembleLinear(c.members, a, b) for a, b in itertools.pairwise(sizes)
         )
-        outputs = c.chunk_steps * c.obs_dim
+        outputs = c.chunk_steps * (c.obs_dim + len(c.moving_groups))
         self.out = EnsembleLinear(c.members, c.hidden_dim, outputs)
         self.linear = EnsembleLinear(c.members, sizes[0], outputs) if c.linear_path else None
         # Derived from the config, so not saved with the weights.
         self.register_buffer("change_map", change_map(c), persistent=False)
-        membership = torch.zeros(c.obs_dim, len(c.unit_vectors))
-        for group, dimensions in enumerate(c.unit_vectors):
-            membership[list(dimensions), group] = 1.0
-        self.register_buffer("unit_membership", membership, persistent=False)
+        self.register_buffer(
+            "unit_membership", group_membership(c.unit_vectors, c.obs_dim), persistent=False
+        )
+        self.register_buffer(
+            "moving_membership", group_membership(c.moving_groups, c.obs_dim), persistent=False
+        )
 
     def forward(
         self, obs: torch.Tensor, velocity: torch.Tensor, actions: torch.Tensor
     ) -> torch.Tensor:
-        """Normalised change of each member over each step of the chunk, ``(members, N,
-        chunk_steps * D)``, from ``(members, N, .)`` (the chunk's actions flattened)."""
+        """Normalised change of each member over each step of the chunk, followed by the
+        step's logits of the moving groups, ``(members, N, chunk_steps * (D + groups))``, from
+        ``(members, N, .)`` (the chunk's actions flattened)."""
         inputs = torch.cat([obs, velocity, actions], dim=-1)
         x = inputs
         for layer in self.hidden:
@@ -269,6 +315,18 @@ def ensemble_transition(
 ) -> torch.Tensor:
     """Each member's next ``chunk_steps`` observations ``(members, N, chunk_steps, D)`` from raw
     ``(members, N, D)`` observations and the chunk's actions ``(members, N, chunk_steps, A)``."""
+    return gated_transition(network, scales, previous, current, actions)[0]
+
+
+def gated_transition(
+    network: EnsembleDynamics,
+    scales: Scales,
+    previous: torch.Tensor,
+    current: torch.Tensor,
+    actions: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`ensemble_transition` and the logits that each moving group moves at each step,
+    ``(members, N, chunk_steps, groups)``, which training compares with what really moved."""
     obs_scale = torch.from_numpy(scales.obs.scale)
     obs_offset = torch.from_numpy(scales.obs.offset)
     delta_std = torch.from_numpy(scales.delta_std)
@@ -280,16 +338,22 @@ def ensemble_transition(
         (current - previous) / delta_std,
         normalised_actions.flatten(-2),
     )
-    change = change.reshape(*change.shape[:-1], actions.shape[-2], -1) * delta_std
+    outputs = change.reshape(*change.shape[:-1], actions.shape[-2], -1)
+    dim = network.config.obs_dim
+    change, logits = outputs[..., :dim] * delta_std, outputs[..., dim:]
+    if network.config.moving_groups:
+        moving = network.moving_membership
+        # a dimension in no group keeps its change (factor 1)
+        change = change * (torch.sigmoid(logits) @ moving.T + (1.0 - moving.sum(dim=1)))
     if network.config.tied_changes:
         change = change @ network.change_map
     predicted = current.unsqueeze(-2) + change.cumsum(dim=-2)
     if not network.config.unit_vectors:
-        return predicted
+        return predicted, logits
     membership = network.unit_membership
     # each dimension's group norm; a dimension in no group gets 0 here and is divided by 1
     norms = ((predicted**2) @ membership).sqrt().clamp_min(1e-6) @ membership.T
-    return predicted / (norms + (1.0 - membership.sum(dim=1)))
+    return predicted / (norms + (1.0 - membership.sum(dim=1))), logits
 
 
 def last_two(current: torch.Tensor, predicted: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 
 from ups.policies.dataset import Trajectory
 from ups.policies.normalizer import MinMaxNormalizer
@@ -17,12 +18,19 @@ from ups.world_models.ensemble import (
     EnsembleWorldModelConfig,
     Scales,
     ensemble_transition,
+    gated_transition,
+    group_membership,
     last_two,
 )
 from ups.world_models.training import SequenceWindows, fit_and_save
 
 MIN_DELTA_STD = 1e-5
 """Floor of a dimension's change scale (a dimension that never moves in the data)."""
+
+MOVING_THRESHOLD = 0.05
+"""A moving group moved in a step when one of its dimensions changed by more than this many of
+its typical changes (:class:`Scales`). On the simulated task a nut at rest changes by about
+1e-6 of them and a carried one by about 1, so the label is the same anywhere in 0.01-0.1."""
 
 
 def fit_scales(trajectories: Sequence[Trajectory]) -> Scales:
@@ -50,6 +58,7 @@ def rollout_loss(
     obs: torch.Tensor,
     actions: torch.Tensor,
     one_step_scale: float = 0.0,
+    moving_scale: float = 0.0,
 ) -> torch.Tensor:
     """Mean squared error of each member unrolled over its windows, in normalised units.
 
@@ -63,23 +72,54 @@ def rollout_loss(
     observations, in units of each dimension's typical change (:class:`Scales`): there a
     0.05-degree rotation counts as much as a centimetre of travel, which the multi-step error
     in observation units, dominated by large motions, does not ask for.
+
+    ``moving_scale`` adds the binary cross-entropy of each unrolled step's moving-group
+    probabilities (:attr:`EnsembleWorldModelConfig.moving_groups`) against whether the group
+    really moved in that step (:func:`moved`): the members learn when an object is at rest
+    from the imagined states they reach, not only from real ones.
     """
     chunk, steps = network.config.chunk_steps, obs.shape[2] - 2
     check_window(steps, chunk)
+    check_moving_scale(network.config, moving_scale)
     obs_scale = torch.from_numpy(scales.obs.scale)
     one_step = torch.tensor(0.0)
     if one_step_scale:
         one_step = _one_step_error(network, scales, obs, actions)
     previous, current = obs[:, :, 0], obs[:, :, 1]
-    errors = []
+    errors, moving_errors = [], []
     for t in range(1, steps + 1, chunk):
-        predicted = ensemble_transition(
+        predicted, logits = gated_transition(
             network, scales, previous, current, actions[:, :, t : t + chunk]
         )
         target = obs[:, :, t + 1 : t + 1 + chunk]
         errors.append((((predicted - target) * obs_scale) ** 2).sum(-1).mean())
+        if moving_scale:
+            labels = moved(network.config, scales, obs[:, :, t : t + chunk], target)
+            moving_errors.append(nn.functional.binary_cross_entropy_with_logits(logits, labels))
         previous, current = last_two(current, predicted)
-    return torch.stack(errors).mean() + one_step_scale * one_step
+    loss = torch.stack(errors).mean() + one_step_scale * one_step
+    if moving_errors:
+        loss = loss + moving_scale * torch.stack(moving_errors).mean()
+    return loss
+
+
+def check_moving_scale(config: EnsembleWorldModelConfig, moving_scale: float) -> None:
+    """Refuse a moving-group loss for a model without moving groups."""
+    if moving_scale < 0 or (moving_scale and not config.moving_groups):
+        raise ValueError(
+            f"moving_scale {moving_scale} needs a model with moving_groups and must not be "
+            "negative: set EnsembleWorldModelConfig.moving_groups or leave moving_scale at 0"
+        )
+
+
+def moved(
+    config: EnsembleWorldModelConfig, scales: Scales, before: torch.Tensor, after: torch.Tensor
+) -> torch.Tensor:
+    """1 where a moving group really moved from ``before`` to ``after`` (``(..., D)`` each),
+    else 0: ``(..., groups)``, by :data:`MOVING_THRESHOLD`."""
+    typical = ((after - before).abs() / torch.from_numpy(scales.delta_std)) > MOVING_THRESHOLD
+    membership = group_membership(config.moving_groups, config.obs_dim)
+    return ((typical.to(membership.dtype) @ membership) > 0).to(after.dtype)
 
 
 def _one_step_error(
@@ -116,6 +156,7 @@ def train_ensemble_world_model(
     out_dir: Path,
     *,
     one_step_scale: float = 0.0,
+    moving_scale: float = 0.0,
     initial: EnsembleWorldModel | None = None,
     progress: bool = False,
 ) -> tuple[EnsembleWorldModel, TrainResult]:
@@ -125,6 +166,7 @@ def train_ensemble_world_model(
     if not trajectories:
         raise ValueError("no trajectories to train on")
     check_window(rollout_steps, config.chunk_steps)
+    check_moving_scale(config, moving_scale)
     if initial is None:
         model = EnsembleWorldModel.create(config, fit_scales(trajectories), seed=train_config.seed)
     elif initial.config != config:
@@ -142,6 +184,7 @@ def train_ensemble_world_model(
             torch.from_numpy(obs).reshape(members, batch, *obs.shape[1:]),
             torch.from_numpy(actions).reshape(members, batch, *actions.shape[1:]),
             one_step_scale,
+            moving_scale,
         )
 
     result = fit_and_save(
@@ -151,7 +194,11 @@ def train_ensemble_world_model(
         out_dir,
         trajectories=len(trajectories),
         fine_tuned=initial is not None,
-        recipe={"rollout_steps": rollout_steps, "one_step_scale": one_step_scale},
+        recipe={
+            "rollout_steps": rollout_steps,
+            "one_step_scale": one_step_scale,
+            "moving_scale": moving_scale,
+        },
         progress=progress,
     )
     return model, result

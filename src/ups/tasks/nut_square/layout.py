@@ -153,3 +153,14 @@ def unit_vector_dimensions() -> tuple[tuple[int, ...], ...]:
         field = obs_slice(key)
         groups.append(tuple(range(int(field.start), int(field.stop))))
     return tuple(groups)
+
+
+def nut_pose_dimensions() -> tuple[tuple[int, ...], ...]:
+    """The nut's own pose (position, yaw, up axis) as one moving group of
+    :attr:`ups.world_models.ensemble.EnsembleWorldModelConfig.moving_groups`: the nut moves
+    only when the gripper carries or pushes it, or when it falls; the relative fields follow
+    from it by the ties."""
+    dimensions = range(OBS_DIM)
+    return (
+        tuple(d for key in ("nut_pos", "nut_yaw", "nut_up") for d in dimensions[obs_slice(key)]),
+    )
