@@ -79,8 +79,10 @@ class EnsembleWorldModelConfig:
     moves it, but a network that predicts its change from the gripper's learns the carried
     object's motion and leaks it to the released one: on the simulated task the imagined nut,
     let go on the peg, rose with the retreating gripper, 5 cm while the gripper was 15 cm away,
-    and a real placement was imagined as a drop. The probability can be trained on whether the
-    object really moved (``moving_scale`` of
+    and a real placement was imagined as a drop. With the nut's pose gated, those drops went
+    from 11 to 1 in 100 proposals, but other errors took their place and the place agreement
+    stayed where it was (README, world-model ablation), so the task's preset has no groups. The
+    probability can also be trained on whether the object really moved (``moving_scale`` of
     :func:`ups.world_models.ensemble_training.rollout_loss`). Tied dimensions derive their
     change and cannot be in a group."""
 
