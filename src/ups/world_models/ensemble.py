@@ -77,9 +77,9 @@ class EnsembleWorldModelConfig:
     transition also predicts, per group, the probability that the object moves, and the
     group's predicted change is scaled by it. An object at rest stays at rest unless something
     moves it, but a network that predicts its change from the gripper's learns the carried
-    object's motion and leaks it to the released one: on the simulated task the imagined nut,
+    object's motion and leaks it to the released one: on the simulated task the imagined object,
     let go on the peg, rose with the retreating gripper, 5 cm while the gripper was 15 cm away,
-    and a real placement was imagined as a drop. With the nut's pose gated, those drops went
+    and a real placement was imagined as a drop. With the object's pose gated, those drops went
     from 11 to 1 in 100 proposals, but other errors took their place and the place agreement
     stayed where it was (README, world-model ablation), so the task's preset has no groups. The
     probability can also be trained on whether the object really moved (``moving_scale`` of

@@ -29,7 +29,7 @@ MIN_DELTA_STD = 1e-5
 
 MOVING_THRESHOLD = 0.05
 """A moving group moved in a step when one of its dimensions changed by more than this many of
-its typical changes (:class:`Scales`). On the simulated task a nut at rest changes by about
+its typical changes (:class:`Scales`). On the simulated task an object at rest changes by about
 1e-6 of them and a carried one by about 1, so the label is the same anywhere in 0.01-0.1."""
 
 
