@@ -20,6 +20,7 @@ from ups.policies.training import TrainConfig
 from ups.world_models.ensemble import (
     CONFIG_FILE,
     WEIGHTS_FILE,
+    EnsembleDynamics,
     EnsembleLinear,
     EnsembleWorldModel,
     EnsembleWorldModelConfig,
@@ -364,13 +365,15 @@ def test_moving_groups_that_overlap_leave_the_range_or_hold_a_tied_dimension_are
 
 
 def test_a_group_moved_when_a_dimension_changed_by_over_a_twentieth_of_its_typical_change() -> None:
-    config = EnsembleWorldModelConfig(obs_dim=3, action_dim=2, moving_groups=((0,), (1, 2)))
+    network = EnsembleDynamics(
+        EnsembleWorldModelConfig(obs_dim=3, action_dim=2, moving_groups=((0,), (1, 2)))
+    )
     before = torch.zeros(3, 3)
     # delta_std (0.1, 0.2, 0.4): 0.004 is 0.04 of dimension 0's, 0.006 is 0.06; 0.03 is 0.075
     # of dimension 2's and 0.015 is 0.0375 of dimension 2's
     after = torch.tensor([[0.004, 0.0, 0.0], [0.006, 0.0, 0.03], [0.0, 0.0, 0.015]])
     np.testing.assert_array_equal(
-        moved(config, SCALES, before, after).numpy(), [[0, 0], [1, 1], [0, 0]]
+        moved(network, SCALES, before, after).numpy(), [[0, 0], [1, 1], [0, 0]]
     )
 
 

@@ -103,7 +103,9 @@ class EnsembleWorldModelConfig:
                 f"{self.members}, {self.layers}, {self.hidden_dim}, {self.chunk_steps}"
             )
         _check_ties(self.tied_changes, self.obs_dim)
-        _check_unit_vectors(self.unit_vectors, self.obs_dim)
+        _check_disjoint_groups(
+            self.unit_vectors, self.obs_dim, "unit vector", (2, "two dimensions")
+        )
         _check_moving_groups(self.moving_groups, self.tied_changes, self.obs_dim)
 
     @classmethod
@@ -151,25 +153,27 @@ def _check_ties(ties: tuple[TiedChange, ...], obs_dim: int) -> None:
             )
 
 
-def _check_unit_vectors(groups: tuple[tuple[int, ...], ...], obs_dim: int) -> None:
+def _check_disjoint_groups(
+    groups: tuple[tuple[int, ...], ...],
+    obs_dim: int,
+    name: str,
+    at_least: tuple[int, str] = (1, "one dimension"),
+) -> None:
+    """Refuse ``groups`` (of a config's ``name``) that are too small, leave the observation or
+    share a dimension."""
+    minimum, words = at_least
     members = [d for group in groups for d in group]
-    if any(len(group) < 2 for group in groups) or any(not 0 <= d < obs_dim for d in members):
-        raise ValueError(
-            f"each unit vector needs at least two dimensions within 0..{obs_dim - 1}: {groups}"
-        )
+    if any(len(group) < minimum for group in groups) or any(not 0 <= d < obs_dim for d in members):
+        raise ValueError(f"each {name} needs at least {words} within 0..{obs_dim - 1}: {groups}")
     if len(set(members)) != len(members):
-        raise ValueError(f"unit vectors must not share dimensions: {groups}")
+        raise ValueError(f"{name}s must not share dimensions: {groups}")
 
 
 def _check_moving_groups(
     groups: tuple[tuple[int, ...], ...], ties: tuple[TiedChange, ...], obs_dim: int
 ) -> None:
-    members = [d for group in groups for d in group]
-    if any(not group for group in groups) or any(not 0 <= d < obs_dim for d in members):
-        raise ValueError(f"each moving group needs dimensions within 0..{obs_dim - 1}: {groups}")
-    if len(set(members)) != len(members):
-        raise ValueError(f"moving groups must not share dimensions: {groups}")
-    tied = sorted(set(members) & {i for i, _ in ties})
+    _check_disjoint_groups(groups, obs_dim, "moving group")
+    tied = sorted({d for group in groups for d in group} & {i for i, _ in ties})
     if tied:
         raise ValueError(
             f"dimensions {tied} are tied (their change is derived): take them out of the "

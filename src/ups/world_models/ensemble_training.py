@@ -19,7 +19,6 @@ from ups.world_models.ensemble import (
     Scales,
     ensemble_transition,
     gated_transition,
-    group_membership,
     last_two,
 )
 from ups.world_models.training import SequenceWindows, fit_and_save
@@ -94,7 +93,7 @@ def rollout_loss(
         target = obs[:, :, t + 1 : t + 1 + chunk]
         errors.append((((predicted - target) * obs_scale) ** 2).sum(-1).mean())
         if moving_scale:
-            labels = moved(network.config, scales, obs[:, :, t : t + chunk], target)
+            labels = moved(network, scales, obs[:, :, t : t + chunk], target)
             moving_errors.append(nn.functional.binary_cross_entropy_with_logits(logits, labels))
         previous, current = last_two(current, predicted)
     loss = torch.stack(errors).mean() + one_step_scale * one_step
@@ -113,12 +112,12 @@ def check_moving_scale(config: EnsembleWorldModelConfig, moving_scale: float) ->
 
 
 def moved(
-    config: EnsembleWorldModelConfig, scales: Scales, before: torch.Tensor, after: torch.Tensor
+    network: EnsembleDynamics, scales: Scales, before: torch.Tensor, after: torch.Tensor
 ) -> torch.Tensor:
-    """1 where a moving group really moved from ``before`` to ``after`` (``(..., D)`` each),
-    else 0: ``(..., groups)``, by :data:`MOVING_THRESHOLD`."""
+    """1 where one of ``network``'s moving groups really moved from ``before`` to ``after``
+    (``(..., D)`` each), else 0: ``(..., groups)``, by :data:`MOVING_THRESHOLD`."""
     typical = ((after - before).abs() / torch.from_numpy(scales.delta_std)) > MOVING_THRESHOLD
-    membership = group_membership(config.moving_groups, config.obs_dim)
+    membership = network.moving_membership
     return ((typical.to(membership.dtype) @ membership) > 0).to(after.dtype)
 
 
