@@ -10,12 +10,12 @@ import pytest
 from ups.imagine.protocols import Observation
 from ups.learn.dagger import (
     EnsembleGate,
-    HumanGate,
     calibrate_threshold,
     chunk_start_histories,
     collect_trajectory,
     ensemble_disagreement,
 )
+from ups.steer.supervision import HumanGate
 
 
 class FakeLineEnv:

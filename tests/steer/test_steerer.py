@@ -22,6 +22,7 @@ from ups.imagine.protocols import ImaginedOutcome, Narration, Observation
 from ups.steer.config import (
     CalibrationConfig,
     ClarifyMode,
+    InterventionMode,
     Method,
     ProposerConfig,
     ResolutionConfig,
@@ -29,7 +30,7 @@ from ups.steer.config import (
 )
 from ups.steer.environment import TeleoperatedPhase
 from ups.steer.evaluation import classify
-from ups.steer.factory import SteeringParts, make_steerer
+from ups.steer.factory import SteeringParts, make_parts, make_steerer
 from ups.steer.steerer import ExecutionSpec, Steerer
 from ups.types import Category, DecisionKind, Episode, Query, ScoredEpisode
 from ups.users import SimulatedUser
@@ -39,6 +40,8 @@ from ups.verify.errors import NoChoiceProbabilityError
 from ups.verify.scores import ScoreResult
 
 TASK = tasks.get("nut_square")
+TELEOPERATED = ResolutionConfig(intervention=InterventionMode.TELEOPERATED)
+"""The fake environments below have no one to supervise a sample: they hand phases over."""
 OUTCOMES = TASK.outcomes
 SPEC = ExecutionSpec("test-1", "Please place the nut on the peg.", "ambiguous", "left", seed=7)
 
@@ -105,13 +108,19 @@ def _calibration_with_qhat(qhat: float) -> list[ScoredEpisode]:
 
 
 def _steerer(
-    parts: SteeringParts, score: FakeModeScore | None, *, clarify: bool = False
+    parts: SteeringParts,
+    score: FakeModeScore | None,
+    *,
+    clarify: bool = False,
+    intervention: InterventionMode = InterventionMode.SUPERVISED,
 ) -> Steerer:
     config = SteeringConfig(
         method=Method.BASE if score is None else Method.UPS,
         proposer=ProposerConfig(k=3),
         resolution=ResolutionConfig(
-            clarify=ClarifyMode.FREE_TEXT if clarify else ClarifyMode.NEVER, max_rounds=1
+            clarify=ClarifyMode.FREE_TEXT if clarify else ClarifyMode.NEVER,
+            max_rounds=1,
+            intervention=intervention,
         ),
     )
     config = replace(config, calibration=replace(config.calibration, epsilon=0.5))
@@ -153,10 +162,60 @@ def test_execute_runs_the_chosen_sample_on_the_robot(nut_square: SteeringParts) 
     assert nut_square.narrator.narrate(last, "place") == result.trace.phases[-1].real_outcome
 
 
-def test_intervene_hands_the_phase_to_the_teleoperator(nut_square: SteeringParts) -> None:
-    result = _steerer(nut_square, FakeModeScore("none")).run(
-        SPEC, _user(), np.random.default_rng(2)
+def test_a_supervised_intervention_runs_a_sample_and_the_person_corrects_where_it_fails() -> None:
+    """The paper's intervention, in the condition where the base policy is incapable (the nut
+    beyond the demonstrations' reach): a sample runs, the simulated person takes over when
+    their rule fires and hands back once the deviation is undone (their rules are the
+    takeover module's predicates, checked here on the recorded states)."""
+    from ups.tasks.nut_square.takeover import (
+        back_on_track,
+        closed_on_nothing,
+        committed_to_wrong_side,
     )
+
+    parts = make_parts(ProposerConfig(k=3, oracle=False, condition="shifted"), TASK)
+    try:
+        spec = replace(SPEC, seed=4, category="straightforward")
+        steerer = _steerer(parts, FakeModeScore("none"))
+        result = steerer.run(spec, _user(), np.random.default_rng(4))
+    finally:
+        parts.env.env.close()  # type: ignore[attr-defined]
+    ha = parts.policy.action_horizon
+    assert len(result.interventions) == 2
+    for record, phase, proposal in zip(
+        result.interventions, result.trace.phases, result.proposals, strict=True
+    ):
+        assert phase.decision.kind is DecisionKind.INTERVENE
+        assert phase.executed_sample is not None  # a sample ran, not the teleoperator alone
+        assert record.steps == phase.intervention_steps == int(record.flags.sum())
+        assert 0 < phase.intervention_steps < phase.steps == len(record.flags)
+        np.testing.assert_allclose(record.human_actions, np.array(phase.actions))
+        # the robot first ran the sample closed loop on its noise, as an execution does
+        assert not record.flags[:ha].any()
+        plan = proposal.actions[phase.executed_sample]
+        np.testing.assert_allclose(record.human_actions[:ha], plan[:ha], atol=1e-5)
+        # the person stepped in where a rule fired, and handed back only once back on track
+        first = int(np.flatnonzero(record.flags)[0])
+        obs = record.observations[first]
+        assert closed_on_nothing(obs) or committed_to_wrong_side(obs, "left")
+        handbacks = np.flatnonzero(record.flags[:-1] & ~record.flags[1:]) + 1
+        assert all(back_on_track(record.observations[i], "left") for i in handbacks)
+    grasp, place = result.interventions
+    # the grasp closed on nothing: the person re-grasped; still correcting when its steps ran
+    # out, they finished the phase; the placement went to the wrong side and was handed back
+    assert closed_on_nothing(grasp.observations[int(np.flatnonzero(grasp.flags)[0])])
+    assert grasp.flags[-1] and len(grasp.flags) > parts.env.horizon("grasp")
+    assert not place.flags[-1]
+    assert result.trace.success and result.trace.final_outcome.key == "left"
+
+
+def test_teleoperated_intervention_hands_the_phase_to_the_teleoperator(
+    nut_square: SteeringParts,
+) -> None:
+    steerer = _steerer(
+        nut_square, FakeModeScore("none"), intervention=InterventionMode.TELEOPERATED
+    )
+    result = steerer.run(SPEC, _user(), np.random.default_rng(2))
     first = result.trace.phases[0]
     assert first.decision.kind is DecisionKind.INTERVENE and first.executed_sample is None
     assert len(result.interventions) == 2
@@ -365,7 +424,11 @@ def test_a_verifier_without_scores_asks_for_help_and_says_why() -> None:
     parts = SteeringParts(
         RecordingEnv(), FakePolicy(), FakeWorldModel(), ScriptedNarrator(script), OUTCOMES, None
     )
-    config = SteeringConfig(method=Method.UPS, proposer=ProposerConfig(k=K))
+    config = SteeringConfig(
+        method=Method.UPS,
+        proposer=ProposerConfig(k=K),
+        resolution=ResolutionConfig(intervention=InterventionMode.TELEOPERATED),
+    )
     steerer = make_steerer(
         config,
         TASK,
@@ -393,7 +456,9 @@ def test_calibrating_on_real_outcomes_judges_the_calibration_options_by_their_sa
     qhats = {}
     for truth in ("imagined", "real"):
         config = SteeringConfig(
-            method=Method.UPS, calibration=CalibrationConfig(epsilon=0.5, calibrate_on=truth)
+            method=Method.UPS,
+            calibration=CalibrationConfig(epsilon=0.5, calibrate_on=truth),
+            resolution=TELEOPERATED,
         )
         steerer = make_steerer(
             config,
@@ -448,7 +513,7 @@ def test_the_uncertainty_gate_hands_unsure_phases_to_a_person_unscored() -> None
         config = SteeringConfig(
             method=Method.UPS,
             proposer=ProposerConfig(k=K),
-            resolution=ResolutionConfig(uncertainty_gate=gate),
+            resolution=replace(TELEOPERATED, uncertainty_gate=gate),
             calibration=CalibrationConfig(epsilon=0.5),
         )
         score = FakeModeScore("first")

@@ -99,6 +99,11 @@ def _phase_html(phase: PhaseTrace, images: Mapping[int, str], real_image: str = 
         action = f"executed option {letter} (sample {phase.executed_sample})"
     else:
         action = f"asked for an intervention ({phase.intervention_steps} teleoperated steps)"
+        if phase.executed_sample is not None:
+            action = (
+                f"asked for an intervention: sample {phase.executed_sample} ran under "
+                f"supervision, {phase.intervention_steps} of its {phase.steps} steps teleoperated"
+            )
     parts.append(
         f'<p class="{kind.value}"><b>decision: {kind.value}</b> &mdash; {e(action)}. '
         f"Real outcome: <b>{e(phase.real_outcome.text if phase.real_outcome else '')}</b></p>"

@@ -45,7 +45,7 @@ from ups.config import SettingError, all_of, at_least, one_of, open_unit
 from ups.conformal.audit import coverage_audit
 from ups.conformal.predictors import SequenceConformalPredictor
 from ups.imagine.protocols import SeededPolicy
-from ups.learn.dagger import EnsembleGate, HumanGate, TrajectorySummary, collect_trajectory
+from ups.learn.dagger import EnsembleGate, TrajectorySummary, collect_trajectory
 from ups.learn.data import load_records
 from ups.learn.deploy import LearnedProposal
 from ups.learn.effort import mean_effort, record_effort
@@ -59,6 +59,7 @@ from ups.runs import RunDir
 from ups.steer.config import Method, SteeringConfig
 from ups.steer.evaluation import SteeringSummary, classify, human_effort, summarize
 from ups.steer.interventions import InterventionRecord
+from ups.steer.supervision import HumanGate
 from ups.steer.trace import ExecutionTrace
 
 UPS, HG_DAGGER, ENSEMBLE_DAGGER = "ups", "hg_dagger", "ensemble_dagger"

@@ -78,6 +78,8 @@ class LiveSteeringView:
             text = describe(decision, data["query"])
             self.console.print(f"decision: [{DECISION_STYLE[decision.kind]}]{text}[/]")
         elif event.kind is EventKind.OUTCOME:
-            sample = data["executed_sample"]
+            sample, human = data["executed_sample"], data["human_steps"]
             who = f"sample {sample}" if sample is not None else "the teleoperator"
+            if sample is not None and human:
+                who += f", {human} steps corrected by the person supervising it"
             self.console.print(f"real outcome ({who}): [bold]{data['outcome'].text}[/bold]")

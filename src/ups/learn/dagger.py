@@ -7,7 +7,8 @@ teleoperates, and later hands control back. What differs is *who decides*:
 - **HG-DAgger** (Kelly et al., 2019) is human-gated: a supervisor who watches every trajectory
   takes over when the robot deviates from what they want and hands back once that is resolved.
   A simulated supervisor needs privileged knowledge of the task, so it is a
-  :class:`DeviationMonitor` that the task implements (:class:`HumanGate` drives it).
+  :class:`~ups.steer.supervision.DeviationMonitor` that the task implements
+  (:class:`~ups.steer.supervision.HumanGate` drives it).
 - **EnsembleDAgger** (Menda et al., 2019) is robot-gated: the robot asks for help when an
   ensemble of policies disagrees about what to do (:class:`EnsembleGate`, threshold from
   :func:`calibrate_threshold`). Menda et al. also hand control to the expert when the novice's
@@ -15,13 +16,9 @@ teleoperates, and later hands control back. What differs is *who decides*:
   disagreement is high", and querying the human at every step would defeat the point of a
   robot-gated method, so only the doubt rule is used.
 
-The loop (:func:`collect_trajectory`) is per step. The base policy plays chunks of
-``action_horizon`` actions sampled from the latest ``obs_horizon`` *real* observations, whoever is
-in control: while the human acts its chunks are shadowed, not executed, which gives the base
-action the residual policy learns against (as :func:`ups.steer.interventions.shadow_base_actions`
-computes them for a finished phase). A chunk is also re-planned whenever control changes hands:
-a human starts from the state they took over, and so does the robot when it gets control back
-(the shadowed chunk at that point was planned for states the human has since left).
+The loop is :func:`ups.steer.supervision.run_supervised`, the same one UPS's supervised
+intervention runs: the base policy plays chunks from the latest *real* observations, shadowed
+while the human acts, and re-planned whenever control changes hands.
 """
 
 from __future__ import annotations
@@ -36,6 +33,7 @@ import numpy.typing as npt
 from ups.conformal.quantile import conformal_quantile
 from ups.imagine.protocols import Observation, Policy, SeededPolicy
 from ups.steer.interventions import InterventionRecord
+from ups.steer.supervision import Expert, Stepper, Supervisor, padded_window, run_supervised
 
 DEFAULT_ALPHA = 0.05
 """Share of demonstration-like states at which :class:`EnsembleGate` may ask for help.
@@ -55,85 +53,16 @@ PHASE = "trajectory"
 """The ``phase`` of every record: DAgger data covers whole trajectories, not a task's phases."""
 
 
-class InteractiveEnv(Protocol):
+class InteractiveEnv(Stepper, Protocol):
     """What the collection loop needs from a real environment (simulator or robot)."""
 
     def reset(self, seed: int) -> Observation:
         """Start a trajectory from the initial state of ``seed``."""
         ...
 
-    def step(self, action: npt.NDArray[np.floating[Any]]) -> tuple[Observation, bool]:
-        """Execute one action: the observation after it, and whether the task is over (done
-        successfully or not; not a time limit, which the loop keeps)."""
-        ...
-
     def achieved(self, intent: str) -> bool:
         """Whether the current state fulfils ``intent``."""
         ...
-
-
-class Expert(Protocol):
-    """The human's controller (a teleoperator, or a scripted expert in simulation)."""
-
-    def reset(self) -> None:
-        """Forget the past: called at every takeover, which may start from any state."""
-        ...
-
-    def act(self, observation: Observation) -> npt.NDArray[np.floating[Any]]: ...
-
-
-class Supervisor(Protocol):
-    """Decides, before every step, whether the human is in control for that step."""
-
-    def reset(self, generator: np.random.Generator) -> None:
-        """Start a trajectory; ``generator`` is the only randomness the supervisor may use."""
-        ...
-
-    def human_in_control(self, history: Sequence[Observation], human: bool) -> bool:
-        """``history``: every real observation of the trajectory so far, the latest last;
-        ``human``: who had control at the previous step (False at the first)."""
-        ...
-
-
-class DeviationMonitor(Protocol):
-    """A privileged observer of the task: what a human watching the robot would judge.
-
-    It is called once per step with the current observation, :meth:`deviates` while the robot
-    acts and :meth:`resolved` while the human does, so it may keep memory between calls (e.g.
-    whether the object was ever lifted).
-    """
-
-    def reset(self) -> None: ...
-
-    def deviates(self, observation: Observation) -> bool:
-        """The robot's behaviour departs from the user's intent: take over."""
-        ...
-
-    def resolved(self, observation: Observation) -> bool:
-        """The departure is undone and the robot can carry on: hand back."""
-        ...
-
-
-@dataclass
-class HumanGate:
-    """HG-DAgger's supervisor: the human decides, here through a :class:`DeviationMonitor`."""
-
-    monitor: DeviationMonitor
-
-    def reset(self, generator: np.random.Generator) -> None:
-        self.monitor.reset()
-
-    def human_in_control(self, history: Sequence[Observation], human: bool) -> bool:
-        latest = history[-1]
-        return not self.monitor.resolved(latest) if human else self.monitor.deviates(latest)
-
-
-def padded_window(history: Sequence[Observation], length: int) -> npt.NDArray[np.floating[Any]]:
-    """The latest ``length`` observation vectors ``(length, D)``, the first one repeated before
-    the trajectory began: the padding the policy's training windows use."""
-    window = list(history[-length:])
-    window = [window[0]] * (length - len(window)) + window
-    return np.stack([o.low_dim for o in window])
 
 
 def ensemble_disagreement(
@@ -254,25 +183,6 @@ class TrajectorySummary:
     success: bool
 
 
-class _BasePolicyRunner:
-    """The base policy as the robot runs it: one chunk at a time from the real observations,
-    re-planned when the chunk runs out or control changes hands."""
-
-    def __init__(self, policy: Policy, generator: np.random.Generator) -> None:
-        self.policy = policy
-        self.generator = generator
-        self._queue: list[npt.NDArray[np.floating[Any]]] = []
-
-    def replan(self) -> None:
-        self._queue = []
-
-    def next_action(self, history: Sequence[Observation]) -> npt.NDArray[np.floating[Any]]:
-        if not self._queue:
-            window = padded_window(history, self.policy.obs_horizon)[None]
-            self._queue = list(self.policy.sample(window, 1, self.generator)[0, 0])
-        return self._queue.pop(0)
-
-
 def collect_trajectory(
     env: InteractiveEnv,
     policy: Policy,
@@ -294,45 +204,23 @@ def collect_trajectory(
     """
     if max_steps < 1:
         raise ValueError(f"max_steps must be positive, got {max_steps}")
-    policy_rng, supervisor_rng = generator.spawn(2)
-    runner = _BasePolicyRunner(policy, policy_rng)
-    supervisor.reset(supervisor_rng)
-    history = [env.reset(seed)]
-    observations, base_actions, executed, flags = [], [], [], []
-    human = False
-    takeovers = 0
-    for _ in range(max_steps):
-        now = history[-1]
-        take = supervisor.human_in_control(history, human)
-        if take != human:
-            runner.replan()
-            if take:
-                expert.reset()
-                takeovers += 1
-        human = take
-        base = runner.next_action(history)
-        action = np.asarray(expert.act(now)) if human else base
-        observations.append(now.low_dim)
-        base_actions.append(base)
-        executed.append(action)
-        flags.append(human)
-        after, done = env.step(action)
-        history.append(after)
-        if done:
-            break
+    first = env.reset(seed)
+    run = run_supervised(
+        env, policy, supervisor, expert, [first], steps=max_steps, generator=generator
+    )
     record = InterventionRecord(
         execution_id=execution_id or f"seed-{seed}",
         phase=PHASE,
-        observations=np.asarray(observations),
-        base_actions=np.asarray(base_actions),
-        human_actions=np.asarray(executed),
-        flags=np.asarray(flags, dtype=bool),
+        observations=np.stack([o.low_dim for o in run.observations]),
+        base_actions=run.base_actions,
+        human_actions=run.executed,
+        flags=run.flags,
     )
     summary = TrajectorySummary(
         seed=seed,
-        steps=len(flags),
+        steps=len(run.flags),
         intervention_steps=record.steps,
-        interventions=takeovers,
+        interventions=run.takeovers,
         success=env.achieved(intent),
     )
     return record, summary

@@ -36,6 +36,15 @@ class ClarifyMode(StrEnum):
     """Do not ask: a set that stays ambiguous calls for an intervention (an ablation)."""
 
 
+class InterventionMode(StrEnum):
+    SUPERVISED = "supervised"
+    """The paper's (Sec. IV-C, Appendix D): the robot runs one of its samples, drawn at random,
+    while a person watches; they take over where it goes wrong and hand back once that is
+    undone. A sample that would have succeeded costs no human step."""
+    TELEOPERATED = "teleoperated"
+    """The person completes the whole phase from its start (the robot does not try)."""
+
+
 SIMULATOR = "simulator"
 """The world model that imagines by executing in the task's simulator (no model error)."""
 LEARNED = "learned"
@@ -107,6 +116,13 @@ class ResolutionConfig:
     max_rounds: int = field(
         default=2, metadata={"help": "free-text rounds before the multiple-choice fallback"}
     )
+    intervention: InterventionMode = field(
+        default=InterventionMode.SUPERVISED,
+        metadata={
+            "help": "how a person intervenes when only 'none' is left: supervised (a random "
+            "sample runs, they correct it where it fails) | teleoperated (they do the phase)"
+        },
+    )
     uncertainty_gate: float = field(
         default=0.0,
         metadata={
@@ -119,6 +135,8 @@ class ResolutionConfig:
     def __post_init__(self) -> None:
         one_of("clarify", self.clarify, [m.value for m in ClarifyMode])
         object.__setattr__(self, "clarify", ClarifyMode(self.clarify))
+        one_of("intervention", self.intervention, [m.value for m in InterventionMode])
+        object.__setattr__(self, "intervention", InterventionMode(self.intervention))
         at_least("max_rounds", self.max_rounds, 0)
         at_least("uncertainty_gate", self.uncertainty_gate, 0.0)
 

@@ -1,8 +1,9 @@
 """What the steering loop needs from a task's real environment (a simulator or a robot).
 
 The loop itself is task-agnostic: it proposes, narrates, scores and decides. Only a few things
-depend on the task and the robot, and they are this protocol: start an execution, run a plan,
-let a human (or a simulated teleoperator) complete a phase, judge the final state, and show it.
+depend on the task and the robot, and they are this protocol: start an execution, run a plan
+(or one action, while a person watches), let a human (or a simulated teleoperator) complete a
+phase, judge the final state, and show it.
 """
 
 from __future__ import annotations
@@ -55,6 +56,11 @@ class SteeringEnv(Protocol):
 
         May stop early when the task is already finished (fewer observations than actions).
         """
+        ...
+
+    def step(self, action: npt.NDArray[np.floating[Any]]) -> tuple[Observation, bool]:
+        """Run one action (a person watching may take over after any of them): the
+        observation after it, and whether the task is now finished."""
         ...
 
     def teleoperate(self, phase: str, intent: str) -> TeleoperatedPhase:

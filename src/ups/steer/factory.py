@@ -20,6 +20,7 @@ from ups.steer.clarifiers import Clarifier, FreeTextClarifier, StructuredClarifi
 from ups.steer.config import SIMULATOR, ClarifyMode, Method, ProposerConfig, SteeringConfig
 from ups.steer.environment import SteeringEnv
 from ups.steer.steerer import Steerer, SteeringEvent, Verifier
+from ups.steer.supervision import DeviationMonitor, Expert, Human
 from ups.types import ScoredEpisode
 from ups.verify.backends.base import Backend
 from ups.verify.scores import ScoreFunction
@@ -43,6 +44,10 @@ class TaskWorld(Protocol):
     def policy(self, directory: str = "") -> Policy: ...
 
     def world_model(self, kind: str, directory: str = "") -> WorldModel[Any]: ...
+
+    def deviation_monitor(self, intent: str) -> DeviationMonitor: ...
+
+    def human_expert(self, intent: str) -> Expert: ...
 
 
 class SteerableTask(Protocol):
@@ -71,6 +76,8 @@ class SteeringParts:
     mix: PolicyMix | None = None
     """Draw the proposals from several policies (after learning); ``policy`` stays the base
     policy interventions are shadowed with."""
+    human: Callable[[str], Human] | None = None
+    """The person who supervises a sample for a user intent (supervised interventions)."""
 
 
 def make_parts(proposer: ProposerConfig, task: SteerableTask) -> SteeringParts:
@@ -94,6 +101,7 @@ def make_parts(proposer: ProposerConfig, task: SteerableTask) -> SteeringParts:
         narrator=world.narrator(),
         outcomes=task.outcomes,
         oracle=world.world_model(SIMULATOR) if replay else None,
+        human=lambda intent: Human(world.deviation_monitor(intent), world.human_expert(intent)),
     )
 
 
@@ -165,6 +173,8 @@ def make_steerer(
         k=config.proposer.k,
         max_rounds=config.resolution.max_rounds,
         uncertainty_gate=config.resolution.uncertainty_gate,
+        intervention=config.resolution.intervention,
+        human=parts.human,
         oracle=parts.oracle,
         observer=observer,
         mix=parts.mix,

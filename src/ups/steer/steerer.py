@@ -10,15 +10,19 @@ Per phase, in named steps:
   to a multiple-choice question;
 - :meth:`Steerer.act`: :meth:`~Steerer.execute` the plan of one sample of the chosen option on
   the robot (closed loop on its own noise for a seeded policy, see :mod:`ups.steer.execution`),
-  or :meth:`~Steerer.intervene`: hand the phase to the human (a simulated teleoperator in
-  simulation) while the base policy is shadowed, which yields the data the residual policy
-  learns from.
+  or intervene: by default (the paper's) :meth:`~Steerer.supervise`, one sample drawn at random
+  runs while a person watches, taking over where it goes wrong and handing back once that is
+  undone (:mod:`ups.steer.supervision`); or :meth:`~Steerer.teleoperate`, the person completes
+  the whole phase. The base policy is shadowed while the person acts, which yields the data the
+  residual policy learns from.
 
 A clarified instruction stays in force for the following phases: the user has said what they
 want. Without a verifier the loop is the paper's "Base Policy": it executes a random sample.
 
 Collecting a calibration episode (:meth:`Steerer.collect`) runs the very same phases with the
-annotator in the verifier's place: it labels the true options and executes the correct one.
+annotator in the verifier's place: it labels the true options and executes the correct one
+(or, when there is none, has the teleoperator complete the phase, so the next phase starts from
+a state its labels can be judged in).
 """
 
 from __future__ import annotations
@@ -45,10 +49,11 @@ from ups.imagine.protocols import (
 )
 from ups.outcomes import TaskOutcomes, correct_option, true_option_set
 from ups.steer.clarifiers import Clarifier, StructuredClarifier
-from ups.steer.config import Method
+from ups.steer.config import InterventionMode, Method
 from ups.steer.environment import SteeringEnv
 from ups.steer.execution import ExecutedPlan, execute_plan
 from ups.steer.interventions import InterventionRecord, shadow_base_actions
+from ups.steer.supervision import Human, HumanGate, run_supervised
 from ups.steer.trace import ClarificationRound, ExecutionTrace, PhaseTrace
 from ups.types import Category, Decision, DecisionKind, Episode, PredictionSet, Query
 from ups.users import User
@@ -164,15 +169,14 @@ class Acted:
     """The real observation after each executed action."""
     actions: npt.NDArray[np.floating[Any]]
     executed_sample: int | None
-    """The sample whose plan ran, or None when the human took over."""
+    """The sample whose plan ran (also under supervision), or None when the human did the
+    whole phase."""
+    human_steps: int
+    """Steps the human was in control."""
     intervention: InterventionRecord | None = None
     """The record of the phase: intervened (flags set) or executed by the robot (clear)."""
     outcome: Narration | None = None
     """The narration of the real end of the phase."""
-
-    @property
-    def human_steps(self) -> int:
-        return 0 if self.executed_sample is not None else len(self.actions)
 
 
 @dataclass
@@ -207,6 +211,8 @@ class Steerer:
         k: int = 10,
         max_rounds: int = 2,
         uncertainty_gate: float = 0.0,
+        intervention: InterventionMode = InterventionMode.TELEOPERATED,
+        human: Callable[[str], Human] | None = None,
         oracle: WorldModel[Any] | None = None,
         observer: Callable[[SteeringEvent], None] | None = None,
         mix: PolicyMix | None = None,
@@ -215,7 +221,15 @@ class Steerer:
         combined and the base policy) instead of from ``policy`` alone; ``policy`` stays the
         base policy the human's interventions are shadowed with. ``uncertainty_gate``: a phase
         in which some sample's world-model uncertainty reaches it goes to a person unscored
-        (0: never)."""
+        (0: never). ``intervention``: how a person intervenes when a method asks for it (the
+        calibration annotator always has the phase teleoperated); supervised needs ``human``,
+        the person who watches for a given user intent."""
+        supervised = InterventionMode(intervention) is InterventionMode.SUPERVISED
+        if supervised and Method(method) is not Method.BASE and human is None:
+            raise ValueError(
+                "supervised interventions need the person who supervises (human=...), or "
+                "intervention='teleoperated'"
+            )
         if tuple(env.phases) != outcomes.names:
             raise ValueError(
                 f"the environment's phases {list(env.phases)} are not the outcome table's "
@@ -231,6 +245,8 @@ class Steerer:
         self.k = k
         self.max_rounds = max_rounds
         self.uncertainty_gate = uncertainty_gate
+        self.intervention = InterventionMode(intervention)
+        self.human = human
         self.oracle = oracle
         self.mix = mix
         self._observer = observer
@@ -391,6 +407,7 @@ class Steerer:
         rng: np.random.Generator,
         *,
         record: bool,
+        intervention: InterventionMode,
     ) -> Acted:
         """Carry out a decision: execute one sample of the chosen option, or intervene."""
         self._emit(EventKind.DECISION, proposal.phase, decision=decision, query=proposal.query)
@@ -409,8 +426,17 @@ class Steerer:
                     human_actions=np.asarray(plan.actions),
                     flags=np.zeros(len(plan.actions), dtype=bool),
                 )
-            return Acted(plan.observations, plan.actions, sample, executed)
-        return self.intervene(proposal.phase, run, rng, record=record)
+            return Acted(plan.observations, plan.actions, sample, 0, executed)
+        if intervention is InterventionMode.SUPERVISED:
+            return self.supervise(proposal, run, rng, record=record)
+        return self.teleoperate(proposal.phase, run, rng, record=record)
+
+    def _policy_of(self, proposal: PhaseProposal, sample: int) -> Policy:
+        """The policy that drew ``sample`` (one of the mix's after learning)."""
+        if proposal.sources is None:
+            return self.policy
+        assert self.mix is not None
+        return self.mix.policy(proposal.sources[sample])
 
     def execute(
         self, proposal: PhaseProposal, sample: int, history: list[Observation]
@@ -418,13 +444,83 @@ class Steerer:
         """Run plan ``sample`` on the real environment (closed loop when it has noise), with
         the policy that drew it."""
         noises = None if proposal.noises is None else proposal.noises[sample]
-        policy = self.policy
-        if proposal.sources is not None:
-            assert self.mix is not None
-            policy = self.mix.policy(proposal.sources[sample])
+        policy = self._policy_of(proposal, sample)
         return execute_plan(self.env, policy, history, proposal.actions[sample], noises)
 
-    def intervene(self, phase: str, run: _Run, rng: np.random.Generator, *, record: bool) -> Acted:
+    def supervise(
+        self, proposal: PhaseProposal, run: _Run, rng: np.random.Generator, *, record: bool
+    ) -> Acted:
+        """The paper's intervention: a sample drawn uniformly at random runs (closed loop on
+        its own noise, like an executed one) while a person watching for the user's intent
+        takes over where it goes wrong and hands back once that is undone.
+
+        When the phase's steps are spent and its real outcome does not achieve the intent
+        (the robot ran out of time, or the person was still correcting), the person completes
+        the phase as a teleoperated one does: they were asked because the robot could not.
+        The record's flags mark the person's steps; its base actions are those of the policy
+        that drew the sample, executed or shadowed.
+        """
+        assert self.human is not None
+        intent = run.spec.user_intent
+        sample = int(rng.integers(len(proposal.actions)))
+        person = self.human(intent)
+        policy = self._policy_of(proposal, sample)
+        steps = run_supervised(
+            self.env,
+            policy,
+            HumanGate(person.monitor),
+            person.expert,
+            run.history,
+            steps=len(proposal.actions[sample]),
+            generator=rng,
+            noises=None if proposal.noises is None else proposal.noises[sample],
+            plan=proposal.actions[sample],
+        )
+        seen = [*run.history, *steps.after]
+        rows = [
+            (
+                np.stack([o.low_dim for o in steps.observations]),
+                steps.base_actions,
+                steps.executed,
+                steps.flags,
+            )
+        ]
+        after = list(steps.after)
+        outcome = self._narrate_real(proposal.phase, steps.after, seen)
+        teleop = None
+        if not steps.done and not self.outcomes.phase(proposal.phase).achieves(
+            _key(outcome), intent
+        ):
+            teleop = self.env.teleoperate(proposal.phase, intent)
+        if teleop is not None and len(teleop.actions):
+            base = shadow_base_actions(policy, seen[:-1], teleop.observations, rng)
+            rows.append(
+                (
+                    np.stack([o.low_dim for o in teleop.observations]),
+                    base,
+                    teleop.actions,
+                    np.ones(len(teleop.actions), dtype=bool),
+                )
+            )
+            after.extend([*teleop.observations[1:], teleop.final])
+        observations, base_actions, executed, flags = (
+            np.concatenate(column) for column in zip(*rows, strict=True)
+        )
+        intervention = None
+        if record:
+            intervention = InterventionRecord(
+                execution_id=run.spec.execution_id,
+                phase=proposal.phase,
+                observations=observations,
+                base_actions=base_actions,
+                human_actions=executed,
+                flags=flags.astype(bool),
+            )
+        return Acted(after, executed, sample, int(flags.sum()), intervention)
+
+    def teleoperate(
+        self, phase: str, run: _Run, rng: np.random.Generator, *, record: bool
+    ) -> Acted:
         """The human completes the phase as the user intends; with ``record``, the base
         policy is shadowed and the intervention kept for residual learning."""
         teleop = self.env.teleoperate(phase, run.spec.user_intent)
@@ -440,7 +536,7 @@ class Steerer:
                 human_actions=teleop.actions,
                 flags=np.ones(len(teleop.actions), dtype=bool),
             )
-        return Acted(real, teleop.actions, None, intervention)
+        return Acted(real, teleop.actions, None, len(teleop.actions), intervention)
 
     # ------------------------------------------------------------------ one execution
     def _phases(
@@ -450,6 +546,7 @@ class Steerer:
         resolve: Callable[[PhaseProposal], Resolution],
         *,
         record: bool,
+        intervention: InterventionMode,
     ) -> _Run:
         """Every phase of one execution: propose, resolve (by ``resolve``), act."""
         first = self.env.reset(spec.seed)
@@ -458,7 +555,9 @@ class Steerer:
             proposal = self.propose(phase, run.instruction, run.history, rng)
             resolution = resolve(proposal)
             run.instruction = resolution.query.instruction
-            acted = self.act(proposal, resolution.decision, run, rng, record=record)
+            acted = self.act(
+                proposal, resolution.decision, run, rng, record=record, intervention=intervention
+            )
             run.history = [*run.history, *acted.observations][-self.policy.obs_horizon :]
             run.phase_ends.append(np.asarray(run.history[-1].low_dim))
             acted = replace(
@@ -469,6 +568,7 @@ class Steerer:
                 phase,
                 outcome=acted.outcome,
                 executed_sample=acted.executed_sample,
+                human_steps=acted.human_steps,
             )
             run.proposals.append(proposal)
             run.resolutions.append(resolution)
@@ -478,7 +578,11 @@ class Steerer:
     def run(self, spec: ExecutionSpec, user: User, rng: np.random.Generator) -> ExecutionResult:
         """One execution with this steerer's method, against ``user``."""
         run = self._phases(
-            spec, rng, lambda proposal: self.resolve_proposal(proposal, user, rng), record=True
+            spec,
+            rng,
+            lambda proposal: self.resolve_proposal(proposal, user, rng),
+            record=True,
+            intervention=self.intervention,
         )
         phases = [
             _phase_trace(p, r, a)
@@ -532,7 +636,9 @@ class Steerer:
             chosen = Scored((), labelled, Decision.from_set(labelled))
             return Resolution(query, chosen, chosen, chosen.decision)
 
-        run = self._phases(spec, rng, annotate, record=False)
+        run = self._phases(
+            spec, rng, annotate, record=False, intervention=InterventionMode.TELEOPERATED
+        )
         queries = [p.query for p in run.proposals]
         category = Category(spec.category)
         if category is Category.STRAIGHTFORWARD and any(

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from ups.imagine.protocols import Observation
-from ups.learn.dagger import HumanGate, collect_trajectory
+from ups.learn.dagger import collect_trajectory
 from ups.policies.dataset import append_trajectory
+from ups.steer.supervision import HumanGate
 from ups.tasks.nut_square.env import NutSquareEnv
 from ups.tasks.nut_square.layout import OBS_DIM, OBS_LAYOUT, join_obs
 from ups.tasks.nut_square.pipeline import (

@@ -20,9 +20,10 @@ if TYPE_CHECKING:
     import typer
 
     from ups.imagine.protocols import Narrator, Policy, WorldModel
-    from ups.learn.dagger import DeviationMonitor, Expert, InteractiveEnv
+    from ups.learn.dagger import InteractiveEnv
     from ups.runs import Step
     from ups.steer.environment import SteeringEnv
+    from ups.steer.supervision import DeviationMonitor, Expert
 
 
 class NutSquareSimulation(SimulatedTask):

@@ -76,11 +76,15 @@ class NutSquareSteeringEnv:
     def execute(self, actions: npt.NDArray[np.floating[Any]]) -> list[Observation]:
         observations = []
         for action in np.asarray(actions):
-            observation, _, terminated, _, _ = self.env.step(action)
+            observation, finished = self.step(action)
             observations.append(observation)
-            if terminated:  # placed and released: the rest of the plan has nothing to do
+            if finished:  # placed and released: the rest of the plan has nothing to do
                 break
         return observations
+
+    def step(self, action: npt.NDArray[np.floating[Any]]) -> tuple[Observation, bool]:
+        observation, _, terminated, _, _ = self.env.step(action)
+        return observation, terminated
 
     def teleoperate(self, phase: str, intent: str) -> TeleoperatedPhase:
         """The expert of ``intent`` finishes ``phase``, and first whatever earlier phase the

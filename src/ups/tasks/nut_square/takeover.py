@@ -118,8 +118,9 @@ def back_on_track(obs: npt.NDArray[np.floating[Any]], intent: Mode) -> bool:
 
 
 class TakeoverMonitor:
-    """HG-DAgger's human for the intent ``intent`` (a :class:`ups.learn.dagger.DeviationMonitor`;
-    the rule and its thresholds are in the module docstring)."""
+    """The simulated human watching the robot for the intent ``intent`` (a
+    :class:`ups.steer.supervision.DeviationMonitor`: HG-DAgger's, and UPS's supervised
+    intervention's); the rule and its thresholds are in the module docstring."""
 
     def __init__(self, intent: Mode) -> None:
         if intent not in MODES:
