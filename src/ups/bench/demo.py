@@ -339,9 +339,10 @@ def fidelity_note(task: Task) -> str | None:
 def demo_notes(config: DemoConfig, task: Task) -> list[str]:
     notes = [
         "Policy and world model: the diffusion policy and world model shipped with ups. "
-        "A chosen sample runs closed loop on its own diffusion noise; interventions are "
-        "performed by the scripted expert of the user's intended mode acting as the "
-        "teleoperator.",
+        "A chosen sample runs closed loop on its own diffusion noise. An intervention runs "
+        "a randomly drawn sample the same way while a simulated person (the scripted expert "
+        "of the user's intended mode) watches, takes over where it goes wrong and hands back "
+        "once that is undone; the human steps are the steps they were in control.",
     ]
     fidelity = fidelity_note(task)
     if fidelity is not None:
@@ -358,9 +359,9 @@ def demo_notes(config: DemoConfig, task: Task) -> list[str]:
     elif config.llm == f"local:{ADAPTED_VERIFIER}":
         notes.append(
             "The verifier is the small offline model adapted by this project to the paper's "
-            "prompts (local:ups-verifier). It often reads an ambiguous request as one side, and "
-            "its replies cannot express doubt below a fixed floor, so calibration needs large "
-            "sets and the robot asks on most phases; the README ('The adapted verifier') has "
+            "prompts (local:ups-verifier). It reads the options right but often misreads the "
+            "instruction: it may execute one side of an ambiguous request where it should ask, "
+            "or ask where the instruction was clear; the README ('The adapted verifier') has "
             "its measured quality. Run `ups demo --llm gemini:gemini-2.0-flash` or "
             "`--llm openai:<url>#<model>` for a capable one."
         )

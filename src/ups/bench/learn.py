@@ -638,6 +638,10 @@ def render_markdown(payload: dict[str, Any]) -> str:
         "",
         "## Human effort during collection",
         "",
+        f"UPS's interventions: {config['steering']['resolution']['intervention']} "
+        "(supervised: a random sample runs and the person corrects it where it fails; "
+        "teleoperated: the person does the whole phase).",
+        "",
         "| method | trajectories | with intervention (budget) | effort rate | collection success |",
         "|---|---|---|---|---|",
     ]
