@@ -13,7 +13,8 @@ bench learn --run-dir OUT/<mode> --n-calibration N --n-test N --stream N --budge
 [--intervention teleoperated]`` (the same settings). UPS is calibrated on the shifted condition's
 calibration episodes (``--n-calibration`` per category), collects until ``--budget`` trajectories
 had an intervention; effort = intervention steps / trajectory length, averaged over every
-trajectory of the stream prefix (a trajectory with questions only counts one step).
+trajectory of the stream prefix (a trajectory with questions only counts one step). The table
+of every mode run so far goes to ``OUT/effort.json`` and ``OUT/effort.png``.
 """
 
 from __future__ import annotations
@@ -24,9 +25,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from ups.bench.figures import plot_effort
 from ups.bench.learn import (
     ENSEMBLE_DAGGER,
     HG_DAGGER,
@@ -73,7 +76,10 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/bench-effort"))
     args = parser.parse_args()
     modes = [InterventionMode(m).value for m in args.modes]
-    rows: list[dict[str, Any]] = []
+    results = args.out / "effort.json"
+    rows: dict[str, dict[str, Any]] = (
+        json.loads(results.read_text()) if results.is_file() else {}
+    )  # runs of other modes (e.g. on the other core) are kept, not overwritten
     for i, mode in enumerate(modes):
         baselines = (HG_DAGGER, ENSEMBLE_DAGGER) if args.baselines and i == 0 else ()
         collectors = (UPS, *baselines)
@@ -83,23 +89,27 @@ def main() -> None:
             parallelism=Parallelism(workers=args.workers),
         )
         for collector in collectors:
-            summary = effort_summary(benchmark.collect(collector), args.budget)
+            lines = benchmark.collect(collector)
+            efforts = np.array([line["effort"] for line in lines])
+            error = float(efforts.std(ddof=1) / np.sqrt(len(efforts))) if len(lines) > 1 else 0.0
             name = f"UPS ({mode})" if collector == UPS else collector
-            rows.append({"collector": name, **summary})
+            rows[name] = {**effort_summary(lines, args.budget), "effort_standard_error": error}
     table = Table(title="human effort on the collection stream (shifted condition)")
-    for column in ("collector", "trajectories", "with intervention", "effort rate", "success"):
+    columns = ("collector", "trajectories", "with intervention", "effort rate (± s.e.)", "success")
+    for column in columns:
         table.add_column(column)
-    for row in rows:
+    for name, row in rows.items():
         table.add_row(
-            row["collector"],
+            name,
             str(row["trajectories"]),
             str(row["intervention_trajectories"]),
-            f"{row['effort_rate']:.3f}",
+            f"{row['effort_rate']:.3f} ± {row['effort_standard_error']:.3f}",
             f"{row['success']:.2f}",
         )
     Console().print(table)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "effort.json").write_text(json.dumps(rows, indent=2) + "\n")
+    results.write_text(json.dumps(rows, indent=2) + "\n")
+    plot_effort(rows, args.out / "effort.png")
 
 
 if __name__ == "__main__":
