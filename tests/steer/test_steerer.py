@@ -539,6 +539,26 @@ def test_the_uncertainty_gate_hands_unsure_phases_to_a_person_unscored() -> None
         ResolutionConfig(uncertainty_gate=-1)
 
 
+def test_a_supervised_intervention_needs_someone_to_supervise() -> None:
+    assert ResolutionConfig().intervention is InterventionMode.SUPERVISED  # the paper's
+    with pytest.raises(SettingError, match="must be one of supervised, teleoperated"):
+        ResolutionConfig(intervention="watch")  # type: ignore[arg-type]
+    parts = SteeringParts(
+        RecordingEnv(), FakePolicy(), FakeWorldModel(), ScriptedNarrator({}), OUTCOMES, None
+    )
+    with pytest.raises(ValueError, match="need the person who supervises"):
+        make_steerer(
+            SteeringConfig(method=Method.UPS),
+            TASK,
+            calibration=_calibration_with_qhat(0.6),
+            parts=parts,
+            backend=FakeQuestionBackend(),  # type: ignore[arg-type]
+            score=FakeModeScore("none"),
+        )
+    # the base policy never intervenes: it needs no one
+    make_steerer(SteeringConfig(method=Method.BASE), TASK, parts=parts)
+
+
 class OffsetSeededPolicy:
     """A seeded fake whose chunk is its noise plus ``offset``: who drew a plan shows in it."""
 
