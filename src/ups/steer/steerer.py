@@ -192,6 +192,32 @@ class _Run:
     phase_ends: list[npt.NDArray[np.floating[Any]]] = field(default_factory=list)
 
 
+@dataclass(frozen=True)
+class _Segment:
+    """A stretch of one phase under one controller (or, under supervision, a row per step of
+    who was in control), with what the policy did or would have done."""
+
+    before: Sequence[Observation]
+    """The real observation each action was taken from."""
+    after: Sequence[Observation]
+    """The real observation after each action."""
+    base_actions: npt.NDArray[np.floating[Any]] | None
+    """The policy's actions, executed or shadowed; None when nobody shadowed it."""
+    executed: npt.NDArray[np.floating[Any]]
+    flags: bool | npt.NDArray[np.bool_]
+    """Whether the human acted: one for the whole stretch, or one per step."""
+
+    def before_array(self) -> npt.NDArray[np.floating[Any]]:
+        return np.stack([o.low_dim for o in self.before])
+
+    def flag_array(self) -> npt.NDArray[np.bool_]:
+        return np.broadcast_to(np.asarray(self.flags, dtype=bool), (len(self.executed),)).copy()
+
+    def base(self) -> npt.NDArray[np.floating[Any]]:
+        assert self.base_actions is not None, "the policy was not shadowed"
+        return self.base_actions
+
+
 class Steerer:
     """Runs executions of one method (base policy, Forewarn or UPS) on one environment.
 
@@ -211,7 +237,7 @@ class Steerer:
         k: int = 10,
         max_rounds: int = 2,
         uncertainty_gate: float = 0.0,
-        intervention: InterventionMode = InterventionMode.TELEOPERATED,
+        intervention: InterventionMode = InterventionMode.SUPERVISED,
         human: Callable[[str], Human] | None = None,
         oracle: WorldModel[Any] | None = None,
         observer: Callable[[SteeringEvent], None] | None = None,
@@ -415,18 +441,9 @@ class Steerer:
             assert decision.option is not None
             sample = int(rng.choice(proposal.query.options[decision.option].samples))
             plan = self.execute(proposal, sample, run.history)
-            executed = None
-            if record and len(plan.actions):
-                before = [run.history[-1], *plan.observations[:-1]][: len(plan.actions)]
-                executed = InterventionRecord(
-                    execution_id=run.spec.execution_id,
-                    phase=proposal.phase,
-                    observations=np.stack([o.low_dim for o in before]),
-                    base_actions=np.asarray(plan.actions),
-                    human_actions=np.asarray(plan.actions),
-                    flags=np.zeros(len(plan.actions), dtype=bool),
-                )
-            return Acted(plan.observations, plan.actions, sample, 0, executed)
+            before = [run.history[-1], *plan.observations[:-1]][: len(plan.actions)]
+            robot = _Segment(before, plan.observations, plan.actions, plan.actions, False)
+            return self._acted(proposal.phase, run, [robot], sample, record=record)
         if intervention is InterventionMode.SUPERVISED:
             return self.supervise(proposal, run, rng, record=record)
         return self.teleoperate(proposal.phase, run, rng, record=record)
@@ -476,67 +493,76 @@ class Steerer:
             noises=None if proposal.noises is None else proposal.noises[sample],
             plan=proposal.actions[sample],
         )
-        seen = [*run.history, *steps.after]
-        rows = [
-            (
-                np.stack([o.low_dim for o in steps.observations]),
-                steps.base_actions,
-                steps.executed,
-                steps.flags,
+        segments = [
+            _Segment(
+                steps.observations, steps.after, steps.base_actions, steps.executed, steps.flags
             )
         ]
-        after = list(steps.after)
+        seen = [*run.history, *steps.after]
         outcome = self._narrate_real(proposal.phase, steps.after, seen)
-        teleop = None
         if not steps.done and not self.outcomes.phase(proposal.phase).achieves(
             _key(outcome), intent
         ):
-            teleop = self.env.teleoperate(proposal.phase, intent)
-        if teleop is not None and len(teleop.actions):
-            base = shadow_base_actions(policy, seen[:-1], teleop.observations, rng)
-            rows.append(
-                (
-                    np.stack([o.low_dim for o in teleop.observations]),
-                    base,
-                    teleop.actions,
-                    np.ones(len(teleop.actions), dtype=bool),
-                )
-            )
-            after.extend([*teleop.observations[1:], teleop.final])
-        observations, base_actions, executed, flags = (
-            np.concatenate(column) for column in zip(*rows, strict=True)
-        )
-        intervention = None
-        if record:
-            intervention = InterventionRecord(
-                execution_id=run.spec.execution_id,
-                phase=proposal.phase,
-                observations=observations,
-                base_actions=base_actions,
-                human_actions=executed,
-                flags=flags.astype(bool),
-            )
-        return Acted(after, executed, sample, int(flags.sum()), intervention)
+            completion = self._hand_over(proposal.phase, intent, policy, seen, rng, shadow=record)
+            if len(completion.executed):
+                segments.append(completion)
+        return self._acted(proposal.phase, run, segments, sample, record=record)
 
     def teleoperate(
         self, phase: str, run: _Run, rng: np.random.Generator, *, record: bool
     ) -> Acted:
         """The human completes the phase as the user intends; with ``record``, the base
         policy is shadowed and the intervention kept for residual learning."""
-        teleop = self.env.teleoperate(phase, run.spec.user_intent)
-        real = [*teleop.observations[1:], teleop.final]
+        human = self._hand_over(
+            phase, run.spec.user_intent, self.policy, run.history, rng, shadow=record
+        )
+        return self._acted(phase, run, [human], None, record=record)
+
+    def _hand_over(
+        self,
+        phase: str,
+        intent: str,
+        policy: Policy,
+        history: list[Observation],
+        rng: np.random.Generator,
+        *,
+        shadow: bool,
+    ) -> _Segment:
+        """The person completes ``phase`` from where the robot is; with ``shadow``, ``policy``
+        (seeing ``history``, whose last entry is the current observation) is shadowed for the
+        base actions."""
+        teleop = self.env.teleoperate(phase, intent)
+        base = (
+            shadow_base_actions(policy, history[:-1], teleop.observations, rng) if shadow else None
+        )
+        after = [*teleop.observations[1:], teleop.final]
+        return _Segment(teleop.observations, after, base, teleop.actions, True)
+
+    def _acted(
+        self,
+        phase: str,
+        run: _Run,
+        segments: Sequence[_Segment],
+        sample: int | None,
+        *,
+        record: bool,
+    ) -> Acted:
+        """What the phase's segments add up to, with its record when ``record`` (and any
+        step was taken)."""
+        after = [o for segment in segments for o in segment.after]
+        executed = np.concatenate([segment.executed for segment in segments])
+        flags = np.concatenate([segment.flag_array() for segment in segments])
         intervention = None
-        if record:
-            base = shadow_base_actions(self.policy, run.history[:-1], teleop.observations, rng)
+        if record and len(executed):
             intervention = InterventionRecord(
                 execution_id=run.spec.execution_id,
                 phase=phase,
-                observations=np.stack([o.low_dim for o in teleop.observations]),
-                base_actions=base,
-                human_actions=teleop.actions,
-                flags=np.ones(len(teleop.actions), dtype=bool),
+                observations=np.concatenate([segment.before_array() for segment in segments]),
+                base_actions=np.concatenate([segment.base() for segment in segments]),
+                human_actions=executed,
+                flags=flags,
             )
-        return Acted(real, teleop.actions, None, len(teleop.actions), intervention)
+        return Acted(after, executed, sample, int(flags.sum()), intervention)
 
     # ------------------------------------------------------------------ one execution
     def _phases(
