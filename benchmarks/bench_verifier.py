@@ -175,11 +175,19 @@ TARGETS = {"logits": 0.3, "vanilla": 1.0, "bayesian_intent": 3.0}
 
 
 def measure_model(
-    spec: str, scores: Sequence[str], repeats: int, scratch: Path, console: Console
+    spec: str,
+    scores: Sequence[str],
+    repeats: int,
+    scratch: Path,
+    console: Console,
+    *,
+    drafting: bool,
 ) -> list[Row]:
     start = time.perf_counter()
     parsed = parse_spec(spec)
     local = LocalBackend.open(parsed.model, dtype=parsed.dtype)
+    if not drafting:
+        local.local_model.drafting = None
     console.print(f"{spec} ({local.model}) ready in {time.perf_counter() - start:.2f} s")
     rows: list[Row] = []
     for name in scores:
@@ -201,6 +209,11 @@ def main() -> None:
         help="local backends to compare, comma-separated (e.g. local:ups-verifier@bfloat16)",
     )
     parser.add_argument("--out", type=Path, help="also write the raw samples as JSON")
+    parser.add_argument(
+        "--no-drafting",
+        action="store_true",
+        help="decode one token per pass (LocalModel.drafting = None), to compare",
+    )
     args = parser.parse_args()
     for spec in args.llm.split(","):
         try:
@@ -214,7 +227,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for spec in args.llm.split(","):
             (Path(tmp) / spec.replace(":", "_")).mkdir()
-            rows += measure_model(spec, scores, args.repeats, Path(tmp), console)
+            rows += measure_model(
+                spec, scores, args.repeats, Path(tmp), console, drafting=not args.no_drafting
+            )
     table = Table(title=f"score functions per query, one thread, median of {args.repeats}")
     for column in (
         "backend and score",

@@ -373,3 +373,29 @@ def test_no_step_follows_hidden_states(local_model: LocalModel) -> None:
     decoder.hidden_states(ids, 7)
     with pytest.raises(RuntimeError, match="call prefill"):
         decoder.step(13)
+
+
+def test_extending_by_several_tokens_gives_each_positions_logits(
+    local_model: LocalModel,
+) -> None:
+    """``extend`` appends tokens in one pass: row i is the distribution after the i-th of
+    them, as transformers computes it for the whole sequence, and stepping on continues it."""
+    network = local_model._model
+    decoder = LlamaDecoder.from_state_dict(network.config, network.state_dict(), torch.float32)
+    with pytest.raises(RuntimeError, match="call prefill"):
+        decoder.extend([11, 12])
+    ids = local_model.encode(PROMPTS[2])
+    appended = [11, 12, 13, 14, 15]
+    decoder.prefill(ids, reserve=len(ids) + 6)
+    rows = decoder.extend(appended)
+    assert rows.shape == (5, network.config.vocab_size)
+    assert decoder.tokens == (*ids, *appended) and decoder.length == len(ids) + 5
+    for i in range(len(appended)):
+        expected = reference_logprobs(network, [*ids, *appended[: i + 1]])
+        gap = (torch.log_softmax(rows[i].double(), -1) - expected).abs().max()
+        assert float(gap) < 1e-3
+    following = decoder.step(16)  # the cache holds the extended positions
+    expected = reference_logprobs(network, [*ids, *appended, 16])
+    assert float((torch.log_softmax(following.double(), -1) - expected).abs().max()) < 1e-3
+    with pytest.raises(ValueError, match="overflow the"):
+        decoder.extend([1] * 300)

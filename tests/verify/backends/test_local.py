@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 import torch
 
-from ups.verify.backends.base import Message
-from ups.verify.backends.local import LocalBackend, LocalModel
+from ups.verify.backends.base import Message, ReplyBranches
+from ups.verify.backends.drafting import DraftSettings
+from ups.verify.backends.local import Generation, LocalBackend, LocalModel
 from ups.verify.errors import NotSupportedError
 from ups.verify.item_head import ItemHead
 
@@ -207,3 +208,48 @@ def test_reply_branches_are_scored_like_a_teacher_forced_forward_pass(
             assert ended and math.exp(float(torch.logsumexp(steps[split, [0, 1, 2]], 0))) >= 0.05
     with pytest.raises(ValueError, match="min_probability"):
         local_backend.reply_branches(CHAT, max_tokens=6, min_probability=1.5, max_branches=3)
+
+
+REPEATING = (
+    "Copy these two lines exactly, then stop.\n"
+    "put the red cup in the left bin, the clean one\n"
+    "put the red cup in the right bin, the dirty one\n"
+)
+"""A prompt the base model's continuations partly repeat, so that some drafts are right."""
+
+
+def test_drafted_greedy_replies_are_the_one_token_at_a_time_replies(
+    local_model: LocalModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Drafting only changes how many tokens a pass checks: the text, every token's
+    log-probability and alternatives, and the reply branches stay those of one token per
+    pass (up to float rounding), in fewer passes."""
+    passes = {"count": 0}
+    for name in ("_step", "_extend"):
+        inner = getattr(local_model, name)
+
+        def counted(*args: object, _inner: object = inner) -> object:
+            passes["count"] += 1
+            return _inner(*args)  # type: ignore[operator]
+
+        monkeypatch.setattr(local_model, name, counted)
+
+    def decoded(drafting: DraftSettings | None) -> tuple[Generation, ReplyBranches, int]:
+        monkeypatch.setattr(local_model, "drafting", drafting)
+        passes["count"] = 0
+        generation = local_model.generate(REPEATING, max_tokens=40, top_logprobs=3)
+        branches = local_model.reply_branches(
+            REPEATING, max_tokens=24, min_probability=0.05, max_branches=3
+        )
+        return generation, branches, passes["count"]
+
+    plain, plain_branches, plain_passes = decoded(None)
+    drafted, drafted_branches, drafted_passes = decoded(DraftSettings())
+    assert drafted.text == plain.text and drafted.finish_reason == plain.finish_reason
+    for ours, theirs in zip(drafted.tokens, plain.tokens, strict=True):
+        assert ours.text == theirs.text
+        assert ours.logprob == pytest.approx(theirs.logprob, abs=1e-3)
+        assert [t for t, _ in ours.top] == [t for t, _ in theirs.top]
+    assert drafted_branches.texts == plain_branches.texts
+    assert drafted_branches.logprobs == pytest.approx(plain_branches.logprobs, abs=1e-3)
+    assert drafted_passes < plain_passes  # drafts were checked and some were kept

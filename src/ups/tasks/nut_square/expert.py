@@ -112,7 +112,7 @@ def rotation_vector(rot: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     angle = float(np.arccos(cos_angle))
     axis = np.array([rot[2, 1] - rot[1, 2], rot[0, 2] - rot[2, 0], rot[1, 0] - rot[0, 1]])
     if angle < 1e-8:
-        return 0.5 * axis
+        return np.asarray(0.5 * axis)
     if np.pi - angle < 1e-6:
         # Near a half turn the antisymmetric part vanishes; take the axis from the diagonal.
         diag = np.sqrt(np.clip((np.diag(rot) + 1.0) / 2.0, 0.0, None))

@@ -257,6 +257,24 @@ class LlamaDecoder:
         self._tokens.append(int(token))
         return self._forward(self._embeddings[token])
 
+    @torch.inference_mode()
+    def extend(self, ids: Sequence[int]) -> torch.Tensor:
+        """Append several tokens in one pass and return the logits after each of them
+        (``[len(ids), vocab]``): what as many :meth:`step` calls would return, up to float
+        rounding, for about the cost of two steps when a handful of tokens is appended (every
+        weight is read once). A drafted continuation is checked this way."""
+        if not ids:
+            raise ValueError("extend needs at least one token")
+        if self._context is None or self.length == 0:
+            raise RuntimeError("extend() continues a sequence: call prefill() first")
+        if self.length + len(ids) > self._context.capacity:
+            raise ValueError(
+                f"{len(ids)} more tokens overflow the {self._context.capacity} positions "
+                "reserved by prefill(); reserve more"
+            )
+        self._tokens.extend(int(token) for token in ids)
+        return self._forward(self._embeddings[torch.tensor(list(ids))], every_position=True)
+
     @property
     def tokens(self) -> tuple[int, ...]:
         """The sequence the cache holds: the prompt and every token stepped since."""
@@ -300,14 +318,17 @@ class LlamaDecoder:
             self._context = None  # free the old cache before allocating a larger one
             self._context = _Context(self.shape, min(rounded, self.shape.max_positions), self.dtype)
 
-    def _forward(self, hidden: torch.Tensor) -> torch.Tensor:
-        """Run ``hidden`` (float32, ``[tokens, hidden]`` for a prefill, ``[hidden]`` for a step)
-        through every block at the next positions; return the last position's logits."""
+    def _forward(self, hidden: torch.Tensor, *, every_position: bool = False) -> torch.Tensor:
+        """Run ``hidden`` (float32, ``[tokens, hidden]`` for several positions, ``[hidden]``
+        for a step) through every block at the next positions; return the last position's
+        logits, or with ``every_position`` each position's (``[tokens, vocab]``)."""
         start = self.length
         end = start + (len(hidden) if hidden.dim() == 2 else 1)
         for index, layer in enumerate(self._layers):
             hidden = self._block(index, layer, hidden, start, end)
         self.length = end
+        if every_position:
+            return nn.functional.linear(self._norm(hidden, self._final_norm), self._head)
         last = hidden[-1] if hidden.dim() == 2 else hidden
         return torch.mv(self._head, self._norm(last, self._final_norm))
 
@@ -330,7 +351,8 @@ class LlamaDecoder:
         """Causal grouped-query attention of positions ``start:end`` over ``0:end``.
 
         A prefill starts at position 0, so a causal mask over its own tokens is the whole
-        mask; a one-token step attends to every cached position and needs none.
+        mask; a one-token step attends to every cached position and needs none; several
+        tokens appended to a cached sequence see all of it and the ones before them.
         """
         context = self._context
         assert context is not None
@@ -342,11 +364,16 @@ class LlamaDecoder:
         keys, values = context.keys[index], context.values[index]
         keys[:, start:end] = _rotate(k, cos, sin).transpose(0, 1)
         values[:, start:end] = v.transpose(0, 1)
+        mask = None
+        if start > 0 and end - start > 1:
+            positions = torch.arange(end)
+            mask = positions[None, :] <= positions[start:end, None]
         out = nn.functional.scaled_dot_product_attention(
             _rotate(q, cos, sin).transpose(0, 1)[None],
             keys[None, :, :end],
             values[None, :, :end],
-            is_causal=end - start > 1,
+            attn_mask=mask,
+            is_causal=start == 0 and end - start > 1,
             enable_gqa=True,
         )
         return out[0].transpose(0, 1).reshape(*normed.shape[:-1], -1)

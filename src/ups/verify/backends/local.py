@@ -35,6 +35,7 @@ from ups.verify.backends.base import (
     logsumexp,
     truncate_at_stop,
 )
+from ups.verify.backends.drafting import DraftSettings, draft_continuation
 from ups.verify.backends.spec import BackendSpec
 from ups.verify.backends.weights import converted_dir, merge_lora, resolve_source
 from ups.verify.errors import NotSupportedError
@@ -48,6 +49,9 @@ if TYPE_CHECKING:
     import torch
 
     from ups.verify.backends.decoder import LlamaDecoder
+
+    Drafted = list[tuple[int, torch.Tensor]]
+    """Drafted tokens fed behind the chosen one, each with the logits after it."""
 
 
 @dataclass(frozen=True)
@@ -98,6 +102,9 @@ class LocalModel:
         self.context_length = decoder.shape.max_positions
         self.model_seconds = 0.0
         """Cumulative wall time spent inside forward passes (for overhead measurements)."""
+        self.drafting: DraftSettings | None = DraftSettings()
+        """How greedy replies look up drafts to check several tokens per pass; None decodes
+        one token per pass. Either way the reply is the greedy one."""
         self._torch = torch
 
     @classmethod
@@ -199,6 +206,44 @@ class LocalModel:
         self.model_seconds += time.perf_counter() - start
         return logits
 
+    def _extend(self, tokens: Sequence[int]) -> torch.Tensor:
+        start = time.perf_counter()
+        logits = self._decoder.extend(tokens)
+        self.model_seconds += time.perf_counter() - start
+        return logits
+
+    def _advance(
+        self,
+        token: int,
+        pending: Drafted,
+        sequence: Sequence[int],
+        sources: Sequence[Sequence[int]] | None,
+        room: int,
+    ) -> tuple[torch.Tensor, Drafted]:
+        """Feed the chosen ``token`` (the last of ``sequence``) and return the logits after
+        it, with the drafted tokens already fed behind it and the logits after each.
+
+        A draft that guessed ``token`` was already fed, so its logits are used as they are;
+        one that did not is dropped from the cache. Then, unless ``sources`` is None (no
+        drafting) or drafting is off, a new draft of at most ``room`` tokens is looked up (see
+        :mod:`~ups.verify.backends.drafting`) and checked together with ``token`` in one pass.
+        """
+        if pending and pending[0][0] == token:
+            return pending[0][1], pending[1:]
+        self._drop(pending)
+        draft = []
+        if sources is not None and self.drafting is not None:
+            draft = draft_continuation(sequence, sources, limit=room, settings=self.drafting)
+        if not draft:
+            return self._step(token), []
+        rows = self._extend([token, *draft])
+        return rows[0], list(zip(draft, rows[1:], strict=True))
+
+    def _drop(self, pending: Drafted) -> None:
+        """Forget drafted tokens that were fed but not chosen."""
+        if pending:
+            self._decoder.rewind(self._decoder.length - len(pending))
+
     def _check_length(self, prompt_tokens: int, new_tokens: int) -> None:
         if prompt_tokens + new_tokens > self.context_length:
             raise ValueError(
@@ -281,6 +326,7 @@ class LocalModel:
         Sampling (``temperature > 0``) draws from a generator seeded with ``seed``, which is
         then required: the same seed gives the same reply. Reported log-probabilities are those
         of the model's untempered distribution, as OpenAI-compatible servers report them.
+        A greedy reply checks drafts copied from the prompt and itself several tokens per pass.
         """
         stops = check_sampling(temperature, max_tokens, stop, top_logprobs)
         if temperature > 0 and seed is None:
@@ -294,6 +340,8 @@ class LocalModel:
         generated: list[int] = []
         tokens: list[GeneratedToken] = []
         text, finish, stopped = "", "length", False
+        sources: tuple[()] | None = () if generator is None else None
+        pending: Drafted = []
         with self._lock, torch.inference_mode():
             logits = self._prefill(ids, len(ids) + max_tokens)
             for _ in range(max_tokens):
@@ -314,7 +362,9 @@ class LocalModel:
                     break
                 if len(generated) == max_tokens:
                     break
-                logits = self._step(token)
+                room = max_tokens - len(generated) - 1
+                logits, pending = self._advance(token, pending, [*ids, *generated], sources, room)
+            self._drop(pending)
         return Generation(text, tuple(tokens), len(ids), finish, stopped_by_text=stopped)
 
     def reply_branches(
@@ -351,7 +401,9 @@ class LocalModel:
                 if token == _END:
                     text, logprob = self.decode(prefix), start
                 else:
-                    rest = self._branch_path(ids, [*prefix, token], max_tokens - step - 1)
+                    rest = self._branch_path(
+                        ids, [*prefix, token], max_tokens - step - 1, greedy.tokens
+                    )
                     decoded += len(rest.tokens) + 1
                     text, logprob = (
                         self.decode([*prefix, token, *rest.tokens]),
@@ -370,13 +422,16 @@ class LocalModel:
         """Greedy decoding of up to ``budget`` tokens after ``ids``; with a ``floor``, the
         tokens (and the end of turn) whose log-probability reached it at each step."""
         logits = self._prefill(ids, len(ids) + max(budget, 1))
-        return self._greedy_from(logits, budget, floor)
+        return self._greedy_from(logits, budget, floor, ids, ())
 
-    def _branch_path(self, ids: Sequence[int], start: Sequence[int], budget: int) -> _GreedyPath:
+    def _branch_path(
+        self, ids: Sequence[int], start: Sequence[int], budget: int, greedy: Sequence[int]
+    ) -> _GreedyPath:
         """Greedy decoding of up to ``budget`` tokens after the prompt ``ids`` and the reply's
         ``start``, continuing the request's cached sequence: it keeps what ``start`` shares
-        with it and steps the rest, as the greedy reply's own tokens were stepped, instead of
-        prefilling the whole prompt again for every branch."""
+        with it and feeds the rest in one pass, instead of prefilling the whole prompt again
+        for every branch. Drafts are copied from the ``greedy`` reply first, which a branch
+        mostly repeats."""
         if budget <= 0:
             return _GreedyPath((), (), ())
         target = [*ids, *start]
@@ -388,17 +443,26 @@ class LocalModel:
         if shared < len(ids):
             raise RuntimeError("a reply branch continues its own prompt: decode the reply first")
         self._decoder.rewind(min(shared, len(target) - 1))
-        for token in target[self._decoder.length : -1]:
-            self._step(token)
-        return self._greedy_from(self._step(target[-1]), budget, None)
+        missing = target[self._decoder.length :]
+        logits = self._step(missing[0]) if len(missing) == 1 else self._extend(missing)[-1]
+        return self._greedy_from(logits, budget, None, target, (greedy,))
 
-    def _greedy_from(self, logits: torch.Tensor, budget: int, floor: float | None) -> _GreedyPath:
-        """:meth:`_greedy_path` from the logits of its first token on."""
+    def _greedy_from(
+        self,
+        logits: torch.Tensor,
+        budget: int,
+        floor: float | None,
+        sequence: Sequence[int],
+        sources: Sequence[Sequence[int]],
+    ) -> _GreedyPath:
+        """:meth:`_greedy_path` from the logits of its first token on, after ``sequence``
+        (the cached tokens), with drafts copied from ``sources`` and the sequence itself."""
         torch = self._torch
         end_ids = sorted(self._end_ids)
         tokens: list[int] = []
         chosen: list[float] = []
         alternatives: list[tuple[tuple[int, float], ...]] = []
+        pending: Drafted = []
         for step in range(budget):
             logprobs = torch.log_softmax(logits, dim=-1)
             end = float(torch.logsumexp(logprobs[end_ids], dim=0))
@@ -418,7 +482,10 @@ class LocalModel:
                 break
             tokens.append(token)
             if step + 1 < budget:
-                logits = self._step(token)
+                logits, pending = self._advance(
+                    token, pending, [*sequence, *tokens], sources, budget - step - 2
+                )
+        self._drop(pending)
         return _GreedyPath(tuple(tokens), tuple(chosen), tuple(alternatives))
 
     def _token_record(self, token: int, logprobs: torch.Tensor, k: int) -> GeneratedToken:
