@@ -121,6 +121,8 @@ def test_a_bfloat16_model_is_a_separate_shared_model(local_backend: LocalBackend
     completion = halved.complete(CHAT, max_tokens=4)
     assert completion.prompt_tokens == local_backend.complete(CHAT, max_tokens=4).prompt_tokens
     assert completion.completion_tokens > 0
+    # bfloat16 rounds a pass over several positions too differently from a step to draft
+    assert halved.local_model.drafting is None and local_backend.local_model.drafting
 
 
 ITEMS = (Message("user", "Goal: left.\nA) The cup goes left.\nB) The cup goes right.\nAnswer:"),)

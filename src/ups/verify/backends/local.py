@@ -102,9 +102,14 @@ class LocalModel:
         self.context_length = decoder.shape.max_positions
         self.model_seconds = 0.0
         """Cumulative wall time spent inside forward passes (for overhead measurements)."""
-        self.drafting: DraftSettings | None = DraftSettings()
+        self.drafting: DraftSettings | None = (
+            DraftSettings() if decoder.dtype == torch.float32 else None
+        )
         """How greedy replies look up drafts to check several tokens per pass; None decodes
-        one token per pass. Either way the reply is the greedy one."""
+        one token per pass. Either way the reply is the greedy one, up to the rounding of a
+        pass over several positions: within 2e-6 in float32, but in bfloat16 up to 0.16 in a
+        reply branch's log-probability, enough to reorder near ties, so a bfloat16 model
+        decodes one token per pass unless this is set."""
         self._torch = torch
 
     @classmethod
