@@ -5,7 +5,8 @@ construction, hooks, the output head over every prompt position), and its bfloat
 single-token steps to a matrix-matrix kernel that is slower than a matrix-vector product. This
 module runs the same maths as ``LlamaForCausalLM`` with plain tensor ops: the key/value cache
 and the rotary tables are allocated once per request, a step does one matrix-vector product per
-projection, and only the last position goes through the output head.
+projection, and only the positions whose next token is asked for go through the output head
+(the last one, or each appended one when a drafted continuation is checked).
 
 What bounds a decode step is then reading every weight once per generated token (540 MB in
 float32, 330 MB in bfloat16 with the float32 head), at the 7-12 GB/s one core of these machines
