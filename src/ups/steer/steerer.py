@@ -194,8 +194,8 @@ class _Run:
 
 @dataclass(frozen=True)
 class _Segment:
-    """A stretch of one phase under one controller (or, under supervision, a row per step of
-    who was in control), with what the policy did or would have done."""
+    """A stretch of one phase, a row per step, with who was in control and what the policy did
+    or would have done."""
 
     before: Sequence[Observation]
     """The real observation each action was taken from."""
@@ -204,14 +204,11 @@ class _Segment:
     base_actions: npt.NDArray[np.floating[Any]] | None
     """The policy's actions, executed or shadowed; None when nobody shadowed it."""
     executed: npt.NDArray[np.floating[Any]]
-    flags: bool | npt.NDArray[np.bool_]
-    """Whether the human acted: one for the whole stretch, or one per step."""
+    flags: npt.NDArray[np.bool_]
+    """Whether the human acted at each step."""
 
     def before_array(self) -> npt.NDArray[np.floating[Any]]:
         return np.stack([o.low_dim for o in self.before])
-
-    def flag_array(self) -> npt.NDArray[np.bool_]:
-        return np.broadcast_to(np.asarray(self.flags, dtype=bool), (len(self.executed),)).copy()
 
     def base(self) -> npt.NDArray[np.floating[Any]]:
         assert self.base_actions is not None, "the policy was not shadowed"
@@ -442,7 +439,13 @@ class Steerer:
             sample = int(rng.choice(proposal.query.options[decision.option].samples))
             plan = self.execute(proposal, sample, run.history)
             before = [run.history[-1], *plan.observations[:-1]][: len(plan.actions)]
-            robot = _Segment(before, plan.observations, plan.actions, plan.actions, False)
+            robot = _Segment(
+                before,
+                plan.observations,
+                plan.actions,
+                plan.actions,
+                np.zeros(len(plan.actions), dtype=bool),
+            )
             return self._acted(proposal.phase, run, [robot], sample, record=record)
         if intervention is InterventionMode.SUPERVISED:
             return self.supervise(proposal, run, rng, record=record)
@@ -536,7 +539,8 @@ class Steerer:
             shadow_base_actions(policy, history[:-1], teleop.observations, rng) if shadow else None
         )
         after = [*teleop.observations[1:], teleop.final]
-        return _Segment(teleop.observations, after, base, teleop.actions, True)
+        flags = np.ones(len(teleop.actions), dtype=bool)
+        return _Segment(teleop.observations, after, base, teleop.actions, flags)
 
     def _acted(
         self,
@@ -551,7 +555,7 @@ class Steerer:
         step was taken)."""
         after = [o for segment in segments for o in segment.after]
         executed = np.concatenate([segment.executed for segment in segments])
-        flags = np.concatenate([segment.flag_array() for segment in segments])
+        flags = np.concatenate([segment.flags for segment in segments])
         intervention = None
         if record and len(executed):
             intervention = InterventionRecord(
