@@ -67,12 +67,18 @@ class Row:
     median_seconds: float
 
 
-def beliefs(backend: Backend, domain: Domain, per_task: int, rng: random.Random) -> list[Belief]:
-    """Both readings of the intent step on ``per_task`` generated instructions of one task."""
+def beliefs(
+    backend: Backend,
+    domain: Domain,
+    per_task: int,
+    rng: random.Random,
+    readings: tuple[str, ...] = INTENT_READINGS,
+) -> list[Belief]:
+    """Each reading of the intent step on ``per_task`` generated instructions of one task."""
     canonical = {text.casefold(): side for side, text in domain.phrasebook.intents.items()}
     specs = generate(rng, [domain.phrasebook], per_task, p_ambiguous=0.5)
     found = []
-    for reading in INTENT_READINGS:
+    for reading in readings:
         chain = BayesianIntentScore(backend, ScoreSettings(intent_reading=reading))
         for spec in track(specs, description=f"{domain.task} {reading}", transient=True):
             start = time.perf_counter()
@@ -116,7 +122,14 @@ def main() -> None:
     parser.add_argument("--per-task", type=int, default=30, help="instructions per task")
     parser.add_argument("--seed", type=int, default=777, help="the generator's seed (not 0)")
     parser.add_argument("--out", type=Path, default=Path("runs/bench-intent-dev.json"))
+    parser.add_argument(
+        "--readings", default=",".join(INTENT_READINGS), help="comma-separated intent readings"
+    )
     args = parser.parse_args()
+    readings = tuple(r for r in args.readings.split(",") if r)
+    unknown = sorted(set(readings) - set(INTENT_READINGS))
+    if unknown or not readings:
+        parser.error(f"--readings: use some of {', '.join(INTENT_READINGS)}, not {unknown}")
     if args.seed == 0:
         parser.error("--seed 0 is the training data's seed; choose another")
     if args.per_task < 1:
@@ -124,7 +137,9 @@ def main() -> None:
     backend = open_backend("local:ups-verifier")
     rng = random.Random(args.seed)
     found = [
-        b for d in tasks.verification_domains() for b in beliefs(backend, d, args.per_task, rng)
+        b
+        for d in tasks.verification_domains()
+        for b in beliefs(backend, d, args.per_task, rng, readings)
     ]
     rows = summary(found)
     table = Table(title=f"{backend.model}: P(intent | instruction), generated dev split")

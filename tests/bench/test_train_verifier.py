@@ -1,5 +1,5 @@
-"""``ups train-verifier``'s item-head stage: which examples it fits on and with what targets,
-and the checks on an existing adapter it fits a head to (before any model is loaded)."""
+"""``ups train-verifier``'s head stages: which examples they fit on and with what targets, and
+the checks on an existing adapter they fit heads to (before any model is loaded)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,14 @@ from pathlib import Path
 
 import pytest
 
-from ups.bench.train_verifier import VerifierTrainingConfig, check_adapter_source, item_examples
-from ups.verify.adaptation.dataset import DataConfig
+from ups import tasks
+from ups.bench.train_verifier import (
+    VerifierTrainingConfig,
+    check_adapter_source,
+    intent_examples,
+    item_examples,
+)
+from ups.verify.adaptation.dataset import DataConfig, training_data
 from ups.verify.adaptation.examples import Example
 from ups.verify.backends.base import Message
 from ups.verify.paths import shipped_adapter_dir
@@ -39,6 +45,30 @@ def test_the_head_fits_on_item_listing_prompts_with_their_replies_as_targets() -
         PromptRole.INTENT_OPTION_SCORE,
     ]
     assert every[1][1] == pytest.approx((1.0, 0.0))
+
+
+def test_the_intent_head_fits_on_the_first_instructions_with_their_intents_as_targets() -> None:
+    from ups.verify.intent_head import IntentHeadConfig
+
+    data = training_data(
+        tasks.verification_domains(), tasks.evaluation_instructions(), DataConfig(instructions=40)
+    )
+    chosen = intent_examples(data, IntentHeadConfig(intent_examples=12), seed=2)
+    assert [spec for _, spec, _ in chosen] == data.instructions[:12]
+    assert {len(spec.intents) for _, spec, _ in chosen} == {1, 2}  # both kinds are fitted on
+    for example, spec, target in chosen:
+        assert example.role is PromptRole.INTENT_PROBABILITIES
+        assert f'"{spec.text}"' in example.messages[-1].content
+        book = next(d.phrasebook for d in tasks.verification_domains() if d.task == spec.task)
+        listed = [
+            line[3:] for line in example.messages[-1].content.splitlines() if line[1:3] == ") "
+        ]
+        assert sorted(listed) == sorted(book.intents.values())
+        if len(spec.intents) == 2:
+            assert target == pytest.approx((0.5, 0.5))
+        else:
+            meant = listed.index(book.intents[spec.intents[0]])
+            assert target[meant] == pytest.approx(0.95) and sum(target) == pytest.approx(1.0)
 
 
 def copy_shipped(tmp_path: Path) -> Path:
@@ -80,8 +110,14 @@ def test_a_tiny_run_trains_the_adapter_then_the_head_and_exports_both(tmp_path: 
     what ``local:ups-verifier`` loads."""
     import torch
 
-    from ups.bench.train_verifier import FEATURES_DIR, export_adapter, train_verifier
+    from ups.bench.train_verifier import (
+        FEATURES_DIR,
+        INTENT_FEATURES_DIR,
+        export_adapter,
+        train_verifier,
+    )
     from ups.verify.adaptation.trainer import AdapterConfig
+    from ups.verify.intent_head import INTENT_HEAD_FILE, IntentHeadConfig
     from ups.verify.item_head import ITEM_HEAD_FILE, ItemHeadConfig
 
     torch.set_num_threads(1)
@@ -89,15 +125,20 @@ def test_a_tiny_run_trains_the_adapter_then_the_head_and_exports_both(tmp_path: 
         data=DataConfig(instructions=60, examples=24),  # 6 of them vanilla or option-given-intent
         adapter=AdapterConfig(top_layers=1, rank=2, epochs=1, accumulation=4, dtype="float32"),
         item_head=ItemHeadConfig(head_blocks=3, head_examples=6, head_steps=20),
+        intent_head=IntentHeadConfig(intent_blocks=2, intent_examples=60, intent_steps=20),
     )
     run = tmp_path / "run"
     summary = train_verifier(config, run, progress=False)
     assert summary["item_head_examples"] == sum(summary["item_head_roles"].values()) == 6
     assert len(list((run / FEATURES_DIR).glob("*/*.npz"))) == 1
+    assert summary["intent_head_examples"] == 60
+    assert len(list((run / INTENT_FEATURES_DIR).glob("*/*.npz"))) == 2  # chunks of 50
     again = train_verifier(config, run, progress=False)
     assert again["item_head_sha256"] == summary["item_head_sha256"]
+    assert again["intent_head_sha256"] == summary["intent_head_sha256"]
     target = tmp_path / "assets"
     export_adapter(run, target)
     manifest = json.loads((target / "manifest.json").read_text())
     assert manifest["item_head_sha256"] == summary["item_head_sha256"]
     assert (target / ITEM_HEAD_FILE).read_bytes() == (run / ITEM_HEAD_FILE).read_bytes()
+    assert (target / INTENT_HEAD_FILE).read_bytes() == (run / INTENT_HEAD_FILE).read_bytes()

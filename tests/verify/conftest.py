@@ -131,6 +131,28 @@ class FakeReplyBrancher(FakeItemReader):
         )
 
 
+@dataclass
+class FakeIntentReader(FakeReplyBrancher):
+    """A scripted reply brancher that also reads listed intents: ``intents(messages,
+    instruction, labels)`` gives the log-probabilities; requests are recorded in
+    ``intent_requests``."""
+
+    intents: Callable[[Sequence[Message], str, Sequence[str]], Sequence[float]] | None = None
+    intent_requests: list[tuple[tuple[Message, ...], str]] = field(default_factory=list)
+    reads_intents: bool = True
+
+    def intent_distribution(
+        self, prompt: Prompt, instruction: str, candidates: Sequence[str]
+    ) -> ChoiceDistribution:
+        assert not isinstance(prompt, str) and self.intents is not None
+        self.intent_requests.append((tuple(prompt), instruction))
+        return ChoiceDistribution(
+            tuple(candidates),
+            tuple(self.intents(prompt, instruction, candidates)),
+            prompt_tokens=self.prompt_tokens,
+        )
+
+
 @pytest.fixture
 def scripted() -> type[FakeScriptedBackend]:
     return FakeScriptedBackend
@@ -144,6 +166,11 @@ def item_reader() -> type[FakeItemReader]:
 @pytest.fixture
 def reply_brancher() -> type[FakeReplyBrancher]:
     return FakeReplyBrancher
+
+
+@pytest.fixture
+def intent_reader() -> type[FakeIntentReader]:
+    return FakeIntentReader
 
 
 @pytest.fixture(scope="session")

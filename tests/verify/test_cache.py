@@ -137,6 +137,23 @@ def test_item_distributions_round_trip_apart_from_choices(
         without.item_distribution(PROMPT, ["A", "B"])
 
 
+def test_intent_distributions_round_trip_per_instruction(
+    intent_reader: Any, scripted: Any, tmp_path: Path
+) -> None:
+    inner = intent_reader([], intents=lambda m, i, c: [-0.2, -1.7] if "left" in i else [-1.7, -0.2])
+    backend = cached(inner, tmp_path / "c.sqlite3")
+    read = backend.intent_distribution(PROMPT, "go left", ["A", "B"])
+    again = backend.intent_distribution(PROMPT, "go left", ["A", "B"])
+    assert again.cached and not read.cached and again.logprobs == (-0.2, -1.7)
+    # the instruction is part of the request: another one is asked, not replayed
+    assert backend.intent_distribution(PROMPT, "go right", ["A", "B"]).logprobs == (-1.7, -0.2)
+    assert len(inner.intent_requests) == 2
+    without = cached(scripted([]), tmp_path / "other.sqlite3")
+    assert not without.reads_intents
+    with pytest.raises(NotSupportedError, match="cannot read listed intents"):
+        without.intent_distribution(PROMPT, "go left", ["A", "B"])
+
+
 def test_reply_branches_round_trip_per_setting(
     reply_brancher: Any, scripted: Any, tmp_path: Path
 ) -> None:

@@ -27,7 +27,15 @@ from ups.verify.errors import (
     VerifyError,
 )
 from ups.verify.parsing import parse_probabilities
-from ups.verify.prompts import PromptRole, option_values, render
+from ups.verify.prompts import (
+    PromptRole,
+    letter_list,
+    lettered,
+    letters,
+    option_values,
+    probability_format,
+    render,
+)
 from ups.verify.scores import (
     SCORE_FUNCTIONS,
     ScoreFunction,
@@ -279,6 +287,71 @@ def test_bayesian_intent_reads_intents_from_the_reply_branches(reply_brancher: A
     expected = render(PromptRole.INTENT_HYPOTHESES, instruction=PLACE.instruction, max_intents="4")
     assert backend.branch_requests == [(expected.messages, 180, 0.05, 4)]
     assert result.usage.calls == 3
+
+
+def test_the_intent_head_weighs_the_intents_the_branches_list(intent_reader: Any) -> None:
+    # the branches list left and right (as above); the head reads P(theta|L) = (.9, .1) on
+    # the intent-probability prompt that lists them; P(y|theta) by the item head:
+    # (.9*.8 + .1*.2, .9*.1 + .1*.6, .9*.1 + .1*.2) = (.74, .15, .11)
+    table = {
+        "goal is: The cup goes in the left": [0.8, 0.1, 0.1],
+        "goal is: The cup goes in the right": [0.2, 0.6, 0.2],
+    }
+    backend = intent_reader(
+        [],
+        items=item_logprobs(table),
+        branches=lambda m: [
+            (TWO_INTENTS, math.log(0.3)),
+            ("1. The cup goes in the left bin.", math.log(0.15)),
+        ],
+        intents=lambda m, i, c: [math.log(0.9), math.log(0.1)],
+    )
+    settings = ScoreSettings(intent_reading="head")
+    chain = score_function("bayesian_intent", backend, settings)
+    result = chain.score(PLACE)
+    assert result.probs == pytest.approx((0.74, 0.15, 0.11), abs=1e-12)
+    assert result.details["intent_probs"] == pytest.approx([0.9, 0.1])
+    labels = letters(2)
+    expected = render(
+        PromptRole.INTENT_PROBABILITIES,
+        instruction=PLACE.instruction,
+        intents=lettered(["The cup goes in the left bin.", "The cup goes in the right bin."]),
+        letters=letter_list(labels),
+        format=probability_format(labels),
+    )
+    assert backend.intent_requests == [(expected.messages, PLACE.instruction)]
+    assert backend.requests == [] and result.usage.calls == 4
+    # one listed intent has all the mass: the head is not asked
+    single = intent_reader(
+        [],
+        items=item_logprobs(table),
+        branches=lambda m: [("1. The cup goes in the left bin.", 0.0)],
+        intents=lambda m, i, c: [0.0],
+    )
+    score_function("bayesian_intent", single, settings).score(PLACE)
+    assert single.intent_requests == []
+
+
+def test_without_an_intent_head_the_head_reading_is_the_branch_reading(
+    intent_reader: Any,
+) -> None:
+    table = {
+        "goal is: The cup goes in the left": [0.8, 0.1, 0.1],
+        "goal is: The cup goes in the right": [0.2, 0.6, 0.2],
+    }
+    backend = intent_reader(
+        [],
+        items=item_logprobs(table),
+        branches=lambda m: [
+            (TWO_INTENTS, math.log(0.3)),
+            ("1. The cup goes in the left bin.", math.log(0.15)),
+            ("1. The cup goes in the right bin.", math.log(0.05)),
+        ],
+        reads_intents=False,
+    )
+    result = score_function("bayesian_intent", backend, ScoreSettings(intent_reading="head"))
+    assert result.score(PLACE).probs == pytest.approx((0.56, 0.30, 0.14), abs=1e-12)
+    assert backend.intent_requests == []
 
 
 def test_the_paper_reading_of_intents_asks_for_their_probabilities(reply_brancher: Any) -> None:

@@ -15,9 +15,10 @@ import json
 import shutil
 import time
 from collections import Counter
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -26,8 +27,15 @@ from ups.bench.figures import save_figure
 from ups.records import append_record, read_records
 from ups.runs import RunDir, file_sha256
 from ups.verify.adaptation.dataset import DataConfig, TrainingData, training_data
-from ups.verify.adaptation.examples import Example
+from ups.verify.adaptation.examples import Example, ExampleMaker
+from ups.verify.adaptation.grammar import GeneratedInstruction
 from ups.verify.adaptation.trainer import AdapterConfig, train_adapter
+from ups.verify.intent_head import (
+    INTENT_HEAD_FILE,
+    IntentFeatures,
+    IntentHeadConfig,
+    fit_intent_head,
+)
 from ups.verify.item_head import ITEM_HEAD_FILE, ITEM_ROLES, ItemHeadConfig, fit_item_head
 from ups.verify.parsing import parse_probabilities
 from ups.verify.paths import ADAPTER_FILE
@@ -39,13 +47,17 @@ DATA_FILE = "data/examples.jsonl"
 INSTRUCTIONS_FILE = "data/instructions.jsonl"
 LOSS_FILE = "loss.jsonl"
 FEATURES_DIR = "item_features"
+INTENT_FEATURES_DIR = "intent_features"
 FEATURE_CHUNK = 50
-"""Examples per saved chunk of item features: an interrupted run redoes at most one chunk."""
+"""Examples per saved chunk of head features: an interrupted run redoes at most one chunk."""
 HEAD_OUTPUTS = {
     ITEM_HEAD_FILE: "the item head read from the adapted model's hidden states",
     FEATURES_DIR: "the item features the head was fitted on, by chunk",
+    INTENT_HEAD_FILE: "the intent head read from the adapted model's hidden states",
+    INTENT_FEATURES_DIR: "the intent features the intent head was fitted on, by chunk",
 }
-"""The run's files of the item-head stage, as the run directory describes them."""
+"""The run's files of the head stages, as the run directory describes them."""
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -53,6 +65,7 @@ class VerifierTrainingConfig:
     data: DataConfig = field(default_factory=DataConfig)
     adapter: AdapterConfig = field(default_factory=AdapterConfig)
     item_head: ItemHeadConfig = field(default_factory=ItemHeadConfig)
+    intent_head: IntentHeadConfig = field(default_factory=IntentHeadConfig)
     base: str = field(default="smollm2", metadata={"help": "local base model"})
 
 
@@ -138,7 +151,7 @@ def train_verifier(
             append_record(run.file(LOSS_FILE), {"step": step, "loss": loss})
 
         report = train_adapter(data.examples, config.adapter, base, run.path, on_step=on_step)
-    head = train_item_head(config.item_head, run, data.examples, config.base, progress=progress)
+    head = _train_heads(config, run, data, progress)
     losses = [(int(r["step"]), float(r["loss"])) for r in read_records(run.file(LOSS_FILE))]
     figure = plot_loss(losses, run.file("loss.png"))
     summary = {
@@ -206,8 +219,7 @@ def _head_for_adapter(
         shutil.copyfile(source / ADAPTER_FILE, adapter)
     if file_sha256(adapter) != summary.get("adapter_sha256"):
         raise ValueError(f"{adapter} is not the adapter its manifest in {source} describes")
-    head = train_item_head(config.item_head, run, data.examples, config.base, progress=progress)
-    summary.update(head)
+    summary.update(_train_heads(config, run, data, progress))
     summary["config"] = asdict(config)
     summary["item_head_command"] = command
     run.file(ADAPTER_MANIFEST).write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
@@ -218,6 +230,18 @@ def _head_for_adapter(
     }.items():
         run.record_output(name, description)
     return summary
+
+
+def _train_heads(
+    config: VerifierTrainingConfig, run: RunDir, data: TrainingData, progress: bool
+) -> dict[str, Any]:
+    """Both heads, fitted to the run's adapter; their manifest fields."""
+    items = train_item_head(config.item_head, run, data.examples, config.base, progress=progress)
+    seed = config.data.seed + 2  # the examples' rng is seed + 1 (build_examples)
+    intents = train_intent_head(
+        config.intent_head, run, data, config.base, seed=seed, progress=progress
+    )
+    return {**items, **intents}
 
 
 def item_examples(examples: list[Example], n: int) -> list[tuple[Example, tuple[float, ...]]]:
@@ -234,6 +258,49 @@ def item_examples(examples: list[Example], n: int) -> list[tuple[Example, tuple[
     return chosen
 
 
+def _chunked_features(
+    run: RunDir,
+    folder: str,
+    key: dict[str, Any],
+    items: Sequence[T],
+    read: Callable[[T], dict[str, Any]],
+    label: str,
+    progress: bool,
+) -> list[dict[str, Any]]:
+    """``read(item)`` of every item (named arrays), in chunks saved as they come so that a
+    rerun resumes; the chunks are kept under a digest of ``key`` (what they were read from:
+    other examples, another block or another adapter never reuse them)."""
+    import numpy as np
+
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    found: list[dict[str, Any]] = []
+    columns = (
+        TextColumn(label),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, disable=not progress) as bar:
+        task = bar.add_task("features", total=len(items))
+        for start in range(0, len(items), FEATURE_CHUNK):
+            chunk = items[start : start + FEATURE_CHUNK]
+            path = run.file(f"{folder}/{digest}/{start // FEATURE_CHUNK:04d}.npz")
+            if path.exists():
+                with np.load(path) as stored:
+                    names = sorted({k.rstrip("0123456789") for k in stored.files})
+                    found.extend({n: stored[f"{n}{i}"] for n in names} for i in range(len(chunk)))
+            else:
+                chunk_read = [read(item) for item in chunk]
+                partial = path.with_suffix(".partial.npz")
+                arrays = {f"{n}{i}": a for i, r in enumerate(chunk_read) for n, a in r.items()}
+                np.savez(partial, **arrays)
+                partial.replace(path)  # a chunk is whole or absent
+                found.extend(chunk_read)
+            bar.update(task, completed=min(start + FEATURE_CHUNK, len(items)))
+    return found
+
+
 def train_item_head(
     config: ItemHeadConfig,
     run: RunDir,
@@ -242,51 +309,29 @@ def train_item_head(
     *,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Read the item features of the adapted model (the run's adapter merged into ``base``)
-    chunk by chunk, saved as they come so that a rerun resumes, then fit the head."""
-    import numpy as np
-
+    """Read the item features of the adapted model (the run's adapter merged into ``base``),
+    then fit the head."""
     from ups.verify.backends.local import LocalModel
 
     adapter = run.file(ADAPTER_FILE)
     model = LocalModel.load(base, adapter=adapter)
     chosen = item_examples(examples, config.head_examples)
-    # the chunks are kept under what they were read from: other examples, another block or
-    # another adapter never reuse them
     key = {
         "adapter": file_sha256(adapter),
         "blocks": config.head_blocks,
         "examples": [e.to_dict() for e, _ in chosen],
     }
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
-    features: list[Any] = []
     started = time.perf_counter()
-    columns = (
-        TextColumn("reading item features"),
-        BarColumn(),
-        TextColumn("{task.completed}/{task.total}"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
+
+    def read(item: tuple[Example, tuple[float, ...]]) -> dict[str, Any]:
+        example, target = item
+        labels = letters(len(target))
+        return {"f": model.item_features(example.messages, labels, config.head_blocks)}
+
+    read_all = _chunked_features(
+        run, FEATURES_DIR, key, chosen, read, "reading item features", progress
     )
-    with Progress(*columns, disable=not progress) as bar:
-        task = bar.add_task("features", total=len(chosen))
-        for start in range(0, len(chosen), FEATURE_CHUNK):
-            chunk = chosen[start : start + FEATURE_CHUNK]
-            path = run.file(f"{FEATURES_DIR}/{digest}/{start // FEATURE_CHUNK:04d}.npz")
-            if path.exists():
-                with np.load(path) as stored:
-                    features.extend(stored[f"f{i}"] for i in range(len(chunk)))
-            else:
-                read = [
-                    model.item_features(e.messages, letters(len(t)), config.head_blocks)
-                    for e, t in chunk
-                ]
-                partial = path.with_suffix(".partial.npz")
-                np.savez(partial, **{f"f{i}": f for i, f in enumerate(read)})
-                partial.replace(path)  # a chunk is whole or absent
-                features.extend(read)
-            bar.update(task, completed=min(start + FEATURE_CHUNK, len(chosen)))
-    head, loss = fit_item_head(features, [t for _, t in chosen], config)
+    head, loss = fit_item_head([r["f"] for r in read_all], [t for _, t in chosen], config)
     path = head.save(run.file(ITEM_HEAD_FILE))
     return {
         "item_head_file": ITEM_HEAD_FILE,
@@ -298,11 +343,73 @@ def train_item_head(
     }
 
 
+def intent_examples(
+    data: TrainingData, config: IntentHeadConfig, seed: int
+) -> list[tuple[Example, GeneratedInstruction, tuple[float, ...]]]:
+    """Intent-probability prompts of the first ``config.intent_examples`` generated
+    instructions (intents in random order), with their target distributions."""
+    import random
+
+    rng = random.Random(seed)
+    makers = {d.task: ExampleMaker(d) for d in tasks.verification_domains()}
+    chosen = []
+    for spec in data.instructions[: config.intent_examples]:
+        example = makers[spec.task].intent_probabilities(rng, spec)
+        n_items = sum(1 for line in example.answer.splitlines() if line[1:2] == ":")
+        chosen.append((example, spec, parse_probabilities(example.answer, letters(n_items))))
+    return chosen
+
+
+def train_intent_head(
+    config: IntentHeadConfig,
+    run: RunDir,
+    data: TrainingData,
+    base: str,
+    *,
+    seed: int,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Read the intent features of the adapted model, then fit the intent head."""
+    from ups.verify.backends.local import LocalModel
+
+    adapter = run.file(ADAPTER_FILE)
+    model = LocalModel.load(base, adapter=adapter)
+    chosen = intent_examples(data, config, seed)
+    key = {
+        "adapter": file_sha256(adapter),
+        "blocks": config.intent_blocks,
+        "examples": [e.to_dict() for e, _, _ in chosen],
+    }
+    started = time.perf_counter()
+
+    def read(item: tuple[Example, GeneratedInstruction, tuple[float, ...]]) -> dict[str, Any]:
+        example, spec, target = item
+        labels = letters(len(target))
+        found = model.intent_features(example.messages, spec.text, labels, config.intent_blocks)
+        return {"instruction": found.instruction, "lines": found.lines}
+
+    read_all = _chunked_features(
+        run, INTENT_FEATURES_DIR, key, chosen, read, "reading intent features", progress
+    )
+    features = [IntentFeatures(r["instruction"], r["lines"]) for r in read_all]
+    fit = fit_intent_head(features, [t for _, _, t in chosen], config, seed=seed)
+    path = fit.head.save(run.file(INTENT_HEAD_FILE))
+    return {
+        "intent_head_file": INTENT_HEAD_FILE,
+        "intent_head_sha256": file_sha256(path),
+        "intent_head_examples": len(chosen),
+        "intent_head_training_loss": fit.training_loss,
+        "intent_head_validation_loss": fit.validation_loss,
+        "intent_head_best_step": fit.best_step,
+        "seconds_intent_head_this_run": time.perf_counter() - started,
+    }
+
+
 def export_adapter(run_dir: Path, target: Path) -> Path:
-    """Copy the adapter, the item head and their manifest to ``target`` (e.g. the package's
-    asset folder)."""
+    """Copy the adapter, the heads and their manifest to ``target`` (e.g. the package's asset
+    folder)."""
     target.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(run_dir / ADAPTER_FILE, target / ADAPTER_FILE)
-    shutil.copyfile(run_dir / ITEM_HEAD_FILE, target / ITEM_HEAD_FILE)
+    for name in (ADAPTER_FILE, ITEM_HEAD_FILE, INTENT_HEAD_FILE):
+        shutil.copyfile(run_dir / name, target / name)
     shutil.copyfile(run_dir / ADAPTER_MANIFEST, target / MANIFEST)
     return target / ADAPTER_FILE

@@ -32,7 +32,7 @@ def train(
         Path | None,
         typer.Option(
             help="take the adapter (and its manifest) from this folder, e.g. the shipped one, "
-            "and fit only the item head to it"
+            "and fit only the item and intent heads to it"
         ),
     ] = None,
     progress: Annotated[bool, typer.Option(help="show progress")] = True,
@@ -61,7 +61,9 @@ def train(
         f"adapter {run_dir / summary['adapter_file']} (sha256 {summary['adapter_sha256']}, "
         f"{summary['adapter_bytes'] / 1e6:.2f} MB), {summary['steps']} steps, final loss "
         f"{summary['final_loss']:.4f}; item head sha256 {summary['item_head_sha256']}, "
-        f"fitted on {summary['item_head_examples']} examples; data: "
+        f"fitted on {summary['item_head_examples']} examples; intent head sha256 "
+        f"{summary['intent_head_sha256']}, fitted on {summary['intent_head_examples']} "
+        f"prompts (validation loss {summary['intent_head_validation_loss']:.4f}); data: "
         f"{summary['data']['examples']} examples from "
         f"{summary['data']['instructions']} instructions, max Jaccard similarity to an "
         f"evaluation instruction {summary['data']['max_jaccard_to_evaluation']:.3f}"

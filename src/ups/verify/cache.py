@@ -32,6 +32,7 @@ from ups.verify.backends.base import (
     ChoiceDistribution,
     Completion,
     GeneratedToken,
+    IntentReader,
     ItemReader,
     Prompt,
     ReplyBrancher,
@@ -441,6 +442,18 @@ class CachedBackend:
         return self._distribution("items", prompt, candidates)
 
     @property
+    def reads_intents(self) -> bool:
+        return isinstance(self.inner, IntentReader) and self.inner.reads_intents
+
+    def intent_distribution(
+        self, prompt: Prompt, instruction: str, candidates: Sequence[str]
+    ) -> ChoiceDistribution:
+        """The inner backend's intent reading (see :class:`IntentReader`), through the cache."""
+        if not self.reads_intents:
+            raise NotSupportedError(f"{self.inner.name} cannot read listed intents")
+        return self._distribution("intents", prompt, candidates, instruction=instruction)
+
+    @property
     def branches_replies(self) -> bool:
         return isinstance(self.inner, ReplyBrancher) and self.inner.branches_replies
 
@@ -478,10 +491,12 @@ class CachedBackend:
         return branches
 
     def _distribution(
-        self, op: str, prompt: Prompt, candidates: Sequence[str]
+        self, op: str, prompt: Prompt, candidates: Sequence[str], instruction: str | None = None
     ) -> ChoiceDistribution:
         names = check_candidates(candidates)
-        request = {"prompt": prompt_to_json(prompt), "candidates": list(names)}
+        request: dict[str, Any] = {"prompt": prompt_to_json(prompt), "candidates": list(names)}
+        if instruction is not None:
+            request["instruction"] = instruction
         key, entry = self._lookup(op, request)
         if entry is not None:
             return ChoiceDistribution(
@@ -494,6 +509,9 @@ class CachedBackend:
         if op == "items":
             assert isinstance(self.inner, ItemReader)
             distribution = self.inner.item_distribution(prompt, names)
+        elif op == "intents":
+            assert isinstance(self.inner, IntentReader) and instruction is not None
+            distribution = self.inner.intent_distribution(prompt, instruction, names)
         else:
             distribution = self.inner.choice_distribution(prompt, names)
         # -inf has no JSON form; it is stored as a very large negative number.

@@ -43,6 +43,7 @@ from ups.types import Query, option_letter
 from ups.verify.backends.base import (
     MAX_TOP_LOGPROBS,
     Backend,
+    IntentReader,
     ItemReader,
     ReplyBrancher,
     ReplyBranches,
@@ -82,13 +83,15 @@ VALUE_READING_HELP = (
     "local:ups-verifier) | tokens (their expectation under the model's digit distribution, "
     "where the backend reports it) | text (the written numbers); each falls back to the next"
 )
-INTENT_READINGS = ("branches", "reply")
+INTENT_READINGS = ("head", "branches", "reply")
 DEFAULT_INTENT_READING = "branches"
 INTENT_READING_HELP = (
-    "how the Bayesian chain reads P(intent | instruction): branches (the model's own "
-    "probabilities of its hypothesis lists, the greedy one and its likeliest deviations, where "
-    "the backend can enumerate them: local models) | reply (the paper's second prompt, which "
-    "asks for a probability per hypothesised intent); branches falls back to reply"
+    "how the Bayesian chain reads P(intent | instruction): head (the intents of the branches, "
+    "weighed by the backend's intent head, read from its states of the instruction and of each "
+    "intent: local:ups-verifier) | branches (the model's own probabilities of its hypothesis "
+    "lists, the greedy one and its likeliest deviations, where the backend can enumerate them: "
+    "local models) | reply (the paper's second prompt, which asks for a probability per "
+    "hypothesised intent); head falls back to branches, branches to reply"
 )
 T = TypeVar("T")
 logger = logging.getLogger(__name__)
@@ -143,7 +146,10 @@ class ScoreSettings:
     reported probability is its expectation under the model's digit distribution where the
     backend reports token alternatives, else as ``text``; ``text``: the written number."""
     intent_reading: str = DEFAULT_INTENT_READING
-    """``branches``: ``P(theta | L)`` is the mass the model gives each intent over its
+    """``head``: the intents of the model's hypothesis lists (as ``branches`` finds them), and
+    ``P(theta | L)`` of the intent-probability prompt read by the backend's intent head
+    (:class:`~ups.verify.backends.base.IntentReader`) where it has one, else as ``branches``;
+    ``branches``: ``P(theta | L)`` is the mass the model gives each intent over its
     hypothesis lists (:class:`~ups.verify.backends.base.ReplyBrancher`; each list spreads its
     probability evenly over its intents), else as ``reply``; ``reply``: the paper's
     intent-probability prompt after one greedy list."""
@@ -336,8 +342,10 @@ class BayesianIntentScore(_LLMScore):
     def __init__(self, backend: Backend, settings: ScoreSettings | None = None) -> None:
         super().__init__(backend, settings)
         self._beliefs: dict[str, IntentBelief] = {}
-        self._branches_read = self.settings.intent_reading == "branches"
+        self._branches_read = self.settings.intent_reading in ("head", "branches")
         """Whether to ask the backend for its reply branches; cleared once it cannot."""
+        self._intents_read = self.settings.intent_reading == "head"
+        """Whether to ask the backend's intent head; cleared once the backend has none."""
 
     def intents(self, instruction: str) -> tuple[IntentBelief, bool]:
         """The belief over intents for ``instruction``, and whether it was already known."""
@@ -350,10 +358,40 @@ class BayesianIntentScore(_LLMScore):
             PromptRole.INTENT_HYPOTHESES, instruction=instruction, max_intents=str(most)
         )
         belief = self._branched_belief(instruction, prompt, usage) if self._branches_read else None
+        if belief is not None and len(belief.intents) > 1:
+            read = self._read_intents(instruction, belief.intents, usage)
+            if read is not None:
+                belief = IntentBelief(instruction, belief.intents, read, usage)
         if belief is None:
             belief = self._replied_belief(instruction, prompt, usage)
         self._beliefs[instruction] = belief
         return belief, False
+
+    def _read_intents(
+        self, instruction: str, intents: Sequence[str], usage: Usage
+    ) -> tuple[float, ...] | None:
+        """The intent head's ``P(theta | L)`` on the intent-probability prompt, or None when
+        it is not asked for or the backend has none."""
+        if not self._intents_read:
+            return None
+        labels = letters(len(intents))
+        prompt = render(
+            PromptRole.INTENT_PROBABILITIES,
+            instruction=instruction,
+            intents=lettered(intents),
+            letters=letter_list(labels),
+            format=probability_format(labels),
+        )
+        try:
+            if not (isinstance(self.backend, IntentReader) and self.backend.reads_intents):
+                raise NotSupportedError(f"{self.backend.name} cannot read listed intents")
+            distribution = self.backend.intent_distribution(prompt.messages, instruction, labels)
+        except NotSupportedError as error:
+            logger.info("%s; reading the model's replies instead", error)
+            self._intents_read = False
+            return None
+        usage.record(distribution)
+        return distribution.probabilities()
 
     def _branched_belief(
         self, instruction: str, prompt: RenderedPrompt, usage: Usage
@@ -392,9 +430,12 @@ class BayesianIntentScore(_LLMScore):
             usage,
             max_tokens=_hypotheses_budget(most),
         ).value
+        read = self._read_intents(instruction, intents, usage) if len(intents) > 1 else None
         if len(intents) == 1:
             # One hypothesis carries all the mass: asking for it would be a wasted request.
             belief = IntentBelief(instruction, intents, (1.0,), usage)
+        elif read is not None:
+            belief = IntentBelief(instruction, intents, read, usage)
         else:
             labels = letters(len(intents))
             reported = self._probabilities(

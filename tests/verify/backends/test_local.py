@@ -16,6 +16,7 @@ from ups.verify.backends.base import Message, ReplyBranches
 from ups.verify.backends.drafting import DraftSettings
 from ups.verify.backends.local import Generation, LocalBackend, LocalModel
 from ups.verify.errors import NotSupportedError
+from ups.verify.intent_head import IntentHead
 from ups.verify.item_head import ItemHead
 
 CHAT = (Message("user", "Name a colour."),)
@@ -172,6 +173,67 @@ def test_a_model_without_an_item_head_says_so(local_backend: LocalBackend) -> No
     assert not local_backend.reads_items
     with pytest.raises(NotSupportedError, match="no item head"):
         local_backend.item_distribution(ITEMS, ["A", "B"])
+
+
+INTENTS = (
+    Message(
+        "user",
+        'Instruction: "put the cup in the bin"\n'
+        "A) The cup goes left.\nB) The cup goes right.\nWhich?",
+    ),
+)
+
+
+def test_intent_features_are_the_instructions_mean_state_and_each_line_end(
+    local_model: LocalModel,
+) -> None:
+    ids = local_model.encode(INTENTS)
+    text = local_model._chat_text(INTENTS)
+    encoded = local_model._tokenizer(text, add_special_tokens=False, return_offsets_mapping=True)
+    assert list(encoded["input_ids"]) == ids
+    first = text.index("put the cup in the bin")
+    last = first + len("put the cup in the bin")
+    inside = [k for k, (a, b) in enumerate(encoded["offset_mapping"]) if first <= a and b <= last]
+    tokens = [local_model.decode([i]) for i in ids]
+    ends = [i for i in range(len(ids) - 1) if tokens[i] == "." and tokens[i + 1] == "\n"]
+    assert len(ends) == 2 and len(inside) >= 5
+    with torch.inference_mode():
+        states = local_model._model(input_ids=torch.tensor([ids]), output_hidden_states=True)
+    hidden = states.hidden_states[5][0]
+    features = local_model.intent_features(INTENTS, "put the cup in the bin", ["A", "B"], 5)
+    assert float((torch.from_numpy(features.lines) - hidden[ends]).abs().max()) < 1e-3
+    mean = hidden[inside].mean(dim=0)
+    assert float((torch.from_numpy(features.instruction) - mean).abs().max()) < 1e-3
+    with pytest.raises(ValueError, match="does not quote the instruction"):
+        local_model.intent_features(INTENTS, "put the mug away", ["A", "B"], 5)
+
+
+def test_the_intent_head_reads_the_features(local_model: LocalModel) -> None:
+    features = local_model.intent_features(INTENTS, "put the cup in the bin", ["A", "B"], 3)
+    width = features.instruction.shape[0]
+    projection = np.zeros((width, 1), np.float32)
+    projection[7, 0] = 1.0
+    head = IntentHead(
+        3,
+        *(np.zeros(width, np.float32), np.ones(width, np.float32)) * 2,
+        projection,
+        projection,
+        np.zeros(width, np.float32),
+        np.array([-1.0], np.float32),
+    )
+    model = LocalModel(
+        "with-intents", local_model._decoder, local_model._tokenizer, intent_head=head
+    )
+    backend = LocalBackend(model)
+    assert backend.reads_intents and not LocalBackend(local_model).reads_intents
+    distribution = backend.intent_distribution(INTENTS, "put the cup in the bin", ["A", "B"])
+    scores = features.lines[:, 7].astype(np.float64) * float(features.instruction[7])
+    matched = np.exp(scores - scores.max()) / np.exp(scores - scores.max()).sum()
+    gate = 1 / (1 + math.exp(1.0))
+    expected = (1 - gate) * matched + gate / 2
+    assert distribution.probabilities() == pytest.approx(expected.tolist(), abs=1e-5)
+    with pytest.raises(NotSupportedError, match="no intent head"):
+        LocalBackend(local_model).intent_distribution(INTENTS, "put the cup in the bin", ["A"])
 
 
 def test_reply_branches_are_scored_like_a_teacher_forced_forward_pass(

@@ -23,6 +23,7 @@ from ups.verify.backends.local import LocalBackend
 from ups.verify.backends.weights import converted_dir, resolve_source
 from ups.verify.clarify import generate_question, rewrite_instruction
 from ups.verify.conversation import Usage
+from ups.verify.intent_head import INTENT_HEAD_FILE
 from ups.verify.item_head import ITEM_HEAD_FILE, ItemHead
 from ups.verify.paths import ADAPTER_FILE, shipped_adapter_dir
 from ups.verify.prompts import PromptRole, letters, option_values, render
@@ -79,7 +80,19 @@ def test_the_shipped_item_head_is_the_one_its_manifest_describes(backend: LocalB
     head = (directory / ITEM_HEAD_FILE).read_bytes()
     assert manifest["item_head_sha256"] == hashlib.sha256(head).hexdigest()
     assert manifest["item_head_examples"] == VerifierTrainingConfig().item_head.head_examples
-    assert backend.model.endswith(f"+item_head-{manifest['item_head_sha256'][:12]}")
+    assert f"+item_head-{manifest['item_head_sha256'][:12]}" in backend.model
+
+
+def test_the_shipped_intent_head_is_the_one_its_manifest_describes(backend: LocalBackend) -> None:
+    directory = shipped_adapter_dir()
+    manifest = json.loads((directory / "manifest.json").read_text())
+    head = (directory / INTENT_HEAD_FILE).read_bytes()
+    assert manifest["intent_head_sha256"] == hashlib.sha256(head).hexdigest()
+    config = VerifierTrainingConfig().intent_head
+    assert manifest["intent_head_examples"] == config.intent_examples
+    assert 0 < manifest["intent_head_best_step"] <= config.intent_steps
+    assert backend.model.endswith(f"+intent_head-{manifest['intent_head_sha256'][:12]}")
+    assert backend.reads_intents
 
 
 def test_the_item_head_reads_the_adapted_models_states(backend: LocalBackend) -> None:

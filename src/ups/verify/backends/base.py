@@ -213,6 +213,26 @@ class ItemReader(Protocol):
         ...
 
 
+@runtime_checkable
+class IntentReader(Protocol):
+    """A backend that can also read how likely each intent listed in a prompt (``A) ...``
+    lines of its last message) is given the instruction the prompt quotes, from its hidden
+    states rather than from a reply (see :mod:`ups.verify.intent_head`); optional."""
+
+    @property
+    def reads_intents(self) -> bool:
+        """Whether :meth:`intent_distribution` can answer (known without asking, as
+        :attr:`ItemReader.reads_items`)."""
+        ...
+
+    def intent_distribution(
+        self, prompt: Prompt, instruction: str, candidates: Sequence[str]
+    ) -> ChoiceDistribution:
+        """Log-probabilities of each listed intent; raises
+        :class:`~ups.verify.errors.NotSupportedError` when :attr:`reads_intents` is false."""
+        ...
+
+
 @dataclass(frozen=True)
 class ReplyBranches:
     """The greedy reply to a prompt and the replies that branch from it at its least certain

@@ -39,6 +39,7 @@ from ups.verify.backends.drafting import DraftSettings, draft_continuation
 from ups.verify.backends.spec import BackendSpec
 from ups.verify.backends.weights import converted_dir, merge_lora, resolve_source
 from ups.verify.errors import NotSupportedError
+from ups.verify.intent_head import INTENT_HEAD_FILE, IntentFeatures, IntentHead
 from ups.verify.item_head import ITEM_HEAD_FILE, ItemHead, item_line_ends
 from ups.verify.paths import ADAPTED_VERIFIER, ADAPTER_FILE, shipped_adapter_dir
 
@@ -84,11 +85,13 @@ class LocalModel:
         *,
         reference: Any = None,
         item_head: ItemHead | None = None,
+        intent_head: IntentHead | None = None,
     ) -> None:
         import torch
 
         self.name = name
         self.item_head = item_head
+        self.intent_head = intent_head
         self._decoder = decoder
         self._model = reference
         """The ``transformers`` model the weights were loaded into, kept for a float32 load
@@ -121,6 +124,7 @@ class LocalModel:
         dtype: str = "float32",
         adapter: Path | None = None,
         item_head: Path | None = None,
+        intent_head: Path | None = None,
     ) -> LocalModel:
         """Load from the safetensors copy, converting the GGUF file on first use.
 
@@ -131,7 +135,8 @@ class LocalModel:
         :class:`~ups.verify.backends.weights.AdapterError` for a file that does not fit). Both
         become part of :attr:`name`, so the response cache keeps their replies apart, as does
         ``item_head`` (an :class:`~ups.verify.item_head.ItemHead` file for
-        :meth:`item_distribution`).
+        :meth:`item_distribution`) and ``intent_head`` (an
+        :class:`~ups.verify.intent_head.IntentHead` file for :meth:`intent_distribution`).
         """
         import torch
         from transformers import AutoModelForCausalLM, AutoTokenizer
@@ -148,11 +153,14 @@ class LocalModel:
         if adapter is not None:
             merge_lora(model, adapter)
         decoder = LlamaDecoder.from_state_dict(model.config, model.state_dict(), DTYPES[dtype])
-        name = variant_name(source.name, dtype, adapter, item_head)
-        head = None if item_head is None else ItemHead.load(item_head)
+        name = variant_name(source.name, dtype, adapter, item_head, intent_head)
+        items = None if item_head is None else ItemHead.load(item_head)
+        intents = None if intent_head is None else IntentHead.load(intent_head)
         # a bfloat16 decoder holds converted copies: the float32 model is dropped here
         reference = model if dtype == "float32" else None
-        return cls(name, decoder, tokenizer, reference=reference, item_head=head)
+        return cls(
+            name, decoder, tokenizer, reference=reference, item_head=items, intent_head=intents
+        )
 
     # --- tokens -----------------------------------------------------------------------------
 
@@ -271,31 +279,64 @@ class LocalModel:
         values = tuple(logsumexp([float(logprobs[i]) for i in ids]) for ids in token_ids)
         return ChoiceDistribution(names, values, prompt_tokens=prompt_tokens)
 
-    def item_features(self, prompt: Prompt, labels: Sequence[str], blocks: int) -> npt.NDArray[Any]:
-        """The residual stream after ``blocks`` blocks at the end of each item line ``A) ...``
-        of the prompt's last message (``[items, hidden]``).
+    def _read_states(
+        self, prompt: Prompt, ends: Sequence[int], blocks: int, span: tuple[int, int] | None = None
+    ) -> tuple[npt.NDArray[Any], npt.NDArray[Any] | None]:
+        """The residual stream after ``blocks`` blocks at the tokens holding the characters
+        ``ends`` of the prompt's last message, and its mean over the tokens inside the
+        character ``span`` of that message (None without one).
 
-        Attention is causal, so nothing after the last item line changes these states: the
+        Attention is causal, so nothing after the last of them changes these states: the
         prompt goes through the blocks only up to there (the reply format that follows the
-        options in the verifier's prompts is a third of their tokens)."""
+        items in the verifier's prompts is a third of their tokens)."""
         text = prompt if isinstance(prompt, str) else self._chat_text(prompt)
         content = prompt if isinstance(prompt, str) else prompt[-1].content
         offset = text.rfind(content)
         if offset < 0:
             raise RuntimeError(f"{self.name}: the chat template does not keep the message verbatim")
-        ends = [offset + end for end in item_line_ends(content, labels)]
         encoded = self._tokenizer(text, add_special_tokens=False, return_offsets_mapping=True)
         ids = [int(i) for i in encoded["input_ids"]]
         if ids != self.encode(prompt):
             raise RuntimeError(f"{self.name}: the chat text does not tokenize as the chat does")
         spans = encoded["offset_mapping"]
-        positions = [max(k for k, (start, _) in enumerate(spans) if start <= end) for end in ends]
+        positions = [
+            max(k for k, (start, _) in enumerate(spans) if start <= offset + end) for end in ends
+        ]
+        inside: list[int] = []
+        if span is not None:
+            first, last = offset + span[0], offset + span[1]
+            inside = [k for k, (a, b) in enumerate(spans) if first <= a and b <= last and a < b]
+            if not inside:
+                raise ValueError(f"the span {span} of the prompt holds no whole token")
         self._check_length(len(ids), 0)
         with self._lock:
             start = time.perf_counter()
-            hidden = self._decoder.hidden_states(ids[: max(positions) + 1], blocks)
+            hidden = self._decoder.hidden_states(ids[: max(positions + inside) + 1], blocks)
             self.model_seconds += time.perf_counter() - start
-        return hidden[positions].numpy()
+        mean = hidden[inside].mean(dim=0).numpy() if inside else None
+        return hidden[positions].numpy(), mean
+
+    def item_features(self, prompt: Prompt, labels: Sequence[str], blocks: int) -> npt.NDArray[Any]:
+        """The residual stream after ``blocks`` blocks at the end of each item line ``A) ...``
+        of the prompt's last message (``[items, hidden]``)."""
+        content = prompt if isinstance(prompt, str) else prompt[-1].content
+        states, _ = self._read_states(prompt, item_line_ends(content, labels), blocks)
+        return states
+
+    def intent_features(
+        self, prompt: Prompt, instruction: str, labels: Sequence[str], blocks: int
+    ) -> IntentFeatures:
+        """What the intent head reads: the mean state of ``instruction``'s tokens (its first
+        occurrence in the prompt's last message) and the state at the end of each item line."""
+        content = prompt if isinstance(prompt, str) else prompt[-1].content
+        at = content.find(instruction)
+        if not instruction.strip() or at < 0:
+            raise ValueError("the prompt's last message does not quote the instruction")
+        lines, mean = self._read_states(
+            prompt, item_line_ends(content, labels), blocks, (at, at + len(instruction))
+        )
+        assert mean is not None
+        return IntentFeatures(mean.astype("float32"), lines.astype("float32"))
 
     def _chat_text(self, messages: Sequence[Message]) -> str:
         return str(
@@ -314,6 +355,21 @@ class LocalModel:
         prompt_tokens = len(self.encode(prompt))
         return ChoiceDistribution(
             names, tuple(float(v) for v in logprobs), prompt_tokens=prompt_tokens
+        )
+
+    def intent_distribution(
+        self, prompt: Prompt, instruction: str, candidates: Sequence[str]
+    ) -> ChoiceDistribution:
+        """Log-probabilities of each listed intent given ``instruction``, by the intent head."""
+        if self.intent_head is None:
+            raise NotSupportedError(f"{self.name} has no intent head to read intents with")
+        names = check_candidates(candidates)
+        features = self.intent_features(prompt, instruction, names, self.intent_head.blocks)
+        probs = self.intent_head.probabilities(features)
+        return ChoiceDistribution(
+            names,
+            tuple(math.log(p) if p > 0 else -math.inf for p in probs),
+            prompt_tokens=len(self.encode(prompt)),
         )
 
     def generate(
@@ -523,12 +579,12 @@ class _GreedyPath:
         return math.fsum(self.chosen[:step])
 
 
-def variant_name(base: str, dtype: str, adapter: Path | None, item_head: Path | None = None) -> str:
+def variant_name(base: str, dtype: str, adapter: Path | None, *heads: Path | None) -> str:
     """The model's name with what changes its replies: ``smollm2``, ``smollm2@bfloat16``,
-    ``smollm2+<adapter>-<sha256 prefix>`` (and ``+<item head>-<prefix>``). The response cache
-    is keyed by it."""
+    ``smollm2+<adapter>-<sha256 prefix>`` (and ``+<head>-<prefix>`` for each head file). The
+    response cache is keyed by it."""
     name = base
-    for part in (adapter, item_head):
+    for part in (adapter, *heads):
         if part is not None:
             name += f"+{part.stem}-{file_sha256(part)[:12]}"
     if dtype != "float32":
@@ -536,7 +592,7 @@ def variant_name(base: str, dtype: str, adapter: Path | None, item_head: Path | 
     return name
 
 
-_LOADED: dict[tuple[str, Path | None, str, Path | None, Path | None], LocalModel] = {}
+_LOADED: dict[tuple[str, Path | None, str, Path | None, Path | None, Path | None], LocalModel] = {}
 _LOADING = threading.Lock()
 
 
@@ -555,22 +611,29 @@ def shared_local_model(
     the same most likely option in every group of queries, and float32 is 2.5-7x faster on CPUs
     without native bfloat16 (which then emulate it), while bfloat16 wins only on those with.
     """
-    item_head = None
+    item_head = intent_head = None
     if name_or_path == ADAPTED_VERIFIER:
         adapter = shipped_adapter_dir() / ADAPTER_FILE
-        shipped_head = shipped_adapter_dir() / ITEM_HEAD_FILE
-        item_head = shipped_head if shipped_head.is_file() else None
+        item_head, intent_head = (
+            path if path.is_file() else None
+            for path in (shipped_adapter_dir() / f for f in (ITEM_HEAD_FILE, INTENT_HEAD_FILE))
+        )
         if not adapter.is_file():
             raise FileNotFoundError(
                 f"the adapter of local:{ADAPTED_VERIFIER} is not at {adapter}: train it with "
                 f"`ups train-verifier --export {adapter.parent}`"
             )
         name_or_path = ADAPTED_BASE
-    key = (name_or_path, cache_dir, dtype, adapter, item_head)
+    key = (name_or_path, cache_dir, dtype, adapter, item_head, intent_head)
     with _LOADING:
         if key not in _LOADED:
             _LOADED[key] = LocalModel.load(
-                name_or_path, cache_dir=cache_dir, dtype=dtype, adapter=adapter, item_head=item_head
+                name_or_path,
+                cache_dir=cache_dir,
+                dtype=dtype,
+                adapter=adapter,
+                item_head=item_head,
+                intent_head=intent_head,
             )
         return _LOADED[key]
 
@@ -655,6 +718,15 @@ class LocalBackend:
 
     def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
         return self._model.item_distribution(prompt, candidates)
+
+    @property
+    def reads_intents(self) -> bool:
+        return self._model.intent_head is not None
+
+    def intent_distribution(
+        self, prompt: Prompt, instruction: str, candidates: Sequence[str]
+    ) -> ChoiceDistribution:
+        return self._model.intent_distribution(prompt, instruction, candidates)
 
     @property
     def branches_replies(self) -> bool:
