@@ -2,19 +2,21 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import pytest
 
 from ups import tasks
-from ups.bench.clarification import ClarificationConfig, run_clarification
+from ups.bench.clarification import ClarificationConfig, calibration_mismatch, run_clarification
+from ups.bench.verifier_noise import VerifierNoiseModel
 from ups.records import read_records
 from ups.types import Category, Episode, Query, ScoredEpisode
 from ups.verify.backends.base import ChoiceDistribution, Completion, Prompt
 from ups.verify.conversation import Usage
-from ups.verify.scores import ScoreResult
+from ups.verify.scores import ScoreResult, ScoreSettings
 
 PLACE = tasks.get("pnp_cup").outcomes.phase("place")
 
@@ -104,3 +106,43 @@ def test_a_question_that_names_both_sides_resolves(
     assert vague["names_alternatives"] == 0.0 and vague["resolved_to_the_users_intent"] == 1.0
     for case in read_records(tmp_path / "a" / "cases.jsonl"):
         assert case["intent"] in case["rewritten"] and len(case["second_set"]) == 1
+
+
+def test_the_test_questions_are_scored_with_the_configured_readings(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    asked: list[tuple[str, ScoreSettings]] = []
+
+    def recording(name: str, backend: object, settings: ScoreSettings) -> FakeReadingScore:
+        asked.append((name, settings))
+        return FakeReadingScore()
+
+    monkeypatch.setattr("ups.bench.clarification.score_function", recording)
+    config = ClarificationConfig(task="pnp_cup", epsilon=0.5, intent_reading="reply")
+    run_clarification(config, FakeClarifyingBackend(), _calibration(), tmp_path)  # type: ignore[arg-type]
+    assert asked == [("bayesian_intent", ScoreSettings(intent_reading="reply"))]
+
+
+def test_a_calibration_scored_another_way_is_named_with_the_option_to_pass(
+    tmp_path: Path,
+) -> None:
+    manifest = tmp_path / "manifest.json"
+    verifier = {
+        "llm": "local:ups-verifier",
+        "score": "bayesian_intent",
+        "value_reading": "head",
+        "intent_reading": "head",
+    }
+    manifest.write_text(json.dumps({"config": {"verifier": verifier}}))
+    config = ClarificationConfig(task="pnp_cup")
+    assert calibration_mismatch(config, "local:ups-verifier", manifest) == (
+        "was scored with intent_reading 'head', not 'branches': pass --intent-reading"
+    )
+    same = ClarificationConfig(task="pnp_cup", intent_reading="head")
+    assert calibration_mismatch(same, "local:ups-verifier", manifest) is None
+    assert "with llm 'local:ups-verifier', not 'local:smollm2'" in str(
+        calibration_mismatch(same, "local:smollm2", manifest)
+    )
+    # episodes the noise model scored (a test device, no language model) are not checked
+    manifest.write_text(json.dumps({"config": {"verifier": asdict(VerifierNoiseModel())}}))
+    assert calibration_mismatch(config, "local:smollm2", manifest) is None

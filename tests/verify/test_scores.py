@@ -232,14 +232,23 @@ def test_the_item_head_reads_the_vanilla_prompt_without_a_reply(item_reader: Any
     assert result.usage == Usage(1, 10, 0)
 
 
+SIDES_READ = {
+    "goal is: The cup goes in the left": [0.8, 0.1, 0.1],
+    "goal is: The cup goes in the right": [0.2, 0.6, 0.2],
+}
+"""P(y | theta) the item head reads for each intent of TWO_INTENTS."""
+THREE_LISTS = [
+    (TWO_INTENTS, math.log(0.3)),
+    ("1. The cup goes in the left bin.", math.log(0.15)),
+    ("1. The cup goes in the right bin.", math.log(0.05)),
+]
+"""Hypothesis lists with probabilities .3 / .15 / .05: left .6, right .4 (see below)."""
+
+
 def test_bayesian_intent_reads_the_options_with_the_item_head(item_reader: Any) -> None:
     # hypotheses and P(theta|L) = (.25, .75) from replies; P(y|theta) read by the head:
     # left (.8, .1, .1), right (.2, .6, .2) => (.25*.8 + .75*.2, .25*.1 + .75*.6, .25*.1 + .75*.2)
-    table = {
-        "goal is: The cup goes in the left": [0.8, 0.1, 0.1],
-        "goal is: The cup goes in the right": [0.2, 0.6, 0.2],
-    }
-    backend = item_reader([TWO_INTENTS, "A: .25\nB: .75"], items=item_logprobs(table))
+    backend = item_reader([TWO_INTENTS, "A: .25\nB: .75"], items=item_logprobs(SIDES_READ))
     result = score_function("bayesian_intent", backend).score(PLACE)
     assert result.probs == pytest.approx((0.35, 0.475, 0.175))
     assert len(backend.requests) == 2 and len(backend.item_requests) == 2
@@ -266,18 +275,10 @@ def test_intent_marginals_spread_each_list_over_its_intents() -> None:
 def test_bayesian_intent_reads_intents_from_the_reply_branches(reply_brancher: Any) -> None:
     # P(theta|L) = (.6, .4) from the branches as above; P(y|theta) by the head:
     # (.6*.8 + .4*.2, .6*.1 + .4*.6, .6*.1 + .4*.2) = (.56, .30, .14); no reply is asked for
-    table = {
-        "goal is: The cup goes in the left": [0.8, 0.1, 0.1],
-        "goal is: The cup goes in the right": [0.2, 0.6, 0.2],
-    }
     backend = reply_brancher(
         [],
-        items=item_logprobs(table),
-        branches=lambda m: [
-            (TWO_INTENTS, math.log(0.3)),
-            ("1. The cup goes in the left bin.", math.log(0.15)),
-            ("1. The cup goes in the right bin.", math.log(0.05)),
-        ],
+        items=item_logprobs(SIDES_READ),
+        branches=lambda m: THREE_LISTS,
     )
     settings = ScoreSettings(intent_reading="branches")
     result = score_function("bayesian_intent", backend, settings).score(PLACE)
@@ -293,13 +294,9 @@ def test_the_intent_head_weighs_the_intents_the_branches_list(intent_reader: Any
     # the branches list left and right (as above); the head reads P(theta|L) = (.9, .1) on
     # the intent-probability prompt that lists them; P(y|theta) by the item head:
     # (.9*.8 + .1*.2, .9*.1 + .1*.6, .9*.1 + .1*.2) = (.74, .15, .11)
-    table = {
-        "goal is: The cup goes in the left": [0.8, 0.1, 0.1],
-        "goal is: The cup goes in the right": [0.2, 0.6, 0.2],
-    }
     backend = intent_reader(
         [],
-        items=item_logprobs(table),
+        items=item_logprobs(SIDES_READ),
         branches=lambda m: [
             (TWO_INTENTS, math.log(0.3)),
             ("1. The cup goes in the left bin.", math.log(0.15)),
@@ -324,7 +321,7 @@ def test_the_intent_head_weighs_the_intents_the_branches_list(intent_reader: Any
     # one listed intent has all the mass: the head is not asked
     single = intent_reader(
         [],
-        items=item_logprobs(table),
+        items=item_logprobs(SIDES_READ),
         branches=lambda m: [("1. The cup goes in the left bin.", 0.0)],
         intents=lambda m, i, c: [0.0],
     )
@@ -335,18 +332,10 @@ def test_the_intent_head_weighs_the_intents_the_branches_list(intent_reader: Any
 def test_without_an_intent_head_the_head_reading_is_the_branch_reading(
     intent_reader: Any,
 ) -> None:
-    table = {
-        "goal is: The cup goes in the left": [0.8, 0.1, 0.1],
-        "goal is: The cup goes in the right": [0.2, 0.6, 0.2],
-    }
     backend = intent_reader(
         [],
-        items=item_logprobs(table),
-        branches=lambda m: [
-            (TWO_INTENTS, math.log(0.3)),
-            ("1. The cup goes in the left bin.", math.log(0.15)),
-            ("1. The cup goes in the right bin.", math.log(0.05)),
-        ],
+        items=item_logprobs(SIDES_READ),
+        branches=lambda m: THREE_LISTS,
         reads_intents=False,
     )
     result = score_function("bayesian_intent", backend, ScoreSettings(intent_reading="head"))

@@ -14,7 +14,11 @@ from rich.table import Table
 
 from ups import tasks
 from ups.bench.audit import AuditGrid, audit_table, load_scored_pool, run_audit_grid, write_audit
-from ups.bench.clarification import ClarificationConfig, run_clarification
+from ups.bench.clarification import (
+    ClarificationConfig,
+    calibration_mismatch,
+    run_clarification,
+)
 from ups.bench.compare import ComparisonError, find_runs, format_value, write_comparison
 from ups.bench.figures import CATEGORIES
 from ups.bench.learn import LearnBenchConfig, LearnBenchmark
@@ -281,6 +285,11 @@ def clarification(
     scored = [ScoredEpisode.from_dict(r) for r in read_records(calibration)]
     if not scored:
         fail("--calibration", calibration, "holds no scored episodes")
+    manifest = calibration.parent.parent / "manifest.json"
+    if manifest.is_file():
+        mismatch = calibration_mismatch(config, llm, manifest)
+        if mismatch is not None:
+            fail("--calibration", calibration, mismatch)
     directory = run_dir or Path("runs") / "bench-clarification" / (
         f"{config.task}-{_slug(llm)}-{config.score}-seed{config.seed}"
     )
