@@ -9,6 +9,7 @@ SQLite) as a share of the model's own time (target: under 10%). For ``bayesian_i
 row times a later query of the same instruction, which reuses the intents.
 
 Run:  .venv/bin/python benchmarks/bench_verifier.py [--repeats 3] [--scores vanilla,logits]
+      [--intent-reading head|branches|reply]
 """
 
 from __future__ import annotations
@@ -34,7 +35,15 @@ from ups.verify.backends.spec import parse_spec
 from ups.verify.cache import cached
 from ups.verify.conversation import Usage
 from ups.verify.errors import VerifierReplyError
-from ups.verify.scores import SCORE_FUNCTIONS, ScoreFunction, score_function
+from ups.verify.scores import (
+    DEFAULT_INTENT_READING,
+    INTENT_READING_HELP,
+    INTENT_READINGS,
+    SCORE_FUNCTIONS,
+    ScoreFunction,
+    ScoreSettings,
+    score_function,
+)
 
 INSTRUCTION = "put the cup away"
 EPISODE = tuple(phase.query(INSTRUCTION) for phase in tasks.get("pnp_cup").outcomes)
@@ -64,6 +73,17 @@ class CountingBackend:
 
     def item_distribution(self, prompt: Prompt, candidates: Sequence[str]) -> ChoiceDistribution:
         result = self.inner.item_distribution(prompt, candidates)
+        self.usage.record(result)
+        return result
+
+    @property
+    def reads_intents(self) -> bool:
+        return self.inner.reads_intents
+
+    def intent_distribution(
+        self, prompt: Prompt, instruction: str, candidates: Sequence[str]
+    ) -> ChoiceDistribution:
+        result = self.inner.intent_distribution(prompt, instruction, candidates)
         self.usage.record(result)
         return result
 
@@ -126,47 +146,60 @@ def timed_score(scorer: ScoreFunction, counter: CountingBackend, query: Query) -
 
 
 def fresh_scorer(
-    name: str, local: LocalBackend, cache: Path
+    name: str, local: LocalBackend, cache: Path, settings: ScoreSettings
 ) -> tuple[ScoreFunction, CountingBackend]:
     counter = CountingBackend(local)
-    return score_function(name, cached(counter, cache)), counter  # type: ignore[arg-type]
+    return score_function(name, cached(counter, cache), settings), counter  # type: ignore[arg-type]
 
 
-def replay_seconds(name: str, local: LocalBackend, cache: Path, query: Query) -> float:
-    scorer = score_function(name, cached(local, cache, "ro"))
+def replay_seconds(
+    name: str, local: LocalBackend, cache: Path, query: Query, settings: ScoreSettings
+) -> float:
+    scorer = score_function(name, cached(local, cache, "ro"), settings)
     start = time.perf_counter()
     with contextlib.suppress(VerifierReplyError):
         scorer.score(query)  # an unusable reply replays (and fails) the same way
     return time.perf_counter() - start
 
 
-def measure(name: str, local: LocalBackend, scratch: Path, repeats: int, console: Console) -> Row:
+def measure(
+    name: str,
+    local: LocalBackend,
+    scratch: Path,
+    repeats: int,
+    console: Console,
+    settings: ScoreSettings,
+) -> Row:
     """Each query of the episode on its own: fresh score function, empty cache."""
     row = Row(name)
     for repeat in range(repeats):
         for index, query in enumerate(EPISODE):
             cache = scratch / f"{name}-{repeat}-{index}.sqlite3"
-            scorer, counter = fresh_scorer(name, local, cache)
+            scorer, counter = fresh_scorer(name, local, cache, settings)
             sample = timed_score(scorer, counter, query)
             row.cold.append(sample)
-            row.hit_seconds.append(replay_seconds(name, local, cache, query))
+            row.hit_seconds.append(replay_seconds(name, local, cache, query, settings))
             failure = f" (unusable reply to {sample.failed})" if sample.failed else ""
             console.print(f"{name} {query.phase} #{repeat + 1}: {sample.seconds:.2f} s{failure}")
     return row
 
 
-def measure_reuse(local: LocalBackend, scratch: Path, repeats: int, console: Console) -> Row:
+def measure_reuse(
+    local: LocalBackend, scratch: Path, repeats: int, console: Console, settings: ScoreSettings
+) -> Row:
     """The place query after the grasp query of the same instruction (intents reused)."""
     row = Row("  later query, intents reused")
     for repeat in range(repeats):
         cache = scratch / f"reuse-{repeat}.sqlite3"
-        scorer, counter = fresh_scorer("bayesian_intent", local, cache)
+        scorer, counter = fresh_scorer("bayesian_intent", local, cache, settings)
         first = timed_score(scorer, counter, EPISODE[0])
         if first.failed:
             console.print("bayesian_intent: the intents were unusable, so nothing can be reused")
             return row
         row.cold.append(timed_score(scorer, counter, EPISODE[1]))
-        row.hit_seconds.append(replay_seconds("bayesian_intent", local, cache, EPISODE[1]))
+        row.hit_seconds.append(
+            replay_seconds("bayesian_intent", local, cache, EPISODE[1], settings)
+        )
     return row
 
 
@@ -182,6 +215,7 @@ def measure_model(
     console: Console,
     *,
     drafting: bool,
+    settings: ScoreSettings,
 ) -> list[Row]:
     start = time.perf_counter()
     parsed = parse_spec(spec)
@@ -191,9 +225,10 @@ def measure_model(
     console.print(f"{spec} ({local.model}) ready in {time.perf_counter() - start:.2f} s")
     rows: list[Row] = []
     for name in scores:
-        rows.append(measure(name, local, scratch / spec.replace(":", "_"), repeats, console))
+        folder = scratch / spec.replace(":", "_")
+        rows.append(measure(name, local, folder, repeats, console, settings))
         if name == "bayesian_intent":
-            rows.append(measure_reuse(local, scratch / spec.replace(":", "_"), repeats, console))
+            rows.append(measure_reuse(local, folder, repeats, console, settings))
     for row in rows:
         row.name = f"{spec} {row.name}"
     return rows
@@ -214,7 +249,13 @@ def main() -> None:
         action="store_true",
         help="decode one token per pass (LocalModel.drafting = None), to compare",
     )
+    parser.add_argument(
+        "--intent-reading", default=DEFAULT_INTENT_READING, help=INTENT_READING_HELP
+    )
     args = parser.parse_args()
+    if args.intent_reading not in INTENT_READINGS:
+        parser.error(f"--intent-reading: use one of {', '.join(INTENT_READINGS)}")
+    settings = ScoreSettings(intent_reading=args.intent_reading)
     for spec in args.llm.split(","):
         try:
             if parse_spec(spec).kind != "local":
@@ -228,7 +269,13 @@ def main() -> None:
         for spec in args.llm.split(","):
             (Path(tmp) / spec.replace(":", "_")).mkdir()
             rows += measure_model(
-                spec, scores, args.repeats, Path(tmp), console, drafting=not args.no_drafting
+                spec,
+                scores,
+                args.repeats,
+                Path(tmp),
+                console,
+                drafting=not args.no_drafting,
+                settings=settings,
             )
     table = Table(title=f"score functions per query, one thread, median of {args.repeats}")
     for column in (
