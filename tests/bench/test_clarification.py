@@ -131,14 +131,14 @@ def test_a_calibration_scored_another_way_is_named_with_the_option_to_pass(
         "llm": "local:ups-verifier",
         "score": "bayesian_intent",
         "value_reading": "head",
-        "intent_reading": "head",
+        "intent_reading": "reply",
     }
     manifest.write_text(json.dumps({"config": {"verifier": verifier}}))
     config = ClarificationConfig(task="pnp_cup")
     assert calibration_mismatch(config, "local:ups-verifier", manifest) == (
-        "was scored with intent_reading 'head', not 'branches': pass --intent-reading"
+        "was scored with intent_reading 'reply', not 'head': pass --intent-reading"
     )
-    same = ClarificationConfig(task="pnp_cup", intent_reading="head")
+    same = ClarificationConfig(task="pnp_cup", intent_reading="reply")
     assert calibration_mismatch(same, "local:ups-verifier", manifest) is None
     assert "with llm 'local:ups-verifier', not 'local:smollm2'" in str(
         calibration_mismatch(same, "local:smollm2", manifest)

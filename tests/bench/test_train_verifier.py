@@ -142,3 +142,13 @@ def test_a_tiny_run_trains_the_adapter_then_the_head_and_exports_both(tmp_path: 
     assert manifest["item_head_sha256"] == summary["item_head_sha256"]
     assert (target / ITEM_HEAD_FILE).read_bytes() == (run / ITEM_HEAD_FILE).read_bytes()
     assert (target / INTENT_HEAD_FILE).read_bytes() == (run / INTENT_HEAD_FILE).read_bytes()
+
+
+def test_more_intent_prompts_than_instructions_is_a_setting_error() -> None:
+    from ups.config import SettingError
+    from ups.verify.intent_head import IntentHeadConfig
+
+    with pytest.raises(SettingError, match="must not exceed the 100 generated instructions"):
+        VerifierTrainingConfig(
+            data=DataConfig(instructions=100), intent_head=IntentHeadConfig(intent_examples=101)
+        )

@@ -24,6 +24,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from ups import tasks
 from ups.bench.figures import save_figure
+from ups.config import SettingError
 from ups.records import append_record, read_records
 from ups.runs import RunDir, file_sha256
 from ups.verify.adaptation.dataset import DataConfig, TrainingData, training_data
@@ -67,6 +68,15 @@ class VerifierTrainingConfig:
     item_head: ItemHeadConfig = field(default_factory=ItemHeadConfig)
     intent_head: IntentHeadConfig = field(default_factory=IntentHeadConfig)
     base: str = field(default="smollm2", metadata={"help": "local base model"})
+
+    def __post_init__(self) -> None:
+        if self.intent_head.intent_examples > self.data.instructions:
+            raise SettingError(
+                "intent_examples",
+                self.intent_head.intent_examples,
+                f"must not exceed the {self.data.instructions} generated instructions "
+                "(--instructions)",
+            )
 
 
 def _write_data(run: RunDir, data: TrainingData) -> None:

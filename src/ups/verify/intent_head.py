@@ -154,7 +154,11 @@ class IntentHeadConfig:
         },
     )
     intent_examples: int = field(
-        default=2400, metadata={"help": "intent-probability prompts fitted on"}
+        default=8000,
+        metadata={
+            "help": "intent-probability prompts fitted on, one per generated instruction (8000 "
+            "put 0.86 on the intended side of dev instructions, 2400 0.77)"
+        },
     )
     intent_rank: int = field(default=4, metadata={"help": "rank of the match score"})
     intent_steps: int = field(

@@ -84,7 +84,7 @@ VALUE_READING_HELP = (
     "where the backend reports it) | text (the written numbers); each falls back to the next"
 )
 INTENT_READINGS = ("head", "branches", "reply")
-DEFAULT_INTENT_READING = "branches"
+DEFAULT_INTENT_READING = "head"
 INTENT_READING_HELP = (
     "how the Bayesian chain reads P(intent | instruction): head (the intents of the branches, "
     "weighed by the backend's intent head, read from its states of the instruction and of each "
