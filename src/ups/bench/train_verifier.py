@@ -231,7 +231,7 @@ def _head_for_adapter(
         raise ValueError(f"{adapter} is not the adapter its manifest in {source} describes")
     summary.update(_train_heads(config, run, data, progress))
     summary["config"] = asdict(config)
-    summary["item_head_command"] = command
+    summary["item_head_command"] = summary["intent_head_command"] = command
     run.file(ADAPTER_MANIFEST).write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     for name, description in {
         ADAPTER_FILE: f"the LoRA adapter, copied from {source}",
