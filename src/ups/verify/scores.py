@@ -336,6 +336,17 @@ class IntentBelief:
             object.__setattr__(self, "text_probs", self.probs)
 
 
+def _intent_values(instruction: str, intents: Sequence[str]) -> dict[str, str]:
+    """The intent-probability prompt's placeholders: the intents lettered A, B, ..."""
+    labels = letters(len(intents))
+    return {
+        "instruction": instruction,
+        "intents": lettered(intents),
+        "letters": letter_list(labels),
+        "format": probability_format(labels),
+    }
+
+
 class BayesianIntentScore(_LLMScore):
     name = "bayesian_intent"
 
@@ -375,13 +386,7 @@ class BayesianIntentScore(_LLMScore):
         if not self._intents_read:
             return None
         labels = letters(len(intents))
-        prompt = render(
-            PromptRole.INTENT_PROBABILITIES,
-            instruction=instruction,
-            intents=lettered(intents),
-            letters=letter_list(labels),
-            format=probability_format(labels),
-        )
+        prompt = render(PromptRole.INTENT_PROBABILITIES, **_intent_values(instruction, intents))
         try:
             if not (isinstance(self.backend, IntentReader) and self.backend.reads_intents):
                 raise NotSupportedError(f"{self.backend.name} cannot read listed intents")
@@ -442,10 +447,7 @@ class BayesianIntentScore(_LLMScore):
                 PromptRole.INTENT_PROBABILITIES,
                 labels,
                 usage,
-                instruction=instruction,
-                intents=lettered(intents),
-                letters=letter_list(labels),
-                format=probability_format(labels),
+                **_intent_values(instruction, intents),
             )
             belief = IntentBelief(instruction, intents, reported.probs, usage, reported.text_probs)
         return belief
