@@ -35,30 +35,16 @@ from ups.types import Category, Decision, DecisionKind, PredictionSet, Query, Sc
 from ups.users import SimulatedUser
 from ups.verify.backends.base import Backend
 from ups.verify.clarify import clarify_free_text
+from ups.verify.config import ScoreReadings
 from ups.verify.errors import VerifyError
-from ups.verify.scores import (
-    DEFAULT_INTENT_READING,
-    DEFAULT_VALUE_READING,
-    INTENT_READING_HELP,
-    INTENT_READINGS,
-    SCORE_FUNCTIONS,
-    VALUE_READING_HELP,
-    VALUE_READINGS,
-    ScoreFunction,
-    ScoreSettings,
-    score_function,
-)
+from ups.verify.scores import SCORE_FUNCTIONS, ScoreFunction, score_function
 
 
 @dataclass(frozen=True)
-class ClarificationConfig:
+class ClarificationConfig(ScoreReadings):
     task: str = field(default="", metadata={"help": "a registered task (empty: the first)"})
     score: str = field(
         default="bayesian_intent", metadata={"help": "score function of the verifier"}
-    )
-    value_reading: str = field(default=DEFAULT_VALUE_READING, metadata={"help": VALUE_READING_HELP})
-    intent_reading: str = field(
-        default=DEFAULT_INTENT_READING, metadata={"help": INTENT_READING_HELP}
     )
     epsilon: float = field(default=0.15, metadata={"help": "error budget of the threshold"})
     seed: int = field(default=0, metadata={"help": "seed of the split and the option order"})
@@ -68,13 +54,8 @@ class ClarificationConfig:
             object.__setattr__(self, "task", tasks.names()[0])
         one_of("task", self.task, tasks.names())
         one_of("score", self.score, SCORE_FUNCTIONS)
-        one_of("value_reading", self.value_reading, VALUE_READINGS)
-        one_of("intent_reading", self.intent_reading, INTENT_READINGS)
         open_unit("epsilon", self.epsilon)
-
-    @property
-    def settings(self) -> ScoreSettings:
-        return ScoreSettings(value_reading=self.value_reading, intent_reading=self.intent_reading)
+        super().__post_init__()
 
 
 def calibration_mismatch(config: ClarificationConfig, llm: str, manifest: Path) -> str | None:
@@ -122,7 +103,7 @@ def run_clarification(
     run = RunDir.open(run_dir, kind="bench-clarification", config=asdict(config))
     path = run.file("cases.jsonl")
     done = {r["case"]: r for r in read_records(path)}
-    scorer = score_function(config.score, backend, config.settings)
+    scorer = score_function(config.score, backend, config.settings())
     task = tasks.get(config.task)
     ambiguous = [i for i in task.split(config.seed)["test"] if i.category is Category.AMBIGUOUS]
     for number, instruction in enumerate(dict.fromkeys(ambiguous)):

@@ -20,7 +20,29 @@ from ups.verify.scores import (
 
 
 @dataclass(frozen=True)
-class VerifierConfig:
+class ScoreReadings:
+    """How the score functions read the model's outputs: the two choices every configuration
+    that scores with a language model exposes (and that a calibration must share with the
+    episodes it is used on). Keyword-only, so a subclass's own fields stay positional."""
+
+    value_reading: str = field(
+        default=DEFAULT_VALUE_READING, kw_only=True, metadata={"help": VALUE_READING_HELP}
+    )
+    intent_reading: str = field(
+        default=DEFAULT_INTENT_READING, kw_only=True, metadata={"help": INTENT_READING_HELP}
+    )
+
+    def __post_init__(self) -> None:
+        one_of("value_reading", self.value_reading, VALUE_READINGS)
+        one_of("intent_reading", self.intent_reading, INTENT_READINGS)
+
+    def settings(self) -> ScoreSettings:
+        """The score functions' settings these readings choose."""
+        return ScoreSettings(value_reading=self.value_reading, intent_reading=self.intent_reading)
+
+
+@dataclass(frozen=True)
+class VerifierConfig(ScoreReadings):
     llm: str = field(
         default_factory=default_verifier,
         metadata={
@@ -33,20 +55,10 @@ class VerifierConfig:
         metadata={"help": f"score function: {' | '.join(SCORE_FUNCTIONS)}"},
     )
 
-    value_reading: str = field(default=DEFAULT_VALUE_READING, metadata={"help": VALUE_READING_HELP})
-    intent_reading: str = field(
-        default=DEFAULT_INTENT_READING, metadata={"help": INTENT_READING_HELP}
-    )
-
     def __post_init__(self) -> None:
         try:
             parse_spec(self.llm)
         except ValueError as error:
             raise SettingError("llm", self.llm, str(error).split(": ", 1)[-1]) from None
         one_of("score", self.score, SCORE_FUNCTIONS)
-        one_of("value_reading", self.value_reading, VALUE_READINGS)
-        one_of("intent_reading", self.intent_reading, INTENT_READINGS)
-
-    def settings(self) -> ScoreSettings:
-        """The score functions' settings this configuration chooses."""
-        return ScoreSettings(value_reading=self.value_reading, intent_reading=self.intent_reading)
+        super().__post_init__()
