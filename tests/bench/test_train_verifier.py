@@ -6,8 +6,10 @@ from __future__ import annotations
 import json
 import shutil
 from collections.abc import Callable
+from typing import Any
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ups import tasks
@@ -144,11 +146,47 @@ def test_a_tiny_run_trains_the_adapter_then_the_head_and_exports_both(tmp_path: 
     assert (target / INTENT_HEAD_FILE).read_bytes() == (run / INTENT_HEAD_FILE).read_bytes()
 
 
-def test_more_intent_prompts_than_instructions_is_a_setting_error() -> None:
-    from ups.config import SettingError
+def test_more_intent_prompts_than_instructions_continue_the_adapters_pool() -> None:
+    """Beyond the adapter's pool the intent prompts come from the same generator gone on: the
+    pool's instructions first, then new distinct ones that the evaluation guard admits."""
+    from ups.verify.adaptation.guard import EvaluationGuard, normalise
     from ups.verify.intent_head import IntentHeadConfig
 
-    with pytest.raises(SettingError, match="must not exceed the 100 generated instructions"):
-        VerifierTrainingConfig(
-            data=DataConfig(instructions=100), intent_head=IntentHeadConfig(intent_examples=101)
-        )
+    data = training_data(
+        tasks.verification_domains(), tasks.evaluation_instructions(), DataConfig(instructions=30)
+    )
+    chosen = intent_examples(data, IntentHeadConfig(intent_examples=90), seed=2)
+    specs = [spec for _, spec, _ in chosen]
+    assert specs[:30] == data.instructions
+    assert len({normalise(s.text) for s in specs}) == 90
+    guard = EvaluationGuard(tasks.evaluation_instructions())
+    assert all(guard.accept(s.text) for s in specs[30:])
+    within = intent_examples(data, IntentHeadConfig(intent_examples=30), seed=2)
+    assert [e for e, _, _ in chosen[:30]] == [e for e, _, _ in within]  # same prompts, too
+
+
+def test_feature_chunks_are_reused_by_a_longer_list_with_the_same_start(tmp_path: Path) -> None:
+    from ups.bench.train_verifier import FEATURE_CHUNK, _chunked_features
+    from ups.runs import RunDir
+
+    run = RunDir.open(tmp_path / "run", kind="test", config={})
+    calls: list[int] = []
+
+    def read(item: int) -> dict[str, Any]:
+        calls.append(item)
+        return {"x": np.full(3, float(item))}
+
+    def features(items: list[int], source: dict[str, Any]) -> list[dict[str, Any]]:
+        return _chunked_features(run, "f", source, items, str, read, "test", False)
+
+    first = list(range(FEATURE_CHUNK + 5))
+    features(first, {"adapter": "a"})
+    assert calls == first
+    calls.clear()
+    longer = features(list(range(2 * FEATURE_CHUNK + 5)), {"adapter": "a"})
+    # the first chunk is reused; the second changed its items, so it is read again
+    assert calls == list(range(FEATURE_CHUNK, 2 * FEATURE_CHUNK + 5))
+    assert [float(r["x"][0]) for r in longer] == list(range(2 * FEATURE_CHUNK + 5))
+    calls.clear()
+    features(first, {"adapter": "b"})  # another adapter never reuses a chunk
+    assert calls == first

@@ -24,10 +24,14 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from ups import tasks
 from ups.bench.figures import save_figure
-from ups.config import SettingError
 from ups.records import append_record, read_records
 from ups.runs import RunDir, file_sha256
-from ups.verify.adaptation.dataset import DataConfig, TrainingData, training_data
+from ups.verify.adaptation.dataset import (
+    DataConfig,
+    TrainingData,
+    continued_pool,
+    training_data,
+)
 from ups.verify.adaptation.examples import Example, ExampleMaker
 from ups.verify.adaptation.grammar import GeneratedInstruction
 from ups.verify.adaptation.trainer import AdapterConfig, train_adapter
@@ -68,15 +72,6 @@ class VerifierTrainingConfig:
     item_head: ItemHeadConfig = field(default_factory=ItemHeadConfig)
     intent_head: IntentHeadConfig = field(default_factory=IntentHeadConfig)
     base: str = field(default="smollm2", metadata={"help": "local base model"})
-
-    def __post_init__(self) -> None:
-        if self.intent_head.intent_examples > self.data.instructions:
-            raise SettingError(
-                "intent_examples",
-                self.intent_head.intent_examples,
-                f"must not exceed the {self.data.instructions} generated instructions "
-                "(--instructions)",
-            )
 
 
 def _write_data(run: RunDir, data: TrainingData) -> None:
@@ -268,21 +263,28 @@ def item_examples(examples: list[Example], n: int) -> list[tuple[Example, tuple[
     return chosen
 
 
+def _digest(value: Any) -> str:
+    return hashlib.sha256(json.dumps(value, sort_keys=True).encode()).hexdigest()[:16]
+
+
 def _chunked_features(
     run: RunDir,
     folder: str,
-    key: dict[str, Any],
+    source: dict[str, Any],
     items: Sequence[T],
+    describe: Callable[[T], Any],
     read: Callable[[T], dict[str, Any]],
     label: str,
     progress: bool,
 ) -> list[dict[str, Any]]:
     """``read(item)`` of every item (named arrays), in chunks saved as they come so that a
-    rerun resumes; the chunks are kept under a digest of ``key`` (what they were read from:
-    other examples, another block or another adapter never reuse them)."""
+    rerun resumes. Chunks live under a digest of ``source`` (the adapter and block read from)
+    and are named by their position and a digest of their items' ``describe``: other prompts
+    never reuse a chunk, while a longer list that starts with the same prompts (more intent
+    prompts from the same pool) reuses every chunk it shares."""
     import numpy as np
 
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    digest = _digest(source)
     found: list[dict[str, Any]] = []
     columns = (
         TextColumn(label),
@@ -295,7 +297,8 @@ def _chunked_features(
         task = bar.add_task("features", total=len(items))
         for start in range(0, len(items), FEATURE_CHUNK):
             chunk = items[start : start + FEATURE_CHUNK]
-            path = run.file(f"{folder}/{digest}/{start // FEATURE_CHUNK:04d}.npz")
+            name = f"{start // FEATURE_CHUNK:04d}-{_digest([describe(i) for i in chunk])}"
+            path = run.file(f"{folder}/{digest}/{name}.npz")
             if path.exists():
                 with np.load(path) as stored:
                     names = sorted({k.rstrip("0123456789") for k in stored.files})
@@ -326,11 +329,7 @@ def train_item_head(
     adapter = run.file(ADAPTER_FILE)
     model = LocalModel.load(base, adapter=adapter)
     chosen = item_examples(examples, config.head_examples)
-    key = {
-        "adapter": file_sha256(adapter),
-        "blocks": config.head_blocks,
-        "examples": [e.to_dict() for e, _ in chosen],
-    }
+    source = {"adapter": file_sha256(adapter), "blocks": config.head_blocks}
     started = time.perf_counter()
 
     def read(item: tuple[Example, tuple[float, ...]]) -> dict[str, Any]:
@@ -339,7 +338,14 @@ def train_item_head(
         return {"f": model.item_features(example.messages, labels, config.head_blocks)}
 
     read_all = _chunked_features(
-        run, FEATURES_DIR, key, chosen, read, "reading item features", progress
+        run,
+        FEATURES_DIR,
+        source,
+        chosen,
+        lambda item: item[0].to_dict(),
+        read,
+        "reading item features",
+        progress,
     )
     head, loss = fit_item_head([r["f"] for r in read_all], [t for _, t in chosen], config)
     path = head.save(run.file(ITEM_HEAD_FILE))
@@ -356,14 +362,22 @@ def train_item_head(
 def intent_examples(
     data: TrainingData, config: IntentHeadConfig, seed: int
 ) -> list[tuple[Example, GeneratedInstruction, tuple[float, ...]]]:
-    """Intent-probability prompts of the first ``config.intent_examples`` generated
-    instructions (intents in random order), with their target distributions."""
+    """Intent-probability prompts (intents in random order) of the first
+    ``config.intent_examples`` generated instructions, with their target distributions. Beyond
+    the adapter's pool the same generator goes on, so the adapter's instructions come first
+    and every further one passes the same evaluation guard."""
     import random
 
     rng = random.Random(seed)
-    makers = {d.task: ExampleMaker(d) for d in tasks.verification_domains()}
+    domains = tasks.verification_domains()
+    makers = {d.task: ExampleMaker(d) for d in domains}
+    pool = data.instructions
+    if config.intent_examples > len(pool):
+        pool = continued_pool(
+            domains, tasks.evaluation_instructions(), data, config.intent_examples
+        )
     chosen = []
-    for spec in data.instructions[: config.intent_examples]:
+    for spec in pool[: config.intent_examples]:
         example = makers[spec.task].intent_probabilities(rng, spec)
         n_items = sum(1 for line in example.answer.splitlines() if line[1:2] == ":")
         chosen.append((example, spec, parse_probabilities(example.answer, letters(n_items))))
@@ -385,11 +399,7 @@ def train_intent_head(
     adapter = run.file(ADAPTER_FILE)
     model = LocalModel.load(base, adapter=adapter)
     chosen = intent_examples(data, config, seed)
-    key = {
-        "adapter": file_sha256(adapter),
-        "blocks": config.intent_blocks,
-        "examples": [e.to_dict() for e, _, _ in chosen],
-    }
+    source = {"adapter": file_sha256(adapter), "blocks": config.intent_blocks}
     started = time.perf_counter()
 
     def read(item: tuple[Example, GeneratedInstruction, tuple[float, ...]]) -> dict[str, Any]:
@@ -399,7 +409,14 @@ def train_intent_head(
         return {"instruction": found.instruction, "lines": found.lines}
 
     read_all = _chunked_features(
-        run, INTENT_FEATURES_DIR, key, chosen, read, "reading intent features", progress
+        run,
+        INTENT_FEATURES_DIR,
+        source,
+        chosen,
+        lambda item: item[0].to_dict(),
+        read,
+        "reading intent features",
+        progress,
     )
     features = [IntentFeatures(r["instruction"], r["lines"]) for r in read_all]
     fit = fit_intent_head(features, [t for _, _, t in chosen], config, seed=seed)

@@ -156,8 +156,9 @@ class IntentHeadConfig:
     intent_examples: int = field(
         default=8000,
         metadata={
-            "help": "intent-probability prompts fitted on, one per generated instruction (8000 "
-            "put 0.86 on the intended side of dev instructions, 2400 0.77)"
+            "help": "intent-probability prompts fitted on, one per generated instruction: the "
+            "adapter's pool, continued by its generator beyond --instructions (8000 put 0.86 "
+            "on the intended side of dev instructions, 2400 0.77)"
         },
     )
     intent_rank: int = field(default=4, metadata={"help": "rank of the match score"})

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import random
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from ups.config import at_least, open_unit
 from ups.verify.adaptation.examples import Domain, Example, ExampleMaker
@@ -50,6 +50,7 @@ class DataConfig:
 
 @dataclass(frozen=True)
 class TrainingData:
+    config: DataConfig
     instructions: list[GeneratedInstruction]
     examples: list[Example]
     rejected: int
@@ -122,4 +123,16 @@ def training_data(
         raise ValueError("no task provides a phrasebook: there is nothing to generate from")
     guard = EvaluationGuard(held_out)
     pool = instruction_pool(domains, guard, config)
-    return TrainingData(pool, build_examples(domains, pool, config), guard.rejected, guard.closest)
+    examples = build_examples(domains, pool, config)
+    return TrainingData(config, pool, examples, guard.rejected, guard.closest)
+
+
+def continued_pool(
+    domains: Sequence[Domain], held_out: Sequence[str], data: TrainingData, n: int
+) -> list[GeneratedInstruction]:
+    """``n`` instructions of the generator that made ``data``'s pool, gone on past it: the
+    pool's instructions first (the generator is one stream of draws), then new ones under the
+    same evaluation guard. For what needs more instructions than the adapter was trained on."""
+    return instruction_pool(
+        domains, EvaluationGuard(held_out), replace(data.config, instructions=n)
+    )
