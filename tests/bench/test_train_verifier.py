@@ -6,8 +6,8 @@ from __future__ import annotations
 import json
 import shutil
 from collections.abc import Callable
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -127,13 +127,15 @@ def test_a_tiny_run_trains_the_adapter_then_the_head_and_exports_both(tmp_path: 
         data=DataConfig(instructions=60, examples=24),  # 6 of them vanilla or option-given-intent
         adapter=AdapterConfig(top_layers=1, rank=2, epochs=1, accumulation=4, dtype="float32"),
         item_head=ItemHeadConfig(head_blocks=3, head_examples=6, head_steps=20),
-        intent_head=IntentHeadConfig(intent_blocks=2, intent_examples=60, intent_steps=20),
+        intent_head=IntentHeadConfig(intent_blocks=2, intent_examples=70, intent_steps=20),
     )
     run = tmp_path / "run"
     summary = train_verifier(config, run, progress=False)
     assert summary["item_head_examples"] == sum(summary["item_head_roles"].values()) == 6
     assert len(list((run / FEATURES_DIR).glob("*/*.npz"))) == 1
-    assert summary["intent_head_examples"] == 60
+    assert summary["intent_head_examples"] == 70
+    assert summary["intent_head_instructions_beyond_the_pool"] == 10  # the pool is 60
+    assert summary["intent_head_max_jaccard_to_evaluation"] <= 0.8
     assert len(list((run / INTENT_FEATURES_DIR).glob("*/*.npz"))) == 2  # chunks of 50
     again = train_verifier(config, run, progress=False)
     assert again["item_head_sha256"] == summary["item_head_sha256"]

@@ -34,6 +34,7 @@ from ups.verify.adaptation.dataset import (
 )
 from ups.verify.adaptation.examples import Example, ExampleMaker
 from ups.verify.adaptation.grammar import GeneratedInstruction
+from ups.verify.adaptation.guard import EvaluationGuard
 from ups.verify.adaptation.trainer import AdapterConfig, train_adapter
 from ups.verify.intent_head import (
     INTENT_HEAD_FILE,
@@ -399,6 +400,7 @@ def train_intent_head(
     adapter = run.file(ADAPTER_FILE)
     model = LocalModel.load(base, adapter=adapter)
     chosen = intent_examples(data, config, seed)
+    guard = EvaluationGuard(tasks.evaluation_instructions())
     source = {"adapter": file_sha256(adapter), "blocks": config.intent_blocks}
     started = time.perf_counter()
 
@@ -425,6 +427,10 @@ def train_intent_head(
         "intent_head_file": INTENT_HEAD_FILE,
         "intent_head_sha256": file_sha256(path),
         "intent_head_examples": len(chosen),
+        "intent_head_instructions_beyond_the_pool": max(0, len(chosen) - len(data.instructions)),
+        "intent_head_max_jaccard_to_evaluation": max(
+            guard.similarity(s.text) for _, s, _ in chosen
+        ),
         "intent_head_training_loss": fit.training_loss,
         "intent_head_validation_loss": fit.validation_loss,
         "intent_head_best_step": fit.best_step,

@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ups.config import SettingError, at_least, open_unit
+from ups.verify.grouped_softmax import group_normalisers
 
 INTENT_HEAD_FILE = "intent_head.safetensors"
 """The head's file, in a training run and beside the shipped adapter."""
@@ -251,8 +252,7 @@ def fit_intent_head(
     def losses() -> torch.Tensor:
         """Each prompt's cross-entropy against its target."""
         scores = ((x @ v) * (m @ u)[owners]).sum(-1)
-        top = torch.zeros(n).scatter_reduce(0, owners, scores.detach(), "amax", include_self=False)
-        summed = torch.zeros(n).index_add(0, owners, torch.exp(scores - top[owners]))
+        top, summed = group_normalisers(scores, owners, n)
         matched = torch.exp(scores - top[owners]) / summed[owners]
         gate = torch.sigmoid(m @ w + b)[owners]
         probability = (1 - gate) * matched + gate / size[owners]

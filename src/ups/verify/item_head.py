@@ -27,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ups.config import SettingError, at_least
+from ups.verify.grouped_softmax import group_normalisers
 from ups.verify.prompts import PromptRole
 
 ITEM_HEAD_FILE = "item_head.safetensors"
@@ -168,11 +169,7 @@ def fit_item_head(
     for _ in range(config.head_steps):
         optimiser.zero_grad()
         logits = x @ weight
-        # a softmax within each prompt's items: its log-normaliser, shifted by its largest logit
-        top = torch.zeros(n_prompts).scatter_reduce(
-            0, prompt, logits.detach(), "amax", include_self=False
-        )
-        summed = torch.zeros(n_prompts).index_add(0, prompt, torch.exp(logits - top[prompt]))
+        top, summed = group_normalisers(logits, prompt, n_prompts)
         log_normaliser = torch.log(summed) + top
         loss = -(share * (logits - log_normaliser[prompt])).sum() / n_prompts
         loss.backward()  # type: ignore[no-untyped-call]
