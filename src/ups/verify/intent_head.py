@@ -159,7 +159,7 @@ class IntentHeadConfig:
         metadata={
             "help": "intent-probability prompts fitted on, one per generated instruction: the "
             "adapter's pool, continued by its generator beyond --instructions (8000 put 0.86 "
-            "on the intended side of dev instructions, 2400 0.77)"
+            "on the intended side of dev instructions, 2400 0.77; 24000 did no better)"
         },
     )
     intent_rank: int = field(default=4, metadata={"help": "rank of the match score"})
