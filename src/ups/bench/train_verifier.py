@@ -64,6 +64,8 @@ HEAD_OUTPUTS = {
 }
 """The run's files of the head stages, as the run directory describes them."""
 T = TypeVar("T")
+IntentPrompt = tuple[Example, GeneratedInstruction, tuple[float, ...]]
+"""An intent-probability prompt, the instruction it asks about, and its target distribution."""
 
 
 @dataclass(frozen=True)
@@ -138,9 +140,11 @@ def train_verifier(
     started = time.perf_counter()
     data = training_data(tasks.verification_domains(), tasks.evaluation_instructions(), config.data)
     _write_data(run, data)
+    # before any training, so that a pool the grammar cannot give fails at once
+    intents = intent_examples(data, config.intent_head, _intent_seed(config))
     generated = time.perf_counter() - started
     if adapter_from is not None:
-        return _head_for_adapter(config, run, data, adapter_from, command, progress)
+        return _head_for_adapter(config, run, data, intents, adapter_from, command, progress)
     base = converted_dir(resolve_source(config.base))
     columns = (
         TextColumn("training the adapter"),
@@ -157,7 +161,7 @@ def train_verifier(
             append_record(run.file(LOSS_FILE), {"step": step, "loss": loss})
 
         report = train_adapter(data.examples, config.adapter, base, run.path, on_step=on_step)
-    head = _train_heads(config, run, data, progress)
+    head = _train_heads(config, run, data, intents, progress)
     losses = [(int(r["step"]), float(r["loss"])) for r in read_records(run.file(LOSS_FILE))]
     figure = plot_loss(losses, run.file("loss.png"))
     summary = {
@@ -214,6 +218,7 @@ def _head_for_adapter(
     config: VerifierTrainingConfig,
     run: RunDir,
     data: TrainingData,
+    intents: list[IntentPrompt],
     source: Path,
     command: str,
     progress: bool,
@@ -225,7 +230,7 @@ def _head_for_adapter(
         shutil.copyfile(source / ADAPTER_FILE, adapter)
     if file_sha256(adapter) != summary.get("adapter_sha256"):
         raise ValueError(f"{adapter} is not the adapter its manifest in {source} describes")
-    summary.update(_train_heads(config, run, data, progress))
+    summary.update(_train_heads(config, run, data, intents, progress))
     summary["config"] = asdict(config)
     summary["item_head_command"] = summary["intent_head_command"] = command
     run.file(ADAPTER_MANIFEST).write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
@@ -238,16 +243,31 @@ def _head_for_adapter(
     return summary
 
 
+def _intent_seed(config: VerifierTrainingConfig) -> int:
+    """The seed of the intent prompts and of the intent head's fit (the examples' is the
+    data's seed + 1, :func:`~ups.verify.adaptation.dataset.build_examples`)."""
+    return config.data.seed + 2
+
+
 def _train_heads(
-    config: VerifierTrainingConfig, run: RunDir, data: TrainingData, progress: bool
+    config: VerifierTrainingConfig,
+    run: RunDir,
+    data: TrainingData,
+    intents: list[IntentPrompt],
+    progress: bool,
 ) -> dict[str, Any]:
     """Both heads, fitted to the run's adapter; their manifest fields."""
     items = train_item_head(config.item_head, run, data.examples, config.base, progress=progress)
-    seed = config.data.seed + 2  # the examples' rng is seed + 1 (build_examples)
-    intents = train_intent_head(
-        config.intent_head, run, data, config.base, seed=seed, progress=progress
+    fitted = train_intent_head(
+        config.intent_head,
+        run,
+        intents,
+        len(data.instructions),
+        config.base,
+        seed=_intent_seed(config),
+        progress=progress,
     )
-    return {**items, **intents}
+    return {**items, **fitted}
 
 
 def item_examples(examples: list[Example], n: int) -> list[tuple[Example, tuple[float, ...]]]:
@@ -360,9 +380,7 @@ def train_item_head(
     }
 
 
-def intent_examples(
-    data: TrainingData, config: IntentHeadConfig, seed: int
-) -> list[tuple[Example, GeneratedInstruction, tuple[float, ...]]]:
+def intent_examples(data: TrainingData, config: IntentHeadConfig, seed: int) -> list[IntentPrompt]:
     """Intent-probability prompts (intents in random order) of the first
     ``config.intent_examples`` generated instructions, with their target distributions. Beyond
     the adapter's pool the same generator goes on, so the adapter's instructions come first
@@ -388,23 +406,24 @@ def intent_examples(
 def train_intent_head(
     config: IntentHeadConfig,
     run: RunDir,
-    data: TrainingData,
+    chosen: list[IntentPrompt],
+    pool_size: int,
     base: str,
     *,
     seed: int,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Read the intent features of the adapted model, then fit the intent head."""
+    """Read the intent features of the adapted model on the prompts :func:`intent_examples`
+    chose (of the adapter's ``pool_size`` instructions and any beyond), then fit the head."""
     from ups.verify.backends.local import LocalModel
 
     adapter = run.file(ADAPTER_FILE)
     model = LocalModel.load(base, adapter=adapter)
-    chosen = intent_examples(data, config, seed)
     guard = EvaluationGuard(tasks.evaluation_instructions())
     source = {"adapter": file_sha256(adapter), "blocks": config.intent_blocks}
     started = time.perf_counter()
 
-    def read(item: tuple[Example, GeneratedInstruction, tuple[float, ...]]) -> dict[str, Any]:
+    def read(item: IntentPrompt) -> dict[str, Any]:
         example, spec, target = item
         labels = letters(len(target))
         found = model.intent_features(example.messages, spec.text, labels, config.intent_blocks)
@@ -427,7 +446,7 @@ def train_intent_head(
         "intent_head_file": INTENT_HEAD_FILE,
         "intent_head_sha256": file_sha256(path),
         "intent_head_examples": len(chosen),
-        "intent_head_instructions_beyond_the_pool": max(0, len(chosen) - len(data.instructions)),
+        "intent_head_instructions_beyond_the_pool": max(0, len(chosen) - pool_size),
         "intent_head_max_jaccard_to_evaluation": max(
             guard.similarity(s.text) for _, s, _ in chosen
         ),
