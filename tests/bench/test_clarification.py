@@ -12,6 +12,7 @@ import pytest
 from ups import tasks
 from ups.bench.clarification import ClarificationConfig, calibration_mismatch, run_clarification
 from ups.bench.verifier_noise import VerifierNoiseModel
+from ups.config import SettingError
 from ups.records import read_records
 from ups.types import Category, Episode, Query, ScoredEpisode
 from ups.verify.backends.base import ChoiceDistribution, Completion, Prompt
@@ -146,3 +147,10 @@ def test_a_calibration_scored_another_way_is_named_with_the_option_to_pass(
     # episodes the noise model scored (a test device, no language model) are not checked
     manifest.write_text(json.dumps({"config": {"verifier": asdict(VerifierNoiseModel())}}))
     assert calibration_mismatch(config, "local:smollm2", manifest) is None
+
+
+def test_the_clarification_benchmark_checks_and_hands_on_the_same_readings() -> None:
+    config = ClarificationConfig(intent_reading="branches", value_reading="tokens")
+    assert config.settings() == ScoreSettings(value_reading="tokens", intent_reading="branches")
+    with pytest.raises(SettingError, match="intent_reading"):
+        ClarificationConfig(intent_reading="guess")
