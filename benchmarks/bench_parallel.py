@@ -51,8 +51,8 @@ def _records(run_dir: Path) -> dict[str, bytes]:
 
 def bench_sim(config: SimBenchConfig, workers: list[int], root: Path) -> Table:
     """One run per worker count; a row each with every step's wall time beside the total, so
-    that the steps which do not scale (the verifier's scoring in this process, a step's last
-    episodes running alone) show."""
+    that the steps which do not scale (a step's last items running alone, a worker's start-up)
+    show."""
     runs: list[tuple[int, float, dict[str, float], dict[str, bytes]]] = []
     for count in workers:
         run_dir = root / f"workers-{count}"

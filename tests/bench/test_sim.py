@@ -162,7 +162,11 @@ def test_two_workers_write_the_records_of_one(tmp_path: Path) -> None:
             config, run_dir, progress=False, parallelism=Parallelism(workers=workers)
         )
         benchmark.run_all()
-        assert list(benchmark.step_seconds) == ["collect, steer base", "score logits"]
+        assert list(benchmark.step_seconds) == [
+            "collect, steer base",
+            "score calibration",
+            "score test",
+        ]
         files[workers] = {
             str(p.relative_to(run_dir)): p.read_bytes()
             for p in sorted(run_dir.rglob("*"))

@@ -26,7 +26,6 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
-from functools import cached_property
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -34,7 +33,7 @@ import numpy as np
 from rich.progress import Progress
 
 from ups import tasks
-from ups.bench.collect import score_episodes
+from ups.bench.collect import ScoringRecords, ScoringResult, score_one
 from ups.bench.fidelity import episode_fidelity, trace_fidelity
 from ups.bench.figures import plot_reality, plot_steering
 from ups.bench.reality import RealityEvaluation, evaluate_reality, has_real_outcomes
@@ -62,7 +61,6 @@ from ups.tasks.base import Task
 from ups.tasks.instructions import SPLITS, Split, SplitSpec
 from ups.types import Episode, ScoredEpisode
 from ups.users import SimulatedUser
-from ups.verify.backends.base import Backend
 from ups.verify.config import VerifierConfig
 from ups.verify.scores import SCORE_FUNCTIONS
 
@@ -263,6 +261,28 @@ class ClosedLoop:
         return execute
 
 
+@dataclass(frozen=True)
+class EpisodeScoring:
+    """Scores of labelled episodes by one score function, as a :class:`~ups.parallel.Job`:
+    each worker opens the verifier through the shared response cache, and builds the score
+    function, once (its per-instruction work is then reused across that worker's episodes)."""
+
+    llm: str
+    score: str
+    verifier: VerifierConfig
+    """The readings of the score function (its own ``score`` is UPS's, not this job's)."""
+    cache_path: Path | None = None
+
+    def start(self) -> Callable[[Episode], ScoringResult]:
+        from ups.verify.scores import score_function
+
+        backend = open_verifier_backend(self.llm, self.cache_path)
+        scorer = LanguageModelScorer(
+            score_function(self.score, backend, self.verifier.settings()), self.llm
+        )
+        return functools.partial(score_one, scorer)
+
+
 StepT = TypeVar("StepT")
 
 
@@ -311,6 +331,8 @@ class SimBenchmark:
     parallelism: Parallelism = SEQUENTIAL
     _unavailable: dict[str, str] = field(default_factory=dict)
     _workers: Workers | None = field(default=None, init=False, repr=False)
+    _scoring_jobs: dict[str, EpisodeScoring] = field(default_factory=dict, init=False, repr=False)
+    """One job per score function, kept so that a run's workers start each once."""
     step_seconds: dict[str, float] = field(default_factory=dict, init=False)
     """Wall seconds of each step of the last :meth:`run_all` (where a parallel run loses its
     speed-up); kept off the records, which must not depend on how fast the machine was."""
@@ -325,10 +347,6 @@ class SimBenchmark:
         )
 
     # ------------------------------------------------------------------ components
-    @cached_property
-    def backend(self) -> Backend:
-        return open_verifier_backend(self.config.steering.verifier.llm, self.cache_path)
-
     def closed_loop(self, method: Method) -> ClosedLoop | None:
         """The closed-loop executions of ``method``, or None when it cannot run (said why)."""
         config = replace(self.config.steering, method=method)
@@ -398,20 +416,27 @@ class SimBenchmark:
 
     # ------------------------------------------------------------------ 2. UQ comparison
     def scored(self, score: str, split: Split) -> tuple[list[ScoredEpisode], dict[str, str]]:
-        from ups.verify.scores import score_function
-
-        verifier = self.config.steering.verifier
-        scorer = LanguageModelScorer(
-            score_function(score, self.backend, verifier.settings()), verifier.llm
-        )
-        outcome = score_episodes(
-            self.episodes(split),
-            scorer,
-            self.run.file(f"scored/{score}/{split}.jsonl"),
-            progress=self.progress,
-            description=f"{score} {split}",
-        )
+        records, work = self._scoring_work(score, split)
+        self._run([work])
+        outcome = records.outcome()
         return outcome.scored, outcome.failures
+
+    def _scoring_work(self, score: str, split: Split) -> tuple[ScoringRecords, RecordedWork]:
+        """The scores of ``split``'s episodes already recorded, and the scoring of the others."""
+        records = ScoringRecords(
+            self.episodes(split), self.run.file(f"scored/{score}/{split}.jsonl")
+        )
+        job = self._scoring_jobs.setdefault(
+            score,
+            EpisodeScoring(
+                self.config.steering.verifier.llm,
+                score,
+                self.config.steering.verifier,
+                self.cache_path,
+            ),
+        )
+        work = RecordedWork(f"scoring {split} ({score})", job, records.missing, records.record)
+        return records, work
 
     def uq(self, score: str) -> UQEvaluation:
         calibration, cal_failures = self.scored(score, "calibration")
@@ -502,30 +527,41 @@ class SimBenchmark:
 
     # ------------------------------------------------------------------ 4. everything + report
     def run_all(self) -> dict[str, Any]:
-        """Every step, on one set of workers (each started once, not once per step)."""
+        """Every step, on one set of workers (each started once, not once per step), in three
+        passes over them: what needs no verifier, the calibration scores that q-hat needs, then
+        the test scores beside the methods that steer with q-hat."""
         self.step_seconds = {}
-        uncalibrated = [m for m in self.config.methods if not needs_calibration(Method(m))]
+        methods = [Method(m) for m in self.config.methods]
+        uncalibrated = [m for m in methods if not needs_calibration(m)]
+        calibrated = [m for m in methods if needs_calibration(m)]
+        scores = list(self.config.scores)
+        steering_score = self.config.steering.verifier.score
+        calibration_scores = scores + ([steering_score] if calibrated else [])
         with Workers(self.parallelism) as self._workers:
             try:
-                # the episodes of both splits, and the methods that need no q-hat, in one pass
                 works = [self._episode_work(split)[1] for split in SPLITS]
-                works += [w for m in uncalibrated if (w := self._trace_work(Method(m))[1])]
                 self._timed(
-                    f"collect, steer {'/'.join(uncalibrated) or 'nothing'}",
-                    functools.partial(self._run, works),
+                    f"collect, steer {'/'.join(m.value for m in uncalibrated) or 'nothing'}",
+                    functools.partial(self._run, works + self._trace_works(uncalibrated)),
                 )
-                uq = {
-                    score: self._timed(f"score {score}", functools.partial(self.uq, score))
-                    for score in self.config.scores
-                }
-                traces = {}
-                for method in self.config.methods:  # those in the pass above are recorded
-                    steer = functools.partial(self.traces, Method(method))
-                    done = method in uncalibrated
-                    traces[method] = steer() if done else self._timed(f"steer {method}", steer)
+                works = [
+                    self._scoring_work(score, "calibration")[1]
+                    for score in dict.fromkeys(calibration_scores)
+                ]
+                self._timed("score calibration", functools.partial(self._run, works))
+                works = [self._scoring_work(score, "test")[1] for score in scores]
+                self._timed(
+                    " and steer ".join(["score test", *(m.value for m in calibrated)]),
+                    functools.partial(self._run, works + self._trace_works(calibrated)),
+                )
+                uq = {score: self.uq(score) for score in scores}  # every score is recorded now
+                traces = {method.value: self.traces(method) for method in methods}
             finally:
                 self._workers = None
         return self.report(uq, traces)
+
+    def _trace_works(self, methods: list[Method]) -> list[RecordedWork]:
+        return [work for method in methods if (work := self._trace_work(method)[1])]
 
     def _timed(self, step: str, run: Callable[[], StepT]) -> StepT:
         started = time.perf_counter()
