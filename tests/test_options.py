@@ -74,3 +74,32 @@ def test_two_dataclasses_give_one_command_their_options_separately() -> None:
     assert received["overrides"] == {"inner": {"k": 5}} and received["execution"] == {"workers": 3}
     CliRunner().invoke(both, [])
     assert received["overrides"] == {} and received["execution"] == {}
+
+
+@dataclass(frozen=True)
+class Readings:
+    reading: str = field(default="head", metadata={"help": "how a reply is read"})
+
+
+@dataclass(frozen=True)
+class Verifier(Readings):
+    llm: str = field(default="local:x", metadata={"help": "the verifier's backend"})
+
+
+inherited = typer.Typer()
+
+
+@inherited.command()
+@config_options(Verifier)
+def run_inherited(overrides: dict[str, Any] | None = None) -> None:
+    received.update(overrides=overrides)
+
+
+def test_a_class_lists_its_own_options_before_the_ones_it_inherits() -> None:
+    """Dataclass inheritance puts the base's fields first; the help should not open the
+    verifier's section with a reading before the backend it reads."""
+    help_text = CliRunner().invoke(inherited, ["--help"]).output
+    assert help_text.index("--llm") < help_text.index("--reading")
+    result = CliRunner().invoke(inherited, ["--reading", "reply", "--llm", "local:y"])
+    assert result.exit_code == 0, result.output
+    assert received["overrides"] == {"reading": "reply", "llm": "local:y"}

@@ -115,9 +115,12 @@ def _shown(value: Any) -> str:
 def _leaves(
     cls: type, default: Any, path: tuple[str, ...], exclude: frozenset[str]
 ) -> Iterator[tuple[tuple[str, ...], Field[Any], Any, Any]]:
-    """``(path, field, hint, default value)`` of every leaf field, nested ones flattened."""
+    """``(path, field, hint, default value)`` of every leaf field, nested ones flattened; a
+    class's own fields before those it inherits, so that ``--help`` opens a section with what
+    the section is about (the verifier's backend and score, then the readings it shares)."""
     hints = typing.get_type_hints(cls)
-    for item in fields(cls):
+    own = set(vars(cls).get("__annotations__", {}))
+    for item in sorted(fields(cls), key=lambda field: field.name not in own):
         if item.name in exclude or not item.init:
             continue
         value = getattr(default, item.name) if default is not None else item.default
