@@ -103,3 +103,29 @@ def test_a_distribution_without_any_option_is_an_unscorable_episode(tmp_path: Pa
         scorer.score(EPISODES[0])
     outcome = score_episodes(EPISODES[:2], scorer, tmp_path / "scored.jsonl", progress=False)
     assert outcome.scored == [] and set(outcome.failures) == {e.episode_id for e in EPISODES[:2]}
+
+
+def test_results_handed_back_by_workers_are_recorded_like_scores_made_here(
+    tmp_path: Path,
+) -> None:
+    """A worker returns an unscorable episode as a value, since an exception with its own
+    constructor does not survive pickling; recorded in order, the files are score_episodes'."""
+    import pickle
+
+    from ups.bench.collect import ScoringRecords, Unscorable, score_one
+
+    with pytest.raises(TypeError):  # why Unscorable exists
+        pickle.loads(pickle.dumps(UnscorableEpisodeError("e", "why")))
+    scorer = LanguageModelScorer(FakeFlakyScore(), "fake")
+    results = [pickle.loads(pickle.dumps(score_one(scorer, e))) for e in EPISODES]
+    unscorable = {e.episode_id for e in EPISODES if e.queries[0].n_options % 2 == 1}
+    assert {r.episode_id for r in results if isinstance(r, Unscorable)} == unscorable
+    records = ScoringRecords(EPISODES, tmp_path / "workers" / "scored.jsonl")
+    assert records.missing == EPISODES
+    for result in results:
+        records.record(result)
+    here = score_episodes(EPISODES, scorer, tmp_path / "here" / "scored.jsonl", progress=False)
+    assert records.outcome() == here
+    for name in ("scored.jsonl", "scored.failures.jsonl"):
+        assert (tmp_path / "workers" / name).read_bytes() == (tmp_path / "here" / name).read_bytes()
+    assert ScoringRecords(EPISODES, tmp_path / "workers" / "scored.jsonl").missing == []

@@ -267,18 +267,17 @@ class EpisodeScoring:
     each worker opens the verifier through the shared response cache, and builds the score
     function, once (its per-instruction work is then reused across that worker's episodes)."""
 
-    llm: str
-    score: str
     verifier: VerifierConfig
-    """The readings of the score function (its own ``score`` is UPS's, not this job's)."""
+    """The backend, the score function and its readings."""
     cache_path: Path | None = None
 
     def start(self) -> Callable[[Episode], ScoringResult]:
         from ups.verify.scores import score_function
 
-        backend = open_verifier_backend(self.llm, self.cache_path)
+        verifier = self.verifier
+        backend = open_verifier_backend(verifier.llm, self.cache_path)
         scorer = LanguageModelScorer(
-            score_function(self.score, backend, self.verifier.settings()), self.llm
+            score_function(verifier.score, backend, verifier.settings()), verifier.llm
         )
         return functools.partial(score_one, scorer)
 
@@ -426,15 +425,8 @@ class SimBenchmark:
         records = ScoringRecords(
             self.episodes(split), self.run.file(f"scored/{score}/{split}.jsonl")
         )
-        job = self._scoring_jobs.setdefault(
-            score,
-            EpisodeScoring(
-                self.config.steering.verifier.llm,
-                score,
-                self.config.steering.verifier,
-                self.cache_path,
-            ),
-        )
+        verifier = replace(self.config.steering.verifier, score=score)
+        job = self._scoring_jobs.setdefault(score, EpisodeScoring(verifier, self.cache_path))
         work = RecordedWork(f"scoring {split} ({score})", job, records.missing, records.record)
         return records, work
 
