@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from ups import tasks
-from ups.bench.collect import score_episodes
+from ups.bench.collect import ScoringRecords, Unscorable, score_episodes, score_one
 from ups.bench.episodes import generate_split
 from ups.bench.policy_model import default_policy_model
 from ups.bench.scorers import (
@@ -110,10 +111,6 @@ def test_results_handed_back_by_workers_are_recorded_like_scores_made_here(
 ) -> None:
     """A worker returns an unscorable episode as a value, since an exception with its own
     constructor does not survive pickling; recorded in order, the files are score_episodes'."""
-    import pickle
-
-    from ups.bench.collect import ScoringRecords, Unscorable, score_one
-
     with pytest.raises(TypeError):  # why Unscorable exists
         pickle.loads(pickle.dumps(UnscorableEpisodeError("e", "why")))
     scorer = LanguageModelScorer(FakeFlakyScore(), "fake")
