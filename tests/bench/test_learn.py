@@ -53,6 +53,8 @@ def test_settings_are_checked_before_anything_runs(tmp_path: Path) -> None:
         replace(NO_ENSEMBLE, collectors=("ups",), deployments=("hg_dagger+residual",))
     with pytest.raises(SettingError, match="collection_condition = 'moon'"):
         replace(NO_ENSEMBLE, collection_condition="moon")
+    with pytest.raises(SettingError, match=r"budget = 7: must be at most the stream \(6\)"):
+        replace(NO_ENSEMBLE, stream=6, budget=7)
     policy = str(tasks.get("nut_square").simulated().shipped_models()["policy"])
     with pytest.raises(SettingError, match="an ensemble of >= 3"):
         LearnBenchmark(replace(LearnBenchConfig(), ensemble=(policy,)), tmp_path / "run")

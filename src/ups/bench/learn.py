@@ -141,6 +141,13 @@ class LearnBenchConfig:
         all_of("conditions", self.conditions, conditions)
         for name, value in (("stream", self.stream), ("budget", self.budget)):
             at_least(name, value, 1)
+        if self.budget > self.stream:
+            raise SettingError(
+                "budget",
+                self.budget,
+                f"must be at most the stream ({self.stream}): each trajectory is one scenario of "
+                "it; lengthen the stream or lower the budget",
+            )
         at_least("n_calibration", self.n_calibration, 1)
         at_least("n_test", self.n_test, 1)
         all_of("collectors", self.collectors, COLLECTORS)
