@@ -83,6 +83,30 @@ def test_training_is_deterministic_given_the_seed(tmp_path: Path) -> None:
     )
 
 
+def test_a_correction_that_does_not_carry_over_to_held_out_records_is_not_applied(
+    tmp_path: Path,
+) -> None:
+    # the held-out records' human corrects by the opposite of the training records' human:
+    # every step of training moves the residual away from them, so it must stay at zero
+    learned = records(10, 30, seed=5)
+    _, validation = CorrectionData.from_records(learned).split(
+        TINY.validation_fraction, TINY.training_seed
+    )
+    held_out = {int(g) for g in np.unique(validation.groups)}
+    contradicted = [
+        replace(r, human_actions=r.base_actions - (r.human_actions - r.base_actions))
+        if i in held_out
+        else r
+        for i, r in enumerate(learned)
+    ]
+    corrections = train_corrections(contradicted, replace(TINY, iterations=400), tmp_path)
+    assert corrections.manifests[RESIDUAL_DIR]["result"]["best_step"] == 0
+    obs, base = steps(100, np.random.default_rng(7))
+    np.testing.assert_array_equal(corrections.residual.predict(obs, base), 0.0)
+    # the gate's labels were not contradicted: it did learn
+    assert corrections.manifests[GATE_DIR]["result"]["best_step"] > 0
+
+
 def test_a_folder_trained_on_other_data_is_not_reused(tmp_path: Path) -> None:
     short = replace(TINY, iterations=20, validate_every=10)
     train_corrections(records(4, 20, seed=0), short, tmp_path)

@@ -23,6 +23,16 @@ def test_constant_dimension_is_centred_not_blown_up() -> None:
     np.testing.assert_allclose(scaled[:, 1], 0.5, atol=1e-6)
 
 
+def test_fitting_about_zero_keeps_zero_at_zero_whatever_the_signs() -> None:
+    data = np.array([[0.1, -4.0, 0.0], [0.5, 2.0, 0.0], [0.3, -1.0, 0.0]])
+    normalizer = MinMaxNormalizer.fit_about_zero(data)
+    np.testing.assert_allclose(normalizer.scale, [2.0, 0.25, 1.0])
+    np.testing.assert_array_equal(normalizer.normalize(np.zeros((1, 3))), 0.0)
+    np.testing.assert_allclose(
+        normalizer.normalize(data)[:, :2], [[0.2, -1.0], [1.0, 0.5], [0.6, -0.25]]
+    )
+
+
 def test_torch_and_numpy_paths_agree_and_tensors_round_trip() -> None:
     data = np.random.default_rng(1).uniform(-3, 3, size=(50, 4))
     normalizer = MinMaxNormalizer.fit(data)

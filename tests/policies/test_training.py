@@ -42,8 +42,8 @@ CONFIG = TrainConfig(steps=100, batch_size=8, learning_rate=0.05, warmup_steps=0
 
 def test_training_stops_after_patience_evaluations_and_keeps_the_best(tmp_path: Path) -> None:
     model = _model()
-    # best at the 3rd evaluation (step 30), then 3 without improvement: stop at step 60
-    scripted = ScriptedValidation(model, [3.0, 2.0, 1.0, 1.5, 1.0, 2.0, 9.0])
+    # the initial weights (step 0) first; best at step 30, then 3 without improvement: stop at 60
+    scripted = ScriptedValidation(model, [4.0, 3.0, 2.0, 1.0, 1.5, 1.0, 2.0, 9.0])
     result = train(
         model,
         _loss(model),
@@ -53,11 +53,13 @@ def test_training_stops_after_patience_evaluations_and_keeps_the_best(tmp_path: 
         validation=Validation(scripted, every=10, patience=3),
     )
     assert (result.steps, result.best_step, result.best_validation_loss) == (60, 30, 1.0)
-    assert model.weight.item() == scripted.seen[2]
+    assert model.weight.item() == scripted.seen[3]
     logged = [
-        r["validation_loss"] for r in read_records(tmp_path / "log.jsonl") if "validation_loss" in r
+        (r["step"], r["validation_loss"])
+        for r in read_records(tmp_path / "log.jsonl")
+        if "validation_loss" in r
     ]
-    assert logged == [3.0, 2.0, 1.0, 1.5, 1.0, 2.0]
+    assert logged == [(0, 4.0), (10, 3.0), (20, 2.0), (30, 1.0), (40, 1.5), (50, 1.0), (60, 2.0)]
     # resuming a stopped run trains no further and ends with the same best weights
     again = _model()
     resumed = train(
@@ -68,7 +70,23 @@ def test_training_stops_after_patience_evaluations_and_keeps_the_best(tmp_path: 
         validation=Validation(ScriptedValidation(again, []), every=10, patience=3),
     )
     assert (resumed.resumed_from, resumed.best_step) == (60, 30)
-    assert again.weight.item() == scripted.seen[2]
+    assert again.weight.item() == scripted.seen[3]
+
+
+def test_a_model_no_step_improves_ends_with_its_initial_weights(tmp_path: Path) -> None:
+    model = _model()
+    initial = model.weight.item()
+    scripted = ScriptedValidation(model, [1.0, 2.0, 3.0])
+    result = train(
+        model,
+        _loss(model),
+        CONFIG,
+        checkpoint=tmp_path / "ckpt.pt",
+        validation=Validation(scripted, every=10, patience=2),
+    )
+    assert (result.steps, result.best_step, result.best_validation_loss) == (20, 0, 1.0)
+    assert scripted.seen[0] == initial != scripted.seen[1]
+    assert model.weight.item() == initial
 
 
 def test_validation_settings_are_checked() -> None:

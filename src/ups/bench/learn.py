@@ -49,8 +49,16 @@ from ups.learn.dagger import EnsembleGate, TrajectorySummary, collect_trajectory
 from ups.learn.data import load_records
 from ups.learn.deploy import LearnedProposal
 from ups.learn.effort import mean_effort, record_effort
+from ups.learn.models import read_manifest
 from ups.learn.recalibration import Recalibration
-from ups.learn.training import CURVES_FILE, LearnConfig, learnable_data, train_corrections
+from ups.learn.training import (
+    CURVES_FILE,
+    GATE_DIR,
+    RESIDUAL_DIR,
+    LearnConfig,
+    learnable_data,
+    train_corrections,
+)
 from ups.outcomes import TaskOutcomes
 from ups.parallel import SEQUENTIAL, Job, Parallelism, Workers
 from ups.policies.diffusion import DiffusionPolicy
@@ -573,16 +581,15 @@ class LearnBenchmark:
             )
             calibration[condition] = {**recal.to_dict(), "audit_after": audit.to_dict()}
         trained = [c for c in config.collectors if c not in self._unavailable]
+
+        def held_out(collector: str, part: str) -> dict[str, Any]:
+            manifest = read_manifest(self.residual_dir(collector) / part)
+            metrics: dict[str, Any] = manifest["validation_metrics"]
+            return metrics | {"kept_step": manifest["result"]["best_step"]}
+
         training = {
-            c: json.loads((self.residual_dir(c) / "residual" / "manifest.json").read_text())[
-                "validation_metrics"
-            ]
-            | {
-                "gate_" + k: v
-                for k, v in json.loads(
-                    (self.residual_dir(c) / "gate" / "manifest.json").read_text()
-                )["validation_metrics"].items()
-            }
+            c: held_out(c, RESIDUAL_DIR)
+            | {"gate_" + k: v for k, v in held_out(c, GATE_DIR).items()}
             for c in trained
         }
         payload = {
@@ -637,6 +644,13 @@ def mode_balance(traces: list[ExecutionTrace], outcomes: TaskOutcomes) -> dict[s
     return dict(sorted(reached.items()))
 
 
+def _kept(step: int) -> str:
+    """Which weights early stopping kept, in words (step 0: the model is left as it started)."""
+    if step == 0:
+        return "untrained: no step beat its initial weights on held-out records"
+    return f"kept step {step}"
+
+
 def render_markdown(payload: dict[str, Any]) -> str:
     config = payload["config"]
     lines = [
@@ -662,8 +676,9 @@ def render_markdown(payload: dict[str, Any]) -> str:
         lines.append(f"- {method}: **not trained** ({reason}); its re-deployment did not run")
     for method, m in payload["training"].items():
         lines.append(
-            f"- {method}: residual explains {m.get('explained', float('nan')):.2f} of the "
-            f"correction's variance; gate precision {m['gate_precision']:.2f}, recall "
+            f"- {method}: residual ({_kept(m['kept_step'])}) explains "
+            f"{m.get('explained', float('nan')):.2f} of the correction's variance; gate "
+            f"({_kept(m['gate_kept_step'])}) precision {m['gate_precision']:.2f}, recall "
             f"{m['gate_recall']:.2f}, AUROC {m['gate_auroc']:.2f}"
         )
     for condition, by_deployment in payload["steering"].items():

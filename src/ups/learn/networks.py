@@ -58,7 +58,13 @@ def _mlp(sizes: list[int]) -> nn.Sequential:
 
 class CorrectionNetwork(nn.Module):
     """(normalised observation, normalised base action) -> ``out_dim`` raw outputs, through
-    ``head`` hidden layers."""
+    ``head`` hidden layers.
+
+    The output layer starts at zero, so an untrained residual corrects nothing (its
+    corrections are scaled about zero) and an untrained gate says 0.5, which does not exceed
+    its default threshold: a model that early stopping keeps at its initial weights, because no
+    step did better on held-out interventions, leaves the base policy as it is.
+    """
 
     def __init__(
         self,
@@ -75,6 +81,8 @@ class CorrectionNetwork(nn.Module):
         joint = (config.obs_encoder[-1] if config.obs_encoder else obs_dim) + config.action_encoder
         self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise([joint, *head]))
         self.head = nn.Linear(head[-1] if head else joint, out_dim)
+        nn.init.zeros_(self.head.weight)
+        nn.init.zeros_(self.head.bias)
 
     def forward(
         self, obs: torch.Tensor, action: torch.Tensor, generator: torch.Generator | None = None

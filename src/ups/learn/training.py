@@ -174,7 +174,7 @@ def train_corrections(
         obs_norm,
         action_norm,
         seed=config.training_seed,
-        delta_normalizer=MinMaxNormalizer.fit(training.deltas[training.flags]),
+        delta_normalizer=MinMaxNormalizer.fit_about_zero(training.deltas[training.flags]),
     )
     gate = GatingClassifier.build(
         config.network,
@@ -313,7 +313,7 @@ def plot_training_curves(out_dir: Path) -> Path:
                 axis.plot(*zip(*points, strict=True), label=label)
         manifest = read_manifest(out_dir / name)
         best = manifest["result"].get("best_step")
-        if best:
+        if best is not None:
             axis.axvline(best, color="grey", linestyle=":", label=f"kept (step {best})")
         axis.set_title(f"{name} ({'MSE, normalised' if name == RESIDUAL_DIR else 'weighted BCE'})")
         axis.set_xlabel("step")

@@ -31,17 +31,26 @@ class MinMaxNormalizer:
     @classmethod
     def fit(cls, data: npt.NDArray[np.floating[Any]]) -> MinMaxNormalizer:
         """Fit to ``data`` of shape ``(N, D)`` (any leading axes are flattened)."""
-        flat = np.asarray(data, dtype=np.float64).reshape(-1, np.shape(data)[-1])
-        if flat.shape[0] == 0:
-            raise ValueError("cannot fit a normalizer to an empty dataset")
-        if not np.all(np.isfinite(flat)):
-            raise ValueError("cannot fit a normalizer to data with NaN or infinite values")
+        flat = _checked(data)
         low, high = flat.min(axis=0), flat.max(axis=0)
         span = high - low
         constant = span < CONSTANT_RANGE
         scale = np.where(constant, 1.0, 2.0 / np.where(constant, 1.0, span))
         offset = (high + low) / 2.0
         return cls(scale=scale.astype(np.float32), offset=offset.astype(np.float32))
+
+    @classmethod
+    def fit_about_zero(cls, data: npt.NDArray[np.floating[Any]]) -> MinMaxNormalizer:
+        """Fit a scaling that keeps zero at zero: each dimension's largest magnitude maps to 1.
+
+        For signed quantities whose zero means something (a correction: none), so that a
+        tanh output of 0 is exactly that, whatever the signs the data happen to have.
+        """
+        flat = _checked(data)
+        reach = np.abs(flat).max(axis=0)
+        constant = reach < CONSTANT_RANGE
+        scale = np.where(constant, 1.0, 1.0 / np.where(constant, 1.0, reach))
+        return cls(scale=scale.astype(np.float32), offset=np.zeros_like(scale, dtype=np.float32))
 
     @property
     def dim(self) -> int:
@@ -87,3 +96,13 @@ class MinMaxNormalizer:
             raise ValueError(
                 f"expected vectors of size {self.dim} in the last axis, got shape {np.shape(x)}"
             )
+
+
+def _checked(data: npt.NDArray[np.floating[Any]]) -> npt.NDArray[np.float64]:
+    """``data`` as ``(N, D)`` float64 (any leading axes flattened), or why it cannot be fitted."""
+    flat = np.asarray(data, dtype=np.float64).reshape(-1, np.shape(data)[-1])
+    if flat.shape[0] == 0:
+        raise ValueError("cannot fit a normalizer to an empty dataset")
+    if not np.all(np.isfinite(flat)):
+        raise ValueError("cannot fit a normalizer to data with NaN or infinite values")
+    return flat

@@ -10,7 +10,10 @@ versions and thread count (1) produce the same weights.
 Models trained on little data (a residual policy on a few hundred intervention steps) overfit
 long before their step budget: with a :class:`Validation`, the loop evaluates a held-out loss,
 keeps the best weights and stops once the loss has not improved for ``patience`` evaluations.
-That state is checkpointed too, so early stopping resumes exactly as well.
+The initial weights are evaluated too, before the first step, so that a model no step improves
+on held-out data ends as it started (for a residual whose output starts at zero: no correction)
+rather than as its least bad trained state. That state is checkpointed too, so early stopping
+resumes exactly as well.
 """
 
 from __future__ import annotations
@@ -135,7 +138,8 @@ def train(
 
     ``checkpoint`` is rewritten every ``checkpoint_every`` steps and at the end; ``log`` gets one
     JSON line per ``log_every`` steps with the mean loss (and one per validation with
-    ``validation_loss``). With ``validation`` the model ends with its best validated weights.
+    ``validation_loss``). With ``validation`` the model ends with its best validated weights,
+    the initial ones (step 0) among them.
     """
     optimizer = torch.optim.AdamW(
         model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay
@@ -165,6 +169,8 @@ def train(
     if bar:
         bar.start()
     done = start
+    if validation is not None and start == 0:
+        _evaluate(model, validation, best, 0, log)
     try:
         for step in range(start, config.steps):
             if best.stopped:
@@ -192,10 +198,7 @@ def train(
                 if bar is not None and task is not None:
                     bar.update(task, status=f"loss {last_mean:.4f}")
             if validation is not None and (done % validation.every == 0 or done == config.steps):
-                held_out = _validate(model, validation)
-                best.update(done, held_out, model, validation.patience)
-                if log is not None:
-                    append_record(log, {"step": done, "validation_loss": held_out})
+                _evaluate(model, validation, best, done, log)
             if done % config.checkpoint_every == 0 or done == config.steps or best.stopped:
                 _save(checkpoint, done, model, optimizer, schedule, rng, torch_rng, ema, best)
             if bar is not None and task is not None:
@@ -217,14 +220,19 @@ def train(
     )
 
 
-def _validate(model: nn.Module, validation: Validation) -> float:
+def _evaluate(
+    model: nn.Module, validation: Validation, best: _Best, step: int, log: Path | None
+) -> None:
+    """The held-out loss of the weights after ``step`` steps, kept if best and logged."""
     model.eval()
     with torch.no_grad():
         loss = float(validation.loss())
     model.train()
     if not np.isfinite(loss):
         raise FloatingPointError(f"the validation loss became {loss}; check the held-out data")
-    return loss
+    best.update(step, loss, model, validation.patience)
+    if log is not None:
+        append_record(log, {"step": step, "validation_loss": loss})
 
 
 def _save(
