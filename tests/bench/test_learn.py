@@ -153,5 +153,5 @@ def test_a_method_whose_records_cannot_teach_a_gate_is_reported_not_trained(
     benchmark = LearnBenchmark(NO_ENSEMBLE, tmp_path, progress=False)
     assert benchmark.train("hg_dagger") is None
     assert benchmark.traces("shifted", "hg_dagger+residual") == []
-    assert "the gate needs steps where the robot acted" in benchmark._unavailable["hg_dagger"]
+    assert "the gate needs steps where a person" in benchmark._unavailable["hg_dagger"]
     assert not (tmp_path / "residual" / "hg_dagger").exists()

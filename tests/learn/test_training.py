@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from learn.synthetic import TINY, correction, intervened, records, steps
+from learn.synthetic import GATE_AT, TINY, correction, intervened, records, steps
 from ups.learn.data import CorrectionData
 from ups.learn.models import MANIFEST_FILE, WEIGHTS_FILE, GatingClassifier, ResidualPolicy
 from ups.learn.training import (
@@ -20,6 +20,7 @@ from ups.learn.training import (
     load_corrections,
     train_corrections,
 )
+from ups.steer.interventions import InterventionRecord
 
 
 def test_the_residual_recovers_the_correction_on_fresh_states(
@@ -117,6 +118,36 @@ def test_a_folder_trained_on_other_data_is_not_reused(tmp_path: Path) -> None:
 
 def test_data_that_cannot_teach_the_gate_is_refused_before_training(tmp_path: Path) -> None:
     every_step = [replace(r, flags=np.ones_like(r.flags)) for r in records(4, 10, seed=0)]
-    with pytest.raises(ValueError, match="the gate needs steps where the robot acted"):
+    with pytest.raises(ValueError, match="the gate needs steps where a person"):
         train_corrections(every_step, TINY, tmp_path)
+    # the robot's own steps come only from phases nobody watched: not a decision either
+    unasked = [replace(r, flags=np.zeros_like(r.flags), monitored=False) for r in every_step]
+    with pytest.raises(ValueError, match="every monitored step of the records is an"):
+        train_corrections(every_step + unasked, TINY, tmp_path)
     assert not any(tmp_path.iterdir())
+
+
+def test_the_gate_does_not_learn_from_phases_nobody_watched(tmp_path: Path) -> None:
+    # phases the robot ran unasked in a corner where the person would have stepped in (first
+    # coordinate above GATE_AT, second above 0.5), recorded with clear flags: the default gate
+    # ignores them; one that learns from them too (the paper's) outweighs the watched
+    # positives there (64 of them, times the positive weight 1024 / 256 = 4, against 640)
+    watched = records(16, 40, seed=2)
+    rng = np.random.default_rng(3)
+    unasked = []
+    for i in range(16):
+        obs, base = steps(40, rng)
+        obs[:, 0] = rng.uniform(GATE_AT, 1.0, 40)
+        obs[:, 1] = rng.uniform(0.5, 1.0, 40)
+        record = InterventionRecord(f"unasked/{i:03d}", "p", obs, base, base, np.zeros(40, bool))
+        unasked.append(replace(record, monitored=False))
+    fresh, base = steps(4000, np.random.default_rng(97))
+    corner = intervened(fresh) & (fresh[:, 1] > 0.5)
+
+    def recall(unmonitored: bool, out: Path) -> float:
+        config = replace(TINY, iterations=600, gate_unmonitored=unmonitored)
+        gate = train_corrections(watched + unasked, config, out).gate
+        return float(np.mean(gate.fires(fresh[corner], base[corner])))
+
+    assert recall(False, tmp_path / "monitored") > 0.9
+    assert recall(True, tmp_path / "all") < 0.5

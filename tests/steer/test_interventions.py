@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +74,13 @@ def test_records_round_trip_and_count_flagged_steps(tmp_path: Path) -> None:
     assert (loaded.execution_id, loaded.phase, loaded.steps) == ("test/001", "place", 3)
     for name in ("observations", "base_actions", "human_actions", "flags"):
         np.testing.assert_array_equal(getattr(loaded, name), getattr(record, name))
+    assert loaded.monitored
+    unasked = replace(record, flags=np.zeros(4, bool), monitored=False)
+    assert not InterventionRecord.load(unasked.save(tmp_path / "u.npz")).monitored
+    # a record written before the field existed was learned from as monitored
+    with np.load(tmp_path / "u.npz") as data:
+        np.savez(tmp_path / "old.npz", **{k: data[k] for k in data.files if k != "monitored"})
+    assert InterventionRecord.load(tmp_path / "old.npz").monitored
 
 
 def test_arrays_of_different_lengths_are_refused() -> None:

@@ -189,6 +189,7 @@ def test_a_supervised_intervention_runs_a_sample_and_the_person_corrects_where_i
         assert phase.executed_sample is not None  # a sample ran, not the teleoperator alone
         assert record.steps == phase.intervention_steps == int(record.flags.sum())
         assert 0 < phase.intervention_steps < phase.steps == len(record.flags)
+        assert record.monitored  # the person watched every step: clear flags are their choice
         np.testing.assert_allclose(record.human_actions, np.array(phase.actions))
         # the robot first ran the sample closed loop on its noise, as an execution does
         assert not record.flags[:ha].any()
@@ -618,5 +619,6 @@ def test_mixed_proposals_record_their_source_and_run_on_the_policy_that_drew_the
     assert [r.phase for r in result.autonomous] == ["grasp", "place"]
     for record, phase in zip(result.autonomous, result.trace.phases, strict=True):
         assert not record.flags.any() and record.observations.shape == (4, 1)
+        assert not record.monitored  # executed unasked: nobody decided not to intervene
         np.testing.assert_array_equal(record.base_actions, np.asarray(phase.actions))
         np.testing.assert_array_equal(record.human_actions, record.base_actions)

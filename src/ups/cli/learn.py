@@ -103,7 +103,7 @@ def evaluate(
             fail("--model", model, f"has no {part}/manifest.json: train it with `ups learn train`")
     from ups.learn.data import CorrectionData, load_records
     from ups.learn.metrics import gate_metrics, residual_metrics
-    from ups.learn.training import load_corrections
+    from ups.learn.training import GATE_DIR, load_corrections
 
     corrections = load_corrections(model)
     data = CorrectionData.from_records(load_records(interventions))
@@ -115,9 +115,14 @@ def evaluate(
             f"holds {data.obs_dim}-D observations / {data.action_dim}-D actions, the model "
             f"takes {expected[0]} / {expected[1]}",
         )
+    # judged on the steps it learned from: unmonitored ones too if it was (as every gate was
+    # before the choice existed)
+    unmonitored = bool(
+        corrections.manifests[GATE_DIR]["learn_config"].get("gate_unmonitored", True)
+    )
     metrics = {
         "residual": residual_metrics(corrections.residual, data),
-        "gate": gate_metrics(corrections.gate, data),
+        "gate": gate_metrics(corrections.gate, data.gate_steps(unmonitored)),
         "records": data.n_records,
         "trained_on": corrections.manifests["residual"]["data"]["sha256"],
         "evaluated_on": data.sha256(),

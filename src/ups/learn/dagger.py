@@ -215,6 +215,7 @@ def collect_trajectory(
         base_actions=run.base_actions,
         human_actions=run.executed,
         flags=run.flags,
+        monitored=True,  # the supervisor (a person, or the ensemble's trigger) decides every step
     )
     summary = TrajectorySummary(
         seed=seed,

@@ -1,11 +1,15 @@
 """Intervention records as training data for the residual policy and the gate.
 
 The residual learns the human's correction only where the human was in control (flag set);
-the gate learns the flag itself, so it needs steps of both kinds: the robot's own phases
+the gate learns the flag itself, so it needs steps of both kinds: the robot's own steps
 (flag clear, recorded with the executed action as both base and human action) as well as the
-intervened ones. Validation is split by record, never by step: neighbouring steps of one
-trajectory are nearly identical, and a split inside a trajectory would validate on copies of
-the training data.
+intervened ones, but only from monitored records (``InterventionRecord.monitored``), where a
+clear flag is somebody's decision that the robot was doing fine. A phase UPS executed without
+asking anyone is not: learning "no intervention" from it would teach the gate to stay quiet
+exactly where the verifier was wrong.
+
+Validation is split by record, never by step: neighbouring steps of one trajectory are nearly
+identical, and a split inside a trajectory would validate on copies of the training data.
 """
 
 from __future__ import annotations
@@ -53,6 +57,8 @@ class CorrectionData:
     """``(N,)``"""
     groups: npt.NDArray[np.int64]
     """``(N,)``: index of the record each step came from."""
+    monitored: npt.NDArray[np.bool_]
+    """``(N,)``: whether the step's record was monitored (its flag is a decision)."""
 
     @classmethod
     def from_records(cls, records: Sequence[InterventionRecord]) -> CorrectionData:
@@ -73,6 +79,7 @@ class CorrectionData:
             human_actions=np.concatenate([r.human_actions for r in kept]).astype(np.float32),
             flags=np.concatenate([r.flags for r in kept]).astype(bool),
             groups=np.concatenate([np.full(len(r.flags), i) for i, r in enumerate(kept)]),
+            monitored=np.concatenate([np.full(len(r.flags), r.monitored) for r in kept]),
         )
 
     def __len__(self) -> int:
@@ -99,7 +106,13 @@ class CorrectionData:
     def sha256(self) -> str:
         """A fingerprint of the data, for the manifest of every model trained on it."""
         digest = hashlib.sha256()
-        for array in (self.observations, self.base_actions, self.human_actions, self.flags):
+        for array in (
+            self.observations,
+            self.base_actions,
+            self.human_actions,
+            self.flags,
+            self.monitored,
+        ):
             digest.update(str(array.shape).encode())
             digest.update(np.ascontiguousarray(array).tobytes())
         return digest.hexdigest()
@@ -111,7 +124,13 @@ class CorrectionData:
             self.human_actions[mask],
             self.flags[mask],
             self.groups[mask],
+            self.monitored[mask],
         )
+
+    def gate_steps(self, unmonitored: bool = False) -> CorrectionData:
+        """The steps the gate learns from and is judged on: those of monitored records, or
+        every step with ``unmonitored``."""
+        return self if unmonitored else self.select(self.monitored)
 
     def split(self, validation_fraction: float, seed: int) -> tuple[CorrectionData, CorrectionData]:
         """(training, validation) with whole records on each side, drawn by ``seed``.

@@ -58,6 +58,13 @@ class LearnConfig:
     gate_threshold: float = field(
         default=0.5, metadata={"help": "gate probability above which the residual applies"}
     )
+    gate_unmonitored: bool = field(
+        default=False,
+        metadata={
+            "help": "the gate also learns 'no intervention' from records nobody monitored "
+            "(phases the robot executed unasked), as the paper's does"
+        },
+    )
     training_seed: int = field(
         default=0, metadata={"help": "seed of the validation split, weights and batches"}
     )
@@ -110,18 +117,18 @@ def load_corrections(directory: Path) -> Corrections:
     )
 
 
-def check_learnable(data: CorrectionData) -> None:
+def check_learnable(data: CorrectionData, config: LearnConfig) -> None:
     """Fail before any training when the data cannot teach both models."""
     if not data.flags.any():
         raise ValueError(
             "no step of the records is flagged as an intervention: the residual has nothing "
             "to learn; record executions in which the human took over"
         )
-    if data.flags.all():
+    if data.gate_steps(config.gate_unmonitored).flags.all():
         raise ValueError(
-            "every step of the records is an intervention: the gate needs steps where the "
-            "robot acted as well; record whole executions (the robot's own phases too, "
-            "ExecutionResult.autonomous)"
+            "every monitored step of the records is an intervention: the gate needs steps "
+            "where a person (or a trigger) watched and let the robot act as well; record whole "
+            "supervised executions, not only the person's steps"
         )
 
 
@@ -129,7 +136,7 @@ def learnable_data(records: Sequence[InterventionRecord], config: LearnConfig) -
     """The records as training data, or a ValueError saying why they cannot teach both
     models: what every caller checks before any training starts."""
     data = CorrectionData.from_records(records)
-    check_learnable(data)
+    check_learnable(data, config)
     data.split(config.validation_fraction, config.training_seed)
     return data
 
@@ -193,12 +200,14 @@ def train_corrections(
         common,
         progress,
     )
-    weight = positive_weight(training)
+    gate_training = training.gate_steps(config.gate_unmonitored)
+    gate_validation = validation.gate_steps(config.gate_unmonitored)
+    weight = positive_weight(gate_training)
     _fit(
         gate,
-        _gate_loss(gate, training, config.batch_size, weight),
-        _gate_loss(gate, validation, None, weight),
-        lambda: gate_metrics(gate, validation),
+        _gate_loss(gate, gate_training, config.batch_size, weight),
+        _gate_loss(gate, gate_validation, None, weight),
+        lambda: gate_metrics(gate, gate_validation),
         config,
         out_dir / GATE_DIR,
         common,

@@ -30,6 +30,13 @@ class InterventionRecord:
     """``(T, A)``: what the human did (and the robot executed)."""
     flags: npt.NDArray[np.bool_]
     """``(T,)`` bool: whether the human was in control at that step."""
+    monitored: bool = True
+    """Whether an intervention could have happened at every step: a person watched (a
+    supervised or teleoperated phase, HG-DAgger) or a trigger was checked (EnsembleDAgger).
+    Only then is a clear flag a decision not to intervene. A phase the robot executed on its
+    own because the prediction set was one option had nobody watching: its clear flags say
+    nobody was asked, not that nobody would have stepped in, so the gate does not learn from
+    it (the residual, which learns from flagged steps only, is unaffected)."""
 
     def __post_init__(self) -> None:
         t = self.observations.shape[0]
@@ -56,6 +63,7 @@ class InterventionRecord:
             base_actions=self.base_actions,
             human_actions=self.human_actions,
             flags=self.flags,
+            monitored=self.monitored,
         )
         return path
 
@@ -69,6 +77,8 @@ class InterventionRecord:
                 base_actions=data["base_actions"],
                 human_actions=data["human_actions"],
                 flags=data["flags"].astype(bool),
+                # records written before the field existed were all learned from as monitored
+                monitored=bool(data["monitored"]) if "monitored" in data.files else True,
             )
 
 

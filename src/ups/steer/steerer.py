@@ -446,7 +446,7 @@ class Steerer:
                 plan.actions,
                 np.zeros(len(plan.actions), dtype=bool),
             )
-            return self._acted(proposal.phase, run, [robot], sample, record=record)
+            return self._acted(proposal.phase, run, [robot], sample, record=record, monitored=False)
         if intervention is InterventionMode.SUPERVISED:
             return self.supervise(proposal, run, rng, record=record)
         return self.teleoperate(proposal.phase, run, rng, record=record)
@@ -509,7 +509,7 @@ class Steerer:
             completion = self._hand_over(proposal.phase, intent, policy, seen, rng, shadow=record)
             if len(completion.executed):
                 segments.append(completion)
-        return self._acted(proposal.phase, run, segments, sample, record=record)
+        return self._acted(proposal.phase, run, segments, sample, record=record, monitored=True)
 
     def teleoperate(
         self, phase: str, run: _Run, rng: np.random.Generator, *, record: bool
@@ -519,7 +519,7 @@ class Steerer:
         human = self._hand_over(
             phase, run.spec.user_intent, self.policy, run.history, rng, shadow=record
         )
-        return self._acted(phase, run, [human], None, record=record)
+        return self._acted(phase, run, [human], None, record=record, monitored=True)
 
     def _hand_over(
         self,
@@ -550,9 +550,10 @@ class Steerer:
         sample: int | None,
         *,
         record: bool,
+        monitored: bool,
     ) -> Acted:
         """What the phase's segments add up to, with its record when ``record`` (and any
-        step was taken)."""
+        step was taken); ``monitored``: whether a person watched the phase."""
         after = [o for segment in segments for o in segment.after]
         executed = np.concatenate([segment.executed for segment in segments])
         flags = np.concatenate([segment.flags for segment in segments])
@@ -565,6 +566,7 @@ class Steerer:
                 base_actions=np.concatenate([segment.base() for segment in segments]),
                 human_actions=executed,
                 flags=flags,
+                monitored=monitored,
             )
         return Acted(after, executed, sample, int(flags.sum()), intervention)
 
