@@ -12,8 +12,8 @@ long before their step budget: with a :class:`Validation`, the loop evaluates a 
 keeps the best weights and stops once the loss has not improved for ``patience`` evaluations.
 The initial weights are evaluated too, before the first step, so that a model no step improves
 on held-out data ends as it started (for a residual whose output starts at zero: no correction)
-rather than as its least bad trained state. That state is checkpointed too, so early stopping
-resumes exactly as well.
+rather than as its least bad trained state. The early-stopping state is checkpointed too, so
+a stopped or interrupted run resumes exactly as well.
 """
 
 from __future__ import annotations
