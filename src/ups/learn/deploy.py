@@ -17,7 +17,7 @@ from ups.config import SettingError
 from ups.imagine.mixture import PolicyMix
 from ups.imagine.protocols import Policy, SeededPolicy
 from ups.learn.combined import CombinedPolicy
-from ups.learn.training import GATE_DIR, RESIDUAL_DIR, load_corrections
+from ups.learn.training import corrections_problem, load_corrections
 from ups.steer.factory import SteeringParts
 
 COMBINED = "combined"
@@ -44,14 +44,9 @@ class LearnedProposal:
     )
 
     def __post_init__(self) -> None:
-        if self.residual_dir:
-            for part in (RESIDUAL_DIR, GATE_DIR):
-                if not (Path(self.residual_dir) / part / "manifest.json").is_file():
-                    raise SettingError(
-                        "residual_dir",
-                        self.residual_dir,
-                        f"has no {part}/manifest.json: train it with `ups learn train`",
-                    )
+        problem = corrections_problem(Path(self.residual_dir)) if self.residual_dir else None
+        if problem is not None:
+            raise SettingError("residual_dir", self.residual_dir, problem)
 
     def apply(self, parts: SteeringParts) -> SteeringParts:
         """``parts`` with the learned correction in the proposer (unchanged without one)."""

@@ -103,6 +103,15 @@ class Corrections:
     manifests: dict[str, dict[str, Any]]
 
 
+def corrections_problem(directory: Path) -> str | None:
+    """Why ``directory`` is not a residual + gate folder (None when it is), checked before
+    anything is loaded so that a wrong path fails in one line."""
+    for part in (RESIDUAL_DIR, GATE_DIR):
+        if not (directory / part / MANIFEST_FILE).is_file():
+            return f"has no {part}/{MANIFEST_FILE}: train it with `ups learn train`"
+    return None
+
+
 def load_corrections(directory: Path) -> Corrections:
     """The residual and gate that :func:`train_corrections` wrote to ``directory``."""
     residual = ResidualPolicy.load(directory / RESIDUAL_DIR)

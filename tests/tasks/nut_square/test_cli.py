@@ -7,6 +7,7 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -126,6 +127,35 @@ def test_rollouts_world_model_and_evaluation(root: Path) -> None:
     assert f"success: {success:.1%}" in out
 
 
+def test_evaluate_with_untrained_corrections_runs_the_base_policy_in_a_run_of_its_own(
+    root: Path,
+) -> None:
+    """An untrained residual corrects nothing and its gate never fires (both output layers
+    start at zero), so the corrected policy's episodes are the base policy's on the same seeds."""
+    from learn.synthetic import TINY
+    from ups.learn.models import GatingClassifier, ResidualPolicy
+    from ups.learn.training import GATE_DIR, RESIDUAL_DIR
+    from ups.policies.normalizer import MinMaxNormalizer
+    from ups.tasks.nut_square.layout import OBS_DIM
+
+    rng = np.random.default_rng(0)
+    obs_norm = MinMaxNormalizer.fit(rng.uniform(-1, 1, (8, OBS_DIM)))
+    action_norm = MinMaxNormalizer.fit(rng.uniform(-1, 1, (8, 7)))
+    deltas = MinMaxNormalizer.fit_about_zero(rng.uniform(-1, 1, (8, 7)))
+    corrections = root / "corrections"
+    ResidualPolicy.build(TINY.network, obs_norm, action_norm, seed=0, delta_normalizer=deltas).save(
+        corrections / RESIDUAL_DIR, {}
+    )
+    GatingClassifier.build(TINY.network, obs_norm, action_norm, seed=1, threshold=0.5).save(
+        corrections / GATE_DIR, {}
+    )
+    out = _run("evaluate", "--root", str(root), "--episodes", "1", "--residual", str(corrections))
+    runs = list(root.glob("eval-residual-*"))
+    assert len(runs) == 1 and f"+ residual {corrections}" in out
+    base = list(read_records(root / "eval" / "episodes.jsonl"))
+    assert list(read_records(runs[0] / "episodes.jsonl")) == base
+
+
 def test_fidelity_writes_its_measurement(root: Path) -> None:
     out = _run(
         "fidelity",
@@ -158,6 +188,10 @@ def test_fidelity_writes_its_measurement(root: Path) -> None:
         (["fidelity", "--k", "0"], "error: --k 0: must be at least 1"),
         (["train-policy", "--steps", "0"], "error: --steps 0: must be at least 1"),
         (["evaluate", "--policy", "/nonexistent"], "error: --policy /nonexistent: must be an"),
+        (
+            ["evaluate", "--residual", "/nonexistent"],
+            "error: --residual /nonexistent: has no residual/manifest.json: train it with",
+        ),
         (["train-world-model", "--data", "/nonexistent.hdf5"], "error: --data /nonexistent.hdf5"),
     ],
 )

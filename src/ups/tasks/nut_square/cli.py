@@ -339,12 +339,20 @@ def evaluate(
     condition: Annotated[
         str, typer.Option(help="Deployment condition: where the nut starts (nominal, shifted).")
     ] = "nominal",
+    residual: Annotated[
+        Path | None,
+        typer.Option(
+            help="Residual + gate folder (`ups learn train`, or a `ups bench learn` run's "
+            "residual/METHOD): run the policy with its gated correction."
+        ),
+    ] = None,
 ) -> None:
     """Run the policy on fresh seeds and print its success and mode rates.
 
     Episode i uses seed SEED_START + i; a rerun with a larger --episodes extends the run and
     the rates printed are those of the first --episodes episodes.
     """
+    from ups.learn.training import corrections_problem
     from ups.tasks.nut_square.conditions import CONDITIONS
     from ups.tasks.nut_square.pipeline import TaskRoot, evaluate_policy
 
@@ -352,8 +360,11 @@ def evaluate(
     _model_spec("--policy", policy)
     if condition not in CONDITIONS:
         fail("--condition", condition, f"must be one of {', '.join(CONDITIONS)}")
+    problem = corrections_problem(residual) if residual is not None else None
+    if problem is not None:
+        fail("--residual", residual, problem)
     summary, name = evaluate_policy(
-        TaskRoot(root), policy, episodes, seed_start, out, condition=condition
+        TaskRoot(root), policy, episodes, seed_start, out, condition=condition, residual=residual
     )
     typer.echo(f"policy: {name}" + ("" if condition == "nominal" else f"; condition: {condition}"))
     _print_summary(summary)

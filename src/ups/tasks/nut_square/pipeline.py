@@ -31,6 +31,7 @@ from ups.tasks.nut_square.demos import DART_ACTION_NOISE
 from ups.world_models.loading import LearnedWorldModel
 
 if TYPE_CHECKING:
+    from ups.imagine.protocols import Policy
     from ups.runs import Step
 
 SHIPPED = "shipped"
@@ -299,15 +300,23 @@ def evaluate_policy(
     out: Path | None = None,
     progress: bool = True,
     condition: str = "nominal",
+    residual: Path | None = None,
 ) -> tuple[EvaluationSummary, str]:
     """Closed-loop episodes on seeds ``seed_start ...``; the summary covers exactly those.
 
     ``condition`` names a deployment regime (:mod:`~ups.tasks.nut_square.conditions`); it is
     checked before anything is loaded, and recorded in the run's configuration unless nominal
-    (so nominal evaluation runs made before conditions existed still resume).
+    (so nominal evaluation runs made before conditions existed still resume). ``residual`` is a
+    residual + gate folder (``ups learn train``): the policy then runs with its gated
+    correction (:class:`~ups.learn.combined.CombinedPolicy`), the robot a user deploys after
+    learning, judged by real outcomes rather than by held-out records; the run is kept apart
+    from the base policy's, keyed by the two models' weights.
     """
+    from ups.learn.combined import CombinedPolicy
+    from ups.learn.models import WEIGHTS_FILE
+    from ups.learn.training import GATE_DIR, RESIDUAL_DIR, load_corrections
     from ups.policies.runner import run_episodes
-    from ups.runs import RunDir
+    from ups.runs import RunDir, file_sha256
     from ups.tasks.nut_square.conditions import get_condition
 
     get_condition(condition)
@@ -316,15 +325,28 @@ def evaluate_policy(
     config: dict[str, Any] = {"policy": name}
     if condition != "nominal":
         config["condition"] = condition
+    run_policy: Policy = loaded
+    default_out = root.evaluation_under(condition)
+    if residual is not None:
+        corrections = load_corrections(residual)
+        run_policy = CombinedPolicy(loaded, corrections.residual, corrections.gate)
+        weights = {
+            part: file_sha256(residual / part / WEIGHTS_FILE) for part in (RESIDUAL_DIR, GATE_DIR)
+        }
+        config["residual"] = {"path": str(residual), "sha256": weights}
+        default_out = default_out.with_name(
+            f"{default_out.name}-residual-{weights[RESIDUAL_DIR][:8]}"
+        )
+        name = f"{name} + residual {residual}"
     run = RunDir.open(
-        out or root.evaluation_under(condition),
+        out or default_out,
         kind="nut-square/evaluation",
         config=config,
         seeds={"seed_start": seed_start},
     )
     summary = run_episodes(
         partial(make_env, condition),
-        loaded,
+        run_policy,
         range(seed_start, seed_start + episodes),
         run.path / "episodes.jsonl",
         progress=progress,
