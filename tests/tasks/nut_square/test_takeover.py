@@ -235,43 +235,17 @@ def test_ensemble_members_differ_by_their_seed_only(tmp_path: Path) -> None:
     assert len(members) == 3 and members[0].config == shipped_policy().config
 
 
-def test_a_robot_that_stops_moving_with_the_nut_is_taken_over_after_the_stall_window() -> None:
+def test_a_robot_that_stops_moving_is_taken_over_after_the_stall_window() -> None:
     from ups.tasks.nut_square.takeover import STALL_STEPS
 
-    lifted = (0.0, -0.1, 0.93)
-    hovering = state(nut=lifted, yaw_deg=30, grip_to_handle=HELD)
+    hovering = state(nut=ON_TABLE, yaw_deg=30, grip_to_handle=AWAY, fingers=OPEN)
     monitor = TakeoverMonitor("left")
     assert not any(monitor.deviates(hovering) for _ in range(STALL_STEPS - 1))
     assert monitor.deviates(hovering) and monitor.reason == "stalled"
-    # a robot that keeps moving the nut (1 mm per step) is never stalled
+    # a robot that keeps moving (1 mm per step toward the nut) is never stalled
     monitor.reset()
     moving = [
-        state(nut=(0.001 * i, -0.1, 0.93), yaw_deg=30, grip_to_handle=HELD)
+        state(nut=ON_TABLE, yaw_deg=30, grip_to_handle=(0.0, 0.0, -0.15 + 0.001 * i), fingers=OPEN)
         for i in range(2 * STALL_STEPS)
     ]
     assert not any(monitor.deviates(o) for o in moving)
-
-
-def test_a_robot_that_stops_short_of_the_handle_is_taken_over_after_the_approach_window() -> None:
-    from ups.tasks.nut_square.takeover import APPROACH_STEPS
-
-    def reaching(speed: float) -> list[Observation]:
-        """The open gripper 15 cm above the handle, descending ``speed`` metres per step."""
-        return [
-            state(
-                nut=ON_TABLE, yaw_deg=30, grip_to_handle=(0.0, 0.0, -0.15 + speed * i), fingers=OPEN
-            )
-            for i in range(2 * APPROACH_STEPS)
-        ]
-
-    monitor = TakeoverMonitor("left")
-    hovering = reaching(0.0)
-    assert not any(monitor.deviates(o) for o in hovering[:APPROACH_STEPS])
-    assert monitor.deviates(hovering[APPROACH_STEPS]) and monitor.reason == "not approaching"
-    # 1 mm a step is 4 cm over the window: progress; 0.2 mm a step is 0.8 cm: short of 1 cm
-    monitor.reset()
-    assert not any(monitor.deviates(o) for o in reaching(0.001))
-    monitor.reset()
-    slow = reaching(0.0002)
-    assert not any(monitor.deviates(o) for o in slow[:APPROACH_STEPS])
-    assert monitor.deviates(slow[APPROACH_STEPS]) and monitor.reason == "not approaching"

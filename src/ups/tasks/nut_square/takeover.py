@@ -22,22 +22,10 @@ at most 2 cm above the peg body's centre, i.e. down around the peg).
    ``COMMIT_YAW`` = 20 deg of the wrong side's +-90 deg. Before that a wrong-looking handle
    may still be on its way round, and a person would wait.
 
-4. *not approaching*: the nut has not yet been lifted, the grip site is still more than
-   ``HOLD_DISTANCE`` from the handle, and over the last ``APPROACH_STEPS`` = 40 steps (2 s) it
-   got less than ``APPROACH_PROGRESS`` = 1 cm closer to it: the robot reaches for a place the
-   nut is not and waits there (the shifted condition's typical failure: the policy goes to
-   where the demonstrations' nuts were, 5-11 cm short, and hovers). Without this rule only
-   the stall below caught it, after 80 steps, which is a whole grasp phase: in UPS's
-   supervised grasps the person then never stepped in before the phase's time ran out and
-   only ever finished grasps from a hover, which taught the residual nothing about reaching.
-   Set on base-policy episodes of development seeds (5 300 000-5 300 039, in neither the
-   collection stream nor a test split): it fires in 2 of 34 nominal successes (the robot
-   pausing to turn the gripper short of the handle, where a person may well step in too)
-   and in each of 23 shifted failures, at steps 47-62 (a 1 s window fired in 6 of the 34
-   successes).
-5. *stalled*: over the last ``STALL_STEPS`` = 80 steps (4 s) neither the gripper nor the nut
+4. *stalled*: over the last ``STALL_STEPS`` = 80 steps (4 s) neither the gripper nor the nut
    moved more than ``STALL_MOTION`` = 2 cm and the nut is not placed as asked: the robot
-   hovers or dithers with the nut (before a lift, rule 4 fires first).
+   hovers or dithers (seen in the shifted condition, where a policy left waiting for a state
+   it never reaches would otherwise run out its time with nobody stepping in).
 
 **Hand back** once the nut is held, lifted off the table (``grasp_phase_done``: 5 cm up) and its
 handle within ``HANDBACK_YAW`` = 30 deg of the intended side's +-90 deg: every deviation above
@@ -65,7 +53,6 @@ from ups.tasks.nut_square.env import NutSquareEnv
 from ups.tasks.nut_square.expert import ScriptedExpert
 from ups.tasks.nut_square.layout import obs_field
 from ups.tasks.nut_square.outcomes import (
-    HOLD_DISTANCE,
     MODE_YAW,
     MODES,
     Mode,
@@ -85,8 +72,6 @@ COMMIT_YAW = np.radians(20.0)
 HANDBACK_YAW = np.radians(30.0)
 STALL_STEPS = 80
 STALL_MOTION = 0.02
-APPROACH_STEPS = 40
-APPROACH_PROGRESS = 0.01
 
 
 def finger_gap(obs: npt.NDArray[np.floating[Any]]) -> float:
@@ -128,14 +113,6 @@ def stalled(recent: Sequence[npt.NDArray[np.floating[Any]]]) -> bool:
     return bool(gripper < STALL_MOTION and nut < STALL_MOTION)
 
 
-def not_approaching(distances: Sequence[float]) -> bool:
-    """``distances``: the grip site's last distances to the handle, before any lift; a full
-    window is ``APPROACH_STEPS + 1`` of them (the progress over ``APPROACH_STEPS`` steps)."""
-    if len(distances) <= APPROACH_STEPS:
-        return False
-    return bool(distances[-1] > HOLD_DISTANCE and distances[0] - distances[-1] < APPROACH_PROGRESS)
-
-
 def back_on_track(obs: npt.NDArray[np.floating[Any]], intent: Mode) -> bool:
     return bool(grasp_phase_done(obs) and _yaw_error(obs, intent) < HANDBACK_YAW)
 
@@ -154,7 +131,6 @@ class TakeoverMonitor:
     def reset(self) -> None:
         self._was_lifted = False
         self._recent: deque[npt.NDArray[np.floating[Any]]] = deque(maxlen=STALL_STEPS)
-        self._distances: deque[float] = deque(maxlen=APPROACH_STEPS + 1)
         self.reason: str | None = None
         """Which deviation fired last (None before any)."""
 
@@ -168,20 +144,16 @@ class TakeoverMonitor:
         if place_outcome(obs) == self.intent:
             return False
         self._recent.append(np.concatenate([obs_field(obs, "eef_pos"), obs_field(obs, "nut_pos")]))
-        if not self._was_lifted:
-            self._distances.append(float(np.linalg.norm(obs_field(obs, "handle_to_eef"))))
         checks = (
             ("closed on nothing", closed_on_nothing(obs)),
             ("dropped", dropped(obs, self._was_lifted)),
             ("wrong side", committed_to_wrong_side(obs, self.intent)),
-            ("not approaching", not self._was_lifted and not_approaching(self._distances)),
             ("stalled", stalled(self._recent)),
         )
         fired = [name for name, hit in checks if hit]
         if fired:
             self.reason = fired[0]
             self._recent.clear()
-            self._distances.clear()
         return bool(fired)
 
     def resolved(self, observation: Observation) -> bool:
