@@ -14,19 +14,25 @@ import pytest
 from ups import tasks
 from ups.bench.learn import (
     STREAM_SEED_BASE,
+    WATCHED_SEED_BASE,
     LearnBenchConfig,
     LearnBenchmark,
     collection_stream,
     effort_summary,
     mode_balance,
+    watched_stream,
 )
 from ups.bench.sim import SimScenario, scenarios
 from ups.config import SettingError
 from ups.imagine.protocols import Narration
+from ups.learn.dagger import TrajectorySummary
 from ups.records import read_records
+from ups.steer.interventions import InterventionRecord
 from ups.steer.trace import ExecutionTrace
 
-NO_ENSEMBLE = replace(LearnBenchConfig(), collectors=("ups", "hg_dagger"), deployments=("base",))
+NO_ENSEMBLE = replace(
+    LearnBenchConfig(), collectors=("ups", "hg_dagger"), deployments=("base",), watched_runs=0
+)
 
 
 def test_the_stream_alternates_categories_on_fresh_states_and_calibration_instructions() -> None:
@@ -46,6 +52,13 @@ def test_the_stream_alternates_categories_on_fresh_states_and_calibration_instru
     assert len(
         {s.seeds(0).steering for s in stream} | {s.seeds(0).steering for s in test}
     ) == 12 + len(test)
+    # the watched runs: the same instructions on states and steering seeds of their own
+    watched = watched_stream(replace(config, watched_runs=5, watched_condition="nominal"))
+    assert [s.spec.execution_id for s in watched] == [f"watched/{i:03d}" for i in range(5)]
+    assert [s.spec.seed for s in watched] == [WATCHED_SEED_BASE + i for i in range(5)]
+    assert not {s.spec.seed for s in watched} & ({s.spec.seed for s in stream} | every_seed)
+    steering = {s.seeds(0).steering for s in [*stream, *test]}
+    assert not {s.seeds(0).steering for s in watched} & steering
 
 
 def test_settings_are_checked_before_anything_runs(tmp_path: Path) -> None:
@@ -55,6 +68,10 @@ def test_settings_are_checked_before_anything_runs(tmp_path: Path) -> None:
         replace(NO_ENSEMBLE, collection_condition="moon")
     with pytest.raises(SettingError, match=r"budget = 7: must be at most the stream \(6\)"):
         replace(NO_ENSEMBLE, stream=6, budget=7)
+    with pytest.raises(SettingError, match="watched_condition = 'moon'"):
+        replace(NO_ENSEMBLE, watched_condition="moon")
+    with pytest.raises(SettingError, match="watched_runs = -1: must be at least 0"):
+        replace(NO_ENSEMBLE, watched_runs=-1)
     policy = str(tasks.get("nut_square").simulated().shipped_models()["policy"])
     with pytest.raises(SettingError, match="an ensemble of >= 3"):
         LearnBenchmark(replace(LearnBenchConfig(), ensemble=(policy,)), tmp_path / "run")
@@ -155,3 +172,53 @@ def test_a_method_whose_records_cannot_teach_a_gate_is_reported_not_trained(
     assert benchmark.traces("shifted", "hg_dagger+residual") == []
     assert "the gate needs steps where a person" in benchmark._unavailable["hg_dagger"]
     assert not (tmp_path / "residual" / "hg_dagger").exists()
+
+
+@dataclass(frozen=True)
+class FakeWatching:
+    """A watched run ``i`` in which the person stepped in when ``i`` is in ``hits``."""
+
+    task: str
+    seed: int
+    condition: str
+    method: str
+    policy_dir: str = ""
+
+    def start(self) -> Callable[[SimScenario], tuple[InterventionRecord, TrajectorySummary]]:
+        def run(scenario: SimScenario) -> tuple[InterventionRecord, TrajectorySummary]:
+            ran.append(scenario.spec.execution_id)
+            index = int(scenario.spec.execution_id.split("/")[1])
+            flags = np.zeros(4, dtype=bool)
+            flags[2:] = index == 1
+            steps = np.full((4, 2), float(index), dtype=np.float32)
+            record = InterventionRecord(
+                scenario.spec.execution_id, "trajectory", steps, steps[:, :1], steps[:, :1], flags
+            )
+            summary = TrajectorySummary(scenario.spec.seed, 4, int(flags.sum()), 1, True)
+            return record, summary
+
+        return run
+
+
+def test_watched_runs_keep_the_ones_without_a_takeover_and_resume(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr("ups.bench.learn.DaggerCollection", FakeWatching)
+    config = replace(NO_ENSEMBLE, watched_runs=3)
+    ran.clear()
+    kept = LearnBenchmark(config, tmp_path, progress=False).watched()
+    assert ran == ["watched/000", "watched/001", "watched/002"]
+    # run 1 had a takeover: its steps are not "the robot needed nobody"
+    assert [r.execution_id for r in kept] == ["watched/000", "watched/002"]
+    assert all(r.monitored and not r.flags.any() for r in kept)
+    lines = list(read_records(tmp_path / "watched" / "runs.jsonl"))
+    assert [line["intervened"] for line in lines] == [False, True, False]
+    # a rerun (the last line lost) runs only the missing run and returns the same records
+    log = tmp_path / "watched" / "runs.jsonl"
+    log.write_text("".join(line + "\n" for line in log.read_text().splitlines()[:2]))
+    ran.clear()
+    again = LearnBenchmark(config, tmp_path, progress=False).watched()
+    assert ran == ["watched/002"]
+    assert [r.execution_id for r in again] == ["watched/000", "watched/002"]
+    # and none are run or added without watched runs
+    assert LearnBenchmark(NO_ENSEMBLE, tmp_path / "none", progress=False).watched() == []

@@ -60,7 +60,7 @@ from ups.learn.training import (
     train_corrections,
 )
 from ups.outcomes import TaskOutcomes
-from ups.parallel import SEQUENTIAL, Job, Parallelism, Workers
+from ups.parallel import SEQUENTIAL, Job, Parallelism, Workers, run_in_order
 from ups.policies.diffusion import DiffusionPolicy
 from ups.records import append_record, read_records
 from ups.runs import RunDir
@@ -93,6 +93,8 @@ LABELS = {
 STREAM_SEED_BASE = 6_000_000
 """Initial states of the collection stream: apart from every other seed range of the project
 (demos, rollouts, held-out states, the benchmark's calibration and test scenarios)."""
+WATCHED_SEED_BASE = 7_000_000
+"""Initial states of the watched runs (:meth:`LearnBenchmark.watched`), apart from the rest."""
 STREAM_INDEX = 100_000
 """Offset of the stream's scenario indices, so its user and steering seeds are its own."""
 
@@ -137,6 +139,18 @@ class LearnBenchConfig:
             "shipped for the shipped ensemble)"
         },
     )
+    watched_runs: int = field(
+        default=80,
+        metadata={
+            "help": "base-policy runs in the watched condition that the simulated person "
+            "watches; those in which they never step in join every method's records as "
+            "monitored steps without an intervention, so that the gate also learns where the "
+            "robot needs nobody (0: each method's own records only, as in the paper)"
+        },
+    )
+    watched_condition: str = field(
+        default="nominal", metadata={"help": "deployment condition of the watched runs"}
+    )
     steering: SteeringConfig = field(default_factory=SteeringConfig)
     learn: LearnConfig = field(default_factory=LearnConfig)
 
@@ -146,6 +160,8 @@ class LearnBenchConfig:
         one_of("task", self.task, tasks.simulated_names())
         conditions = tasks.get(self.task).simulated().conditions
         one_of("collection_condition", self.collection_condition, conditions)
+        one_of("watched_condition", self.watched_condition, conditions)
+        at_least("watched_runs", self.watched_runs, 0)
         all_of("conditions", self.conditions, conditions)
         for name, value in (("stream", self.stream), ("budget", self.budget)):
             at_least(name, value, 1)
@@ -200,6 +216,7 @@ class LearnBenchConfig:
         return cls(
             stream=6,
             budget=2,
+            watched_runs=2,
             n_calibration=sim.n_calibration,
             n_test=sim.n_test,
             steering=sim.steering,
@@ -229,21 +246,50 @@ class LearnBenchConfig:
 def collection_stream(config: LearnBenchConfig) -> list[SimScenario]:
     """The scenarios every method collects on, in order: the calibration split's
     (instruction, intent) pairs, alternating straightforward and ambiguous, on fresh states."""
-    pairs = scenarios(config.sim(config.collection_condition, (UPS,)), "calibration")
+    names = ("collect", "collection")
+    return _stream(
+        config, config.collection_condition, config.stream, names, STREAM_SEED_BASE, STREAM_INDEX
+    )
+
+
+def watched_stream(config: LearnBenchConfig) -> list[SimScenario]:
+    """The watched runs' scenarios: built as the collection stream, on states of their own."""
+    names = ("watched", "watched")
+    return _stream(
+        config,
+        config.watched_condition,
+        config.watched_runs,
+        names,
+        WATCHED_SEED_BASE,
+        2 * STREAM_INDEX,
+    )
+
+
+def _stream(
+    config: LearnBenchConfig,
+    condition: str,
+    n: int,
+    names: tuple[str, str],
+    seed_base: int,
+    index_base: int,
+) -> list[SimScenario]:
+    """``n`` scenarios; ``names``: the execution ids' prefix and the split they record."""
+    pairs = scenarios(config.sim(condition, (UPS,)), "calibration")
     by_category: dict[str, list[SimScenario]] = {}
     for scenario in pairs:
         by_category.setdefault(scenario.spec.category, []).append(scenario)
     alternating = [s for group in zip(*by_category.values(), strict=False) for s in group]
+    prefix, split = names
     stream = []
-    for i in range(config.stream):
+    for i in range(n):
         source = alternating[i % len(alternating)]
         spec = replace(
             source.spec,
-            execution_id=f"collect/{i:03d}",
-            seed=STREAM_SEED_BASE + config.seed * 10_000 + i,
-            metadata={**source.spec.metadata, "split": "collection", "scenario": i},
+            execution_id=f"{prefix}/{i:03d}",
+            seed=seed_base + config.seed * 10_000 + i,
+            metadata={**source.spec.metadata, "split": split, "scenario": i},
         )
-        stream.append(replace(source, spec=spec, index=STREAM_INDEX + i))
+        stream.append(replace(source, spec=spec, index=index_base + i))
     return stream
 
 
@@ -484,13 +530,55 @@ class LearnBenchmark:
         return value
 
     # ------------------------------------------------------------------ 2. learning
+    def watched(self) -> list[InterventionRecord]:
+        """The watched runs in which the person never stepped in (one line per run; resumes).
+
+        The simulated person of HG-DAgger watches the base policy in the watched condition,
+        each run with an intent of the collection's instructions. A run they let finish is a
+        monitored record without a flag: states where the robot needs nobody. Every method's
+        gate learns from the same ones, outside its intervention budget and effort (a watched
+        run without a takeover costs no intervention step). Without them a gate has seen only
+        the collection condition and, elsewhere, fires where it never learned anything: the
+        residuals of ``shifted`` records then corrected nominal runs into failures.
+        """
+        log = self.run.file("watched/runs.jsonl")
+        records = self.run.file("watched/records")
+        done = {r["execution_id"] for r in read_records(log)}
+        todo = [s for s in watched_stream(self.config) if s.spec.execution_id not in done]
+        job = DaggerCollection(
+            self.config.task,
+            self.config.seed,
+            self.config.watched_condition,
+            HG_DAGGER,
+            self.config.steering.proposer.policy_dir,
+        )
+        with Progress(disable=not self.progress or not todo, transient=True) as bar:
+            task = bar.add_task("watched runs", total=len(todo))
+            for scenario, (record, summary) in zip(
+                todo, run_in_order(job, todo, self.parallelism), strict=True
+            ):
+                if summary.intervention_steps == 0:
+                    record.save(records / f"{record.execution_id.replace('/', '-')}.npz")
+                append_record(
+                    log,
+                    {
+                        "execution_id": scenario.spec.execution_id,
+                        "seed": scenario.spec.seed,
+                        "steps": summary.steps,
+                        "intervened": summary.intervention_steps > 0,
+                        "success": summary.success,
+                    },
+                )
+                bar.update(task, advance=1)
+        return load_records(records) if any(records.glob("*.npz")) else []
+
     def train(self, collector: str) -> Path | None:
         """The residual and gate of one collector's records (resumes; reruns load them), or
         None when its records cannot teach them (the reason goes into the report)."""
         if collector in self._trained:
             return self._trained[collector]
         self.collect(collector)
-        records = load_records(self.run.file(f"collect/{collector}/records"))
+        records = load_records(self.run.file(f"collect/{collector}/records")) + self.watched()
         try:
             learnable_data(records, self.config.learn)
         except ValueError as error:
@@ -592,9 +680,15 @@ class LearnBenchmark:
             | {"gate_" + k: v for k, v in held_out(c, GATE_DIR).items()}
             for c in trained
         }
+        watched = list(read_records(self.run.file("watched/runs.jsonl")))
         payload = {
             "config": asdict(config),
             "effort": effort,
+            "watched": {
+                "runs": len(watched),
+                "without_takeover": sum(1 for r in watched if not r["intervened"]),
+                "condition": config.watched_condition,
+            },
             "training": training,
             "steering": steering,
             "mode_balance": modes,
@@ -611,6 +705,7 @@ class LearnBenchmark:
             "effort.png": "human-effort rate per collection method",
             "success.png": "success (TP) per re-deployed method, condition and category",
             "collect/": "per method: trajectories.jsonl and the intervention records",
+            "watched/": "runs.jsonl and the records of the watched runs without a takeover",
             "residual/": f"per method: residual + gate, manifests, {CURVES_FILE}",
             "deploy/": "per condition and method: the simulated-benchmark run (traces)",
         }.items():
@@ -671,7 +766,14 @@ def render_markdown(payload: dict[str, Any]) -> str:
             f"| {method} | {e['trajectories']} | {e['intervention_trajectories']} "
             f"({e['budget']}) | {e['effort_rate']:.3f} | {e['success']:.2f} |"
         )
+    watched = payload["watched"]
     lines += ["", "## Residual and gate on held-out records", ""]
+    if watched["runs"]:
+        lines.append(
+            f"- every method's records include {watched['without_takeover']} of "
+            f"{watched['runs']} watched base-policy runs in `{watched['condition']}` in which "
+            "the person never stepped in (monitored steps without an intervention)"
+        )
     for method, reason in payload["not_trained"].items():
         lines.append(f"- {method}: **not trained** ({reason}); its re-deployment did not run")
     for method, m in payload["training"].items():
