@@ -246,22 +246,27 @@ class LearnBenchConfig:
 def collection_stream(config: LearnBenchConfig) -> list[SimScenario]:
     """The scenarios every method collects on, in order: the calibration split's
     (instruction, intent) pairs, alternating straightforward and ambiguous, on fresh states."""
-    names = ("collect", "collection")
     return _stream(
-        config, config.collection_condition, config.stream, names, STREAM_SEED_BASE, STREAM_INDEX
+        config,
+        config.collection_condition,
+        config.stream,
+        prefix="collect",
+        split="collection",
+        seed_base=STREAM_SEED_BASE,
+        index_base=STREAM_INDEX,
     )
 
 
 def watched_stream(config: LearnBenchConfig) -> list[SimScenario]:
     """The watched runs' scenarios: built as the collection stream, on states of their own."""
-    names = ("watched", "watched")
     return _stream(
         config,
         config.watched_condition,
         config.watched_runs,
-        names,
-        WATCHED_SEED_BASE,
-        2 * STREAM_INDEX,
+        prefix="watched",
+        split="watched",
+        seed_base=WATCHED_SEED_BASE,
+        index_base=2 * STREAM_INDEX,
     )
 
 
@@ -269,17 +274,18 @@ def _stream(
     config: LearnBenchConfig,
     condition: str,
     n: int,
-    names: tuple[str, str],
+    *,
+    prefix: str,
+    split: str,
     seed_base: int,
     index_base: int,
 ) -> list[SimScenario]:
-    """``n`` scenarios; ``names``: the execution ids' prefix and the split they record."""
+    """``n`` scenarios with execution ids ``prefix/NNN``, recorded as of ``split``."""
     pairs = scenarios(config.sim(condition, (UPS,)), "calibration")
     by_category: dict[str, list[SimScenario]] = {}
     for scenario in pairs:
         by_category.setdefault(scenario.spec.category, []).append(scenario)
     alternating = [s for group in zip(*by_category.values(), strict=False) for s in group]
-    prefix, split = names
     stream = []
     for i in range(n):
         source = alternating[i % len(alternating)]
