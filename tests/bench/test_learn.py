@@ -176,7 +176,7 @@ def test_a_method_whose_records_cannot_teach_a_gate_is_reported_not_trained(
 
 @dataclass(frozen=True)
 class FakeWatching:
-    """A watched run ``i`` in which the person stepped in when ``i`` is in ``hits``."""
+    """Watched runs of four steps; the person steps in for the last two steps of run 1 only."""
 
     task: str
     seed: int
