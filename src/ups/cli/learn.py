@@ -97,13 +97,14 @@ def evaluate(
 ) -> None:
     """How well the residual and the gate fit interventions they were not trained on: the
     residual's error against the zero correction, the gate's precision / recall / AUROC."""
+    from ups.learn.training import GATE_DIR, corrections_problem, load_corrections
+
     _records_dir("--interventions", interventions)
-    for part in ("residual", "gate"):
-        if not (model / part / "manifest.json").is_file():
-            fail("--model", model, f"has no {part}/manifest.json: train it with `ups learn train`")
+    problem = corrections_problem(model)
+    if problem is not None:
+        fail("--model", model, problem)
     from ups.learn.data import CorrectionData, load_records
     from ups.learn.metrics import gate_metrics, residual_metrics
-    from ups.learn.training import GATE_DIR, load_corrections
 
     corrections = load_corrections(model)
     data = CorrectionData.from_records(load_records(interventions))
