@@ -365,6 +365,8 @@ class LearnBenchmark:
         self._trained: dict[str, Path | None] = {}
         """Each collector's residual folder once trained (None: not trainable), so that the
         re-deployments of every condition do not collect, load and check it again."""
+        self._watched: list[InterventionRecord] | None = None
+        """The watched runs' records once run and loaded (every collector's training adds them)."""
 
     # ------------------------------------------------------------------ re-deployment runs
     def benchmark(self, condition: str, variant: str) -> SimBenchmark:
@@ -547,6 +549,8 @@ class LearnBenchmark:
         the collection condition and, elsewhere, fires where it never learned anything: the
         residuals of ``shifted`` records then corrected nominal runs into failures.
         """
+        if self._watched is not None:
+            return self._watched
         log = self.run.file("watched/runs.jsonl")
         records = self.run.file("watched/records")
         done = {r["execution_id"] for r in read_records(log)}
@@ -576,7 +580,8 @@ class LearnBenchmark:
                     },
                 )
                 bar.update(task, advance=1)
-        return load_records(records) if any(records.glob("*.npz")) else []
+        self._watched = load_records(records) if any(records.glob("*.npz")) else []
+        return self._watched
 
     def train(self, collector: str) -> Path | None:
         """The residual and gate of one collector's records (resumes; reruns load them), or
