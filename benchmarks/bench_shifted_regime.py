@@ -12,6 +12,13 @@ places the nut from the same initial state in each mode. Learning from intervent
 measuring only where the policy fails often (states where none of K samples succeeds cannot be
 fixed by choosing among samples) and the expert still succeeds.
 
+Steering picks a mode, so the table also says in how many states some sample ends in each mode,
+and the *intent ceiling*: the share of (state, intended mode) pairs in which at least one of the
+K samples achieves the intent, the success a perfect verifier choosing among these K whole
+episodes would reach on a straightforward instruction whose two intents are equally likely.
+(The steering benchmarks choose per phase among fresh interleaved proposals, which can reach
+more; this is the policy's diversity from the initial state alone.)
+
 Every episode is appended to ``OUT/episodes.jsonl`` as it ends, so a rerun resumes (and a rerun
 with a larger ``--states`` extends); the table goes to ``OUT/table.md`` and ``OUT/table.json``.
 A policy episode takes 5-15 s on one shared core (a failure runs to the 400-step limit).
@@ -146,6 +153,16 @@ def summarise(
             all(o == "failure" for o in outcomes) for outcomes in complete.values()
         ),
         "successes_per_state": {str(s): k - o.count("failure") for s, o in complete.items()},
+        "states_reaching": {
+            **{mode: sum(mode in o for o in complete.values()) for mode in MODES},
+            "both": sum(all(mode in o for mode in MODES) for o in complete.values()),
+        },
+        "intent_ceiling": (
+            sum(mode in o for o in complete.values() for mode in MODES)
+            / (len(MODES) * len(complete))
+            if complete
+            else float("nan")
+        ),
         "expert_episodes": len(expert_done),
         "expert_success_rate": expert_ok / len(expert_done) if expert_done else float("nan"),
         "nut_x_range_seen": _span(starts, "nut_x"),
@@ -165,6 +182,8 @@ HEADER = (
     "success",
     "left / right successes",
     "states with 0 of K",
+    "states reaching left / right / both",
+    "intent ceiling",
     "expert success",
 )
 
@@ -177,6 +196,8 @@ def _cells(row: dict[str, Any], k: int) -> tuple[str, ...]:
         f"{row['success_rate']:.0%}",
         f"{row['successes']['left']} / {row['successes']['right']}",
         f"{row['states_with_no_success']} of {row['states']} (K={k})",
+        "{left} / {right} / {both}".format(**row["states_reaching"]),
+        f"{row['intent_ceiling']:.0%}",
         f"{row['expert_success_rate']:.0%} of {row['expert_episodes']} (both modes)",
     )
 
