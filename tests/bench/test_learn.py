@@ -72,6 +72,9 @@ def test_settings_are_checked_before_anything_runs(tmp_path: Path) -> None:
         replace(NO_ENSEMBLE, watched_condition="moon")
     with pytest.raises(SettingError, match="watched_runs = -1: must be at least 0"):
         replace(NO_ENSEMBLE, watched_runs=-1)
+    resolution = replace(NO_ENSEMBLE.steering.resolution, teleoperated_phases=("carry",))
+    with pytest.raises(SettingError, match="teleoperated_phases = 'carry'"):
+        replace(NO_ENSEMBLE, steering=replace(NO_ENSEMBLE.steering, resolution=resolution))
     policy = str(tasks.get("nut_square").simulated().shipped_models()["policy"])
     with pytest.raises(SettingError, match="an ensemble of >= 3"):
         LearnBenchmark(replace(LearnBenchConfig(), ensemble=(policy,)), tmp_path / "run")

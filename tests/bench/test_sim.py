@@ -61,6 +61,10 @@ def test_settings_are_checked_before_anything_runs() -> None:
         with_overrides(
             SimBenchConfig(), {"steering": {**real, "proposer": {"world_model": "simulator"}}}
         )
+    with pytest.raises(SettingError, match="teleoperated_phases = 'reach'"):
+        with_overrides(
+            SimBenchConfig(), {"steering": {"resolution": {"teleoperated_phases": ["reach"]}}}
+        )
     assert SimBenchConfig().task == tasks.default_simulated()
 
 

@@ -113,6 +113,7 @@ def _steerer(
     *,
     clarify: bool = False,
     intervention: InterventionMode = InterventionMode.SUPERVISED,
+    teleoperated_phases: tuple[str, ...] = (),
 ) -> Steerer:
     config = SteeringConfig(
         method=Method.BASE if score is None else Method.UPS,
@@ -121,6 +122,7 @@ def _steerer(
             clarify=ClarifyMode.FREE_TEXT if clarify else ClarifyMode.NEVER,
             max_rounds=1,
             intervention=intervention,
+            teleoperated_phases=teleoperated_phases,
         ),
     )
     config = replace(config, calibration=replace(config.calibration, epsilon=0.5))
@@ -208,6 +210,40 @@ def test_a_supervised_intervention_runs_a_sample_and_the_person_corrects_where_i
     assert grasp.flags[-1] and len(grasp.flags) > parts.env.horizon("grasp")
     assert not place.flags[-1]
     assert result.trace.success and result.trace.final_outcome.key == "left"
+
+
+def test_a_teleoperated_phase_goes_to_the_person_while_the_others_stay_supervised() -> None:
+    """``teleoperated_phases``: the grasp the base policy cannot reach is the person's from
+    its first step, with no sample run; the placement is still a sample they supervise."""
+    parts = make_parts(ProposerConfig(k=3, oracle=False, condition="shifted"), TASK)
+    try:
+        spec = replace(SPEC, seed=4, category="straightforward")
+        steerer = _steerer(parts, FakeModeScore("none"), teleoperated_phases=("grasp",))
+        result = steerer.run(spec, _user(), np.random.default_rng(4))
+    finally:
+        parts.env.env.close()  # type: ignore[attr-defined]
+    grasp, place = result.trace.phases
+    assert grasp.decision.kind is place.decision.kind is DecisionKind.INTERVENE
+    # the grasp: the person's from the first step (supervised, this state's sample ran first
+    # and the person took over only after it closed on nothing: the test above)
+    (record,) = result.interventions
+    assert grasp.executed_sample is None and record.phase == "grasp" and record.flags.all()
+    assert grasp.intervention_steps == grasp.steps == record.steps
+    # the placement: a sample ran with the person watching; from the person's grasp it went
+    # the user's way, so they never stepped in and the phase left no intervention
+    assert place.executed_sample is not None and place.intervention_steps == 0
+    assert result.trace.success and result.trace.final_outcome.key == "left"
+
+
+def test_teleoperated_phases_must_be_the_environments() -> None:
+    parts = SteeringParts(
+        RecordingEnv(), FakePolicy(), FakeWorldModel(), ScriptedNarrator({}), OUTCOMES, None
+    )
+    config = SteeringConfig(
+        method=Method.BASE, resolution=ResolutionConfig(teleoperated_phases=("reach",))
+    )
+    with pytest.raises(ValueError, match=r"teleoperated phases \['reach'\] are not among"):
+        make_steerer(config, TASK, parts=parts)
 
 
 def test_teleoperated_intervention_hands_the_phase_to_the_teleoperator(

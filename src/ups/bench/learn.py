@@ -158,7 +158,9 @@ class LearnBenchConfig:
         if not self.task:
             object.__setattr__(self, "task", tasks.default_simulated())
         one_of("task", self.task, tasks.simulated_names())
-        conditions = tasks.get(self.task).simulated().conditions
+        simulated = tasks.get(self.task).simulated()
+        conditions = simulated.conditions
+        self.steering.resolution.check_phases(simulated.horizons)
         one_of("collection_condition", self.collection_condition, conditions)
         one_of("watched_condition", self.watched_condition, conditions)
         at_least("watched_runs", self.watched_runs, 0)

@@ -122,6 +122,7 @@ class SimBenchConfig:
         simulated = tasks.get(self.task).simulated()
         one_of("world_model", self.steering.proposer.world_model, simulated.world_model_kinds)
         one_of("condition", self.steering.proposer.condition, simulated.conditions)
+        self.steering.resolution.check_phases(simulated.horizons)
         proposer = self.steering.proposer
         if self.steering.calibration.calibrate_on == "real" and (
             not proposer.oracle or proposer.world_model == SIMULATOR

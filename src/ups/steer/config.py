@@ -8,10 +8,11 @@ before any episode runs.
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from enum import StrEnum
 
-from ups.config import SettingError, at_least, one_of, open_unit
+from ups.config import SettingError, all_of, at_least, one_of, open_unit
 from ups.conformal.scores import RULES, Rule
 from ups.verify.config import VerifierConfig
 
@@ -123,6 +124,15 @@ class ResolutionConfig:
             "sample runs, they correct it where it fails) | teleoperated (they do the phase)"
         },
     )
+    teleoperated_phases: tuple[str, ...] = field(
+        default=(),
+        metadata={
+            "help": "phases a person does themselves whenever they are asked to intervene, "
+            "whatever --intervention says, comma-separated (e.g. a grasp the robot cannot "
+            "reach: watching its sample first costs the person the phase's steps, and the "
+            "records then show them finishing from wherever it stopped, never the reach)"
+        },
+    )
     uncertainty_gate: float = field(
         default=0.0,
         metadata={
@@ -139,6 +149,11 @@ class ResolutionConfig:
         object.__setattr__(self, "intervention", InterventionMode(self.intervention))
         at_least("max_rounds", self.max_rounds, 0)
         at_least("uncertainty_gate", self.uncertainty_gate, 0.0)
+
+    def check_phases(self, phases: Collection[str]) -> None:
+        """The phases named here are the task's (checked where the task is known)."""
+        if self.teleoperated_phases:
+            all_of("teleoperated_phases", self.teleoperated_phases, tuple(phases))
 
 
 @dataclass(frozen=True)

@@ -174,6 +174,7 @@ def make_steerer(
         max_rounds=config.resolution.max_rounds,
         uncertainty_gate=config.resolution.uncertainty_gate,
         intervention=config.resolution.intervention,
+        teleoperated_phases=config.resolution.teleoperated_phases,
         human=parts.human,
         oracle=parts.oracle,
         observer=observer,

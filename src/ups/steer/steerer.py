@@ -27,7 +27,7 @@ a state its labels can be judged in).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Any
@@ -235,6 +235,7 @@ class Steerer:
         max_rounds: int = 2,
         uncertainty_gate: float = 0.0,
         intervention: InterventionMode = InterventionMode.SUPERVISED,
+        teleoperated_phases: Collection[str] = (),
         human: Callable[[str], Human] | None = None,
         oracle: WorldModel[Any] | None = None,
         observer: Callable[[SteeringEvent], None] | None = None,
@@ -246,12 +247,18 @@ class Steerer:
         in which some sample's world-model uncertainty reaches it goes to a person unscored
         (0: never). ``intervention``: how a person intervenes when a method asks for it (the
         calibration annotator always has the phase teleoperated); supervised needs ``human``,
-        the person who watches for a given user intent."""
+        the person who watches for a given user intent. ``teleoperated_phases``: phases the
+        person always does themselves when asked."""
         supervised = InterventionMode(intervention) is InterventionMode.SUPERVISED
         if supervised and Method(method) is not Method.BASE and human is None:
             raise ValueError(
                 "supervised interventions need the person who supervises (human=...), or "
                 "intervention='teleoperated'"
+            )
+        unknown = sorted(set(teleoperated_phases) - set(env.phases))
+        if unknown:
+            raise ValueError(
+                f"teleoperated phases {unknown} are not among the task's {list(env.phases)}"
             )
         if tuple(env.phases) != outcomes.names:
             raise ValueError(
@@ -269,6 +276,7 @@ class Steerer:
         self.max_rounds = max_rounds
         self.uncertainty_gate = uncertainty_gate
         self.intervention = InterventionMode(intervention)
+        self.teleoperated_phases = frozenset(teleoperated_phases)
         self.human = human
         self.oracle = oracle
         self.mix = mix
@@ -447,7 +455,8 @@ class Steerer:
                 np.zeros(len(plan.actions), dtype=bool),
             )
             return self._acted(proposal.phase, run, [robot], sample, record=record, monitored=False)
-        if intervention is InterventionMode.SUPERVISED:
+        supervised = intervention is InterventionMode.SUPERVISED
+        if supervised and proposal.phase not in self.teleoperated_phases:
             return self.supervise(proposal, run, rng, record=record)
         return self.teleoperate(proposal.phase, run, rng, record=record)
 
