@@ -129,8 +129,8 @@ class ResolutionConfig:
         metadata={
             "help": "phases a person does themselves whenever they are asked to intervene, "
             "whatever --intervention says, comma-separated (e.g. a grasp the robot cannot "
-            "reach: watching its sample first costs the person the phase's steps, and the "
-            "records then show them finishing from wherever it stopped, never the reach)"
+            "reach: supervised, the records show the person finishing it from wherever the "
+            "sample stopped, never the reach a residual would have to learn)"
         },
     )
     uncertainty_gate: float = field(
