@@ -272,6 +272,12 @@ def watched_stream(config: LearnBenchConfig) -> list[SimScenario]:
     )
 
 
+def save_records(folder: Path, records: list[InterventionRecord]) -> None:
+    """Each record as ``folder/<execution id>-<phase>.npz`` (``load_records`` reads them all)."""
+    for record in records:
+        record.save(folder / f"{record.execution_id.replace('/', '-')}-{record.phase}.npz")
+
+
 def _stream(
     config: LearnBenchConfig,
     condition: str,
@@ -462,7 +468,7 @@ class LearnBenchmark:
         name: str,
     ) -> dict[str, Any]:
         trace, records = result
-        self._save(name, records)
+        save_records(self.run.file(f"collect/{name}/records"), records)
         return {
             "execution_id": trace.execution_id,
             "seed": scenario.spec.seed,
@@ -484,7 +490,7 @@ class LearnBenchmark:
         name: str,
     ) -> dict[str, Any]:
         record, summary = result
-        self._save(name, [record])
+        save_records(self.run.file(f"collect/{name}/records"), [record])
         return {
             "execution_id": scenario.spec.execution_id,
             "seed": scenario.spec.seed,
@@ -498,11 +504,6 @@ class LearnBenchmark:
             "intervened": summary.intervention_steps > 0,
             "success": summary.success,
         }
-
-    def _save(self, collector: str, records: list[InterventionRecord]) -> None:
-        for record in records:
-            name = f"{record.execution_id.replace('/', '-')}-{record.phase}.npz"
-            record.save(self.run.file(f"collect/{collector}/records/{name}"))
 
     def ensemble_members(self) -> tuple[str, ...]:
         """EnsembleDAgger's members besides the base policy: given, or the task's shipped."""
@@ -570,7 +571,7 @@ class LearnBenchmark:
                 todo, run_in_order(job, todo, self.parallelism), strict=True
             ):
                 if summary.intervention_steps == 0:
-                    record.save(records / f"{record.execution_id.replace('/', '-')}.npz")
+                    save_records(records, [record])
                 append_record(
                     log,
                     {
