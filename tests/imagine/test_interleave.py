@@ -223,3 +223,22 @@ def test_diffusion_sampling_and_sampling_from_noise_agree() -> None:
     np.testing.assert_allclose(policy.sample_from_noise(history, noise), drawn, rtol=1e-6)
     with pytest.raises(ValueError, match=r"\(4, 16, 2\)"):
         policy.sample_from_noise(history, noise[:, :8])
+
+
+class HalvingPolicy(FakePolicy):
+    """FakePolicy's plan, each action taken as ``plan - observation / 2`` at the observation
+    in front of it (a step-adjusted policy)."""
+
+    def adjust(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return actions - observations[:, :1] / 2
+
+
+def test_a_step_adjusted_plan_is_adjusted_at_each_imagined_observation() -> None:
+    policy, world = HalvingPolicy(), FakeWorldModel()
+    history = [Observation(np.array([0.0])), Observation(np.array([2.0]))]
+    proposals = propose(policy, world, history, k=1, horizon=3, generator=np.random.default_rng(0))
+    # plan (3, 4, 5) from x = 2: 3 - 1 = 2 -> x = 4; 4 - 2 = 2 -> x = 6; 5 - 3 = 2 -> x = 8
+    # (adjusted once at the chunk's start instead it would be 2, 3, 4)
+    np.testing.assert_array_equal(proposals.actions[0, :, 0], [2, 2, 2])
+    np.testing.assert_array_equal(proposals.observations[0, :, 0], [4, 6, 8])
+    assert world.calls == 3  # one step at a time

@@ -42,25 +42,25 @@ def _histories(first: list[float]) -> np.ndarray:
 
 
 def test_the_residual_is_added_only_where_the_gate_fires(corrections: Corrections) -> None:
+    policy = CombinedPolicy(FakeSeededPolicy(), corrections.residual, corrections.gate)
+    observations = _histories([-0.6, 0.7])[:, -1]  # the human takes over only for the second
+    planned = np.random.default_rng(0).uniform(-1, 1, (2, ACTION_DIM)).astype(np.float32)
+    taken = policy.adjust(observations, planned)
+    np.testing.assert_array_equal(taken[0], planned[0])  # untouched, bit for bit
+    np.testing.assert_allclose(taken[1], planned[1] + correction(observations[1:])[0], atol=0.1)
+    assert intervened(observations).tolist() == [False, True]
+
+
+def test_the_plans_are_the_base_policys_through_its_noise_interface(
+    corrections: Corrections,
+) -> None:
     base = FakeSeededPolicy()
     policy = CombinedPolicy(base, corrections.residual, corrections.gate)
-    history = _histories([-0.6, 0.7])  # the human takes over only for the second
-    noise = np.random.default_rng(0).standard_normal((2, *base.noise_shape))
-    chunks = policy.sample_from_noise(history, noise)
-    plain = base.sample_from_noise(history, noise)
-    np.testing.assert_array_equal(chunks[0], plain[0])  # untouched, bit for bit
-    expected = plain[1] + correction(history[1:, -1].repeat(3, axis=0))
-    np.testing.assert_allclose(chunks[1], expected, atol=0.1)
-    assert policy.counts.actions == 6 and policy.counts.corrected == 3
-    assert intervened(history[:, -1]).tolist() == [False, True]
-
-
-def test_the_noise_interface_is_kept(corrections: Corrections) -> None:
-    policy = CombinedPolicy(FakeSeededPolicy(), corrections.residual, corrections.gate)
     history = _histories([0.1, 0.8, -0.9])
     drawn = policy.sample(history, 1, np.random.default_rng(5))[:, 0]
     noise = np.random.default_rng(5).standard_normal((3, *policy.noise_shape))
     np.testing.assert_array_equal(drawn, policy.sample_from_noise(history, noise))
+    np.testing.assert_array_equal(drawn, base.sample_from_noise(history, noise))
     assert (policy.obs_horizon, policy.action_horizon) == (2, 3)
 
 

@@ -146,3 +146,18 @@ def test_rates_of_no_episode_are_an_error_not_a_success() -> None:
     assert summary.success_rate == pytest.approx(2 / 3)
     assert summary.share_of_successes("left") == 1.0 and summary.rate("right") == 0.0
     assert np.isnan(summarise([{"outcome": "failure"}]).share_of_successes("left"))
+
+
+class FakeAdjustedPolicy(FakeChunkPolicy):
+    """FakeChunkPolicy's plan, each action taken as ``plan + position / 10`` at the position
+    in front of it (a step-adjusted policy)."""
+
+    def adjust(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return actions + observations[:, :1] / 10.0
+
+
+def test_a_step_adjusted_policy_is_adjusted_at_each_real_observation() -> None:
+    episode = run_episode(FakeLineEnv(), FakeAdjustedPolicy(), 0, np.random.default_rng(0))
+    # plan (1, 1, 1) from 0: 1 -> x = 1; 1 + 0.1 -> x = 2.1; 1 + 0.21 -> x = 3.31; the next
+    # chunk plans 1.331 from 3.31 and takes 1.331 + 0.331
+    np.testing.assert_allclose(episode.actions[:4, 0], [1.0, 1.1, 1.21, 1.662])

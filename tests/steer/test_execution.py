@@ -78,3 +78,31 @@ def test_noise_for_a_policy_that_cannot_use_it_is_refused() -> None:
 
     with pytest.raises(ValueError, match="cannot sample from noise"):
         execute_plan(FakeRobot(0.0), Unseeded(), HISTORY, np.zeros((2, 1)), NOISES)  # type: ignore[arg-type]
+
+
+class FakeAdjustedPolicy(FakeSeededPolicy):
+    """FakeSeededPolicy's plan, each action taken as ``plan - x`` at the real ``x`` in front
+    of it (a step-adjusted policy)."""
+
+    def adjust(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return actions - observations[:, :1]
+
+
+class SteppingRobot(FakeRobot):
+    def step(self, action: np.ndarray) -> tuple[Observation, bool]:
+        (observation,) = self.execute(action[None])
+        return observation, len(self.executed) == self.limit
+
+
+def test_a_step_adjusted_plan_is_adjusted_at_each_real_observation() -> None:
+    robot = SteppingRobot(start=5.0)
+    plan = execute_plan(robot, FakeAdjustedPolicy(), HISTORY, np.zeros((3, 1)), NOISES)  # type: ignore[arg-type]
+    # chunk 0 from x = 5 plans (6, 7): 6 - 5 = 1 -> x = 6; 7 - 6 = 1 -> x = 7; chunk 1 from 7
+    # plans 10: 10 - 7 = 3 -> x = 10 (adjusted at the chunk's start it would be 1, 2, 3)
+    assert robot.executed == [1.0, 1.0, 3.0]
+    np.testing.assert_array_equal(plan.actions[:, 0], [1.0, 1.0, 3.0])
+    assert [o.low_dim[0] for o in plan.observations] == [6.0, 7.0, 10.0]
+    stopped = SteppingRobot(start=5.0, limit=1)
+    policy = FakeAdjustedPolicy()
+    short = execute_plan(stopped, policy, HISTORY, np.zeros((3, 1)), NOISES)  # type: ignore[arg-type]
+    assert stopped.executed == [1.0] and short.actions.shape == (1, 1)

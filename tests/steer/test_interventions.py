@@ -56,6 +56,23 @@ def test_base_actions_replan_every_action_horizon_from_real_observations() -> No
     assert policy.calls == 1  # one batched call for all chunks
 
 
+class AdjustedWindowPolicy(FakeWindowPolicy):
+    """FakeWindowPolicy's plan, each action's last entry replaced by the observation in front
+    of it (a step-adjusted policy)."""
+
+    def adjust(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return np.concatenate([actions[:, :2], observations[:, :1]], axis=1)
+
+
+def test_a_step_adjusted_policy_is_shadowed_as_it_would_act_at_each_observation() -> None:
+    observed = [_obs(v) for v in (2.0, 3.0, 4.0, 5.0)]
+    actions = shadow_base_actions(
+        AdjustedWindowPolicy(), [_obs(1.0)], observed, np.random.default_rng(0)
+    )
+    # planned from windows (1, 2) and (4, 5), each action adjusted at its own observation
+    np.testing.assert_array_equal(actions, [[2, 1, 2], [2, 1, 3], [2, 1, 4], [5, 4, 5]])
+
+
 def test_first_window_is_padded_with_the_earliest_observation() -> None:
     actions = shadow_base_actions(FakeWindowPolicy(), [], [_obs(4.0)], np.random.default_rng(0))
     np.testing.assert_array_equal(actions, [[4.0, 4.0, 0.0]])

@@ -167,3 +167,20 @@ def test_the_run_stops_when_the_task_is_over() -> None:
 def test_a_bad_budget_is_refused() -> None:
     with pytest.raises(ValueError, match="steps must be positive"):
         _run(0)
+
+
+class PositionAdjustedPolicy(FakeSeededPolicy):
+    """FakeSeededPolicy's plan, each action's second entry replaced by the ``x`` in front of
+    it (a step-adjusted policy)."""
+
+    def adjust(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        adjusted = np.array(actions)
+        adjusted[:, 1] = observations[:, 0]
+        return adjusted
+
+
+def test_a_step_adjusted_policy_is_adjusted_at_each_real_observation() -> None:
+    run, _ = _run(6, monitor=BandMonitor(low=50.0, high=60.0), policy=PositionAdjustedPolicy())
+    # every step sees the x it is taken at, not the x its chunk was planned from (0, 0, 1, ...)
+    np.testing.assert_allclose(run.executed[:, 1], [0.0, 0.5, 1.0, 1.5, 2.0, 2.5])
+    np.testing.assert_allclose(run.base_actions, run.executed)

@@ -20,7 +20,14 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ups.imagine.protocols import Observation, Policy, SeededPolicy, UncertainState, WorldModel
+from ups.imagine.protocols import (
+    Observation,
+    Policy,
+    SeededPolicy,
+    StepAdjustedPolicy,
+    UncertainState,
+    WorldModel,
+)
 
 
 @dataclass(frozen=True)
@@ -101,15 +108,21 @@ def propose(
             noise_parts.append(noise)
         else:
             chunks = policy.sample(history, 1, generator)[:, 0, :steps]
-        state, imagined = world_model.imagine(state, chunks, generator)
-        if imagined.shape[:2] != chunks.shape[:2]:
-            raise ValueError(
-                f"the world model returned observations of shape {imagined.shape} for actions "
-                f"of shape {chunks.shape}; it must return one observation per action"
-            )
-        action_parts.append(chunks)
-        observation_parts.append(imagined)
-        history = np.concatenate([history, imagined], axis=1)[:, -to:]
+        # A step-adjusted policy takes each action at the imagined observation in front of
+        # it, so its chunk is imagined one step at a time.
+        step_by_step = isinstance(policy, StepAdjustedPolicy)
+        for piece in np.split(chunks, steps, axis=1) if step_by_step else [chunks]:
+            if isinstance(policy, StepAdjustedPolicy):
+                piece = policy.adjust(history[:, -1], piece[:, 0])[:, None]
+            state, imagined = world_model.imagine(state, piece, generator)
+            if imagined.shape[:2] != piece.shape[:2]:
+                raise ValueError(
+                    f"the world model returned observations of shape {imagined.shape} for "
+                    f"actions of shape {piece.shape}; it must return one observation per action"
+                )
+            action_parts.append(piece)
+            observation_parts.append(imagined)
+            history = np.concatenate([history, imagined], axis=1)[:, -to:]
     return Proposals(
         actions=np.concatenate(action_parts, axis=1),
         observations=np.concatenate(observation_parts, axis=1),

@@ -89,6 +89,38 @@ class SeededPolicy(Policy, Protocol):
         ...
 
 
+@runtime_checkable
+class StepAdjustedPolicy(Policy, Protocol):
+    """A policy whose chunk is a plan that is adjusted one action at a time as it runs.
+
+    A correction learned from interventions pairs each action with the observation of its own
+    step (the person acted on what was in front of them), not with the one the chunk was drawn
+    from. Applied at the chunk's start it acts on an observation up to ``Ha - 1`` steps old,
+    which on a reach is centimetres, so every executor (the runner, the proposer, the steering
+    loop) passes each action through :func:`adjusted` with the latest observation, real or
+    imagined, right before it is taken. ``sample`` and ``sample_from_noise`` return the
+    unadjusted plan.
+    """
+
+    def adjust(
+        self, observations: npt.NDArray[np.floating[Any]], actions: npt.NDArray[np.floating[Any]]
+    ) -> npt.NDArray[np.floating[Any]]:
+        """The actions ``(B, A)`` to take at observations ``(B, D)`` in place of ``actions``."""
+        ...
+
+
+def adjusted(
+    policy: Policy,
+    observations: npt.NDArray[np.floating[Any]],
+    actions: npt.NDArray[np.floating[Any]],
+) -> npt.NDArray[np.floating[Any]]:
+    """``actions`` ``(B, A)`` as ``policy`` takes them at ``observations`` ``(B, D)``: through
+    its :meth:`~StepAdjustedPolicy.adjust`, or unchanged for a policy without one."""
+    if isinstance(policy, StepAdjustedPolicy):
+        return policy.adjust(observations, actions)
+    return actions
+
+
 class WorldState(Protocol):
     """Opaque, batched state of a world model between two imagined chunks."""
 

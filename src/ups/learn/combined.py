@@ -1,17 +1,22 @@
 """The base policy with the learned correction: what the robot runs after learning.
 
-Each action of a base chunk is passed with the observation to the gate; where it fires, the
-residual's correction is added, elsewhere the base action is kept (the paper's Section IV-C).
-A chunk is drawn from one observation history and played out without new observations, so
-every action of a chunk is paired with the latest observation of that history, the one it was
-drawn from. The combined policy keeps the base policy's noise interface: a sample chosen by
-the verifier is executed closed loop on its own noise, and the same noise through the same
-observations gives the same corrected actions.
+Each action the base policy plans is passed to the gate with the observation of the step it
+is taken at; where the gate fires, the residual's correction is added, elsewhere the base
+action is kept (the paper's Section IV-C). The records it learned from pair every step's
+observation with that step's base action (the base chunk drawn at the chunk's start, the
+person acting on what they saw), so the correction is applied the same way: as a
+:class:`~ups.imagine.protocols.StepAdjustedPolicy`, whose executors adjust each action with
+the latest observation. Corrected at the chunk's start instead, with an observation up to
+three steps old, the residual learned from teleoperated records lifted far nuts by the ring
+rather than the handle, and the robot succeeded in 11 of 30 shifted development states
+against 21 (README, "Learning from interventions"). The combined policy keeps the base
+policy's noise interface: a sample chosen by the verifier is executed closed loop on its own
+noise, and the same noise through the same observations gives the same corrected actions.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -21,26 +26,14 @@ from ups.imagine.protocols import SeededPolicy
 from ups.learn.models import GatingClassifier, ResidualPolicy
 
 
-@dataclass
-class GateCounts:
-    """How often the gate fired on the actions this policy produced (for reports)."""
-
-    actions: int = 0
-    corrected: int = 0
-
-    @property
-    def rate(self) -> float:
-        return self.corrected / self.actions if self.actions else float("nan")
-
-
-@dataclass
+@dataclass(frozen=True)
 class CombinedPolicy:
-    """``a = a_base + gate(o, a_base) * residual(o, a_base)``, chunk by chunk."""
+    """``a_t = b_t + gate(o_t, b_t) * residual(o_t, b_t)`` for the base plan's action ``b_t``
+    and the observation ``o_t`` it is taken at."""
 
     base: SeededPolicy
     residual: ResidualPolicy
     gate: GatingClassifier
-    counts: GateCounts = field(default_factory=GateCounts)
 
     def __post_init__(self) -> None:
         for model in (self.residual, self.gate):
@@ -62,33 +55,27 @@ class CombinedPolicy:
     def noise_shape(self) -> tuple[int, ...]:
         return self.base.noise_shape
 
-    def correct(
+    def adjust(
         self,
-        obs_history: npt.NDArray[np.floating[Any]],
-        chunks: npt.NDArray[np.floating[Any]],
-    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]]:
-        """Corrected ``chunks`` ``(B, ..., Ha, A)`` for histories ``(B, To, D)``, and where the
-        gate fired ``(B, ..., Ha)``."""
-        chunks = np.asarray(chunks, dtype=np.float32)
-        latest = np.asarray(obs_history, dtype=np.float32)[:, -1]
-        lead = chunks.shape[:-1]
-        per_action = latest.reshape(lead[0], *([1] * (len(lead) - 1)), -1)
-        obs = np.broadcast_to(per_action, (*lead, latest.shape[-1])).reshape(-1, latest.shape[-1])
-        actions = chunks.reshape(-1, chunks.shape[-1])
-        fired = self.gate.fires(obs, actions)
-        corrected = actions.copy()
+        observations: npt.NDArray[np.floating[Any]],
+        actions: npt.NDArray[np.floating[Any]],
+    ) -> npt.NDArray[np.float32]:
+        """Corrected ``actions`` ``(B, A)`` for the observations ``(B, D)`` they are taken at."""
+        obs = np.asarray(observations, dtype=np.float32)
+        planned = np.asarray(actions, dtype=np.float32)
+        fired = self.gate.fires(obs, planned)
+        corrected = planned.copy()
         if fired.any():
-            corrected[fired] += self.residual.predict(obs[fired], actions[fired])
-        self.counts.actions += int(fired.size)
-        self.counts.corrected += int(fired.sum())
-        return corrected.reshape(chunks.shape), fired.reshape(lead)
+            corrected[fired] += self.residual.predict(obs[fired], planned[fired])
+        return corrected
 
     def sample(
         self, obs_history: npt.NDArray[np.floating[Any]], k: int, generator: np.random.Generator
-    ) -> npt.NDArray[np.float32]:
-        return self.correct(obs_history, self.base.sample(obs_history, k, generator))[0]
+    ) -> npt.NDArray[np.floating[Any]]:
+        """The base policy's plans, which :meth:`adjust` corrects step by step."""
+        return self.base.sample(obs_history, k, generator)
 
     def sample_from_noise(
         self, obs_history: npt.NDArray[np.floating[Any]], noise: npt.NDArray[np.floating[Any]]
-    ) -> npt.NDArray[np.float32]:
-        return self.correct(obs_history, self.base.sample_from_noise(obs_history, noise))[0]
+    ) -> npt.NDArray[np.floating[Any]]:
+        return self.base.sample_from_noise(obs_history, noise)

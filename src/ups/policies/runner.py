@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ups.imagine.interleave import propose
-from ups.imagine.protocols import Observation, Policy, WorldModel
+from ups.imagine.protocols import Observation, Policy, WorldModel, adjusted
 from ups.parallel import SEQUENTIAL, Parallelism, run_in_order
 from ups.policies.training import make_progress
 from ups.records import append_record, read_records
@@ -114,8 +114,8 @@ def run_episode(
     while not recorder.done:
         history = recorder.padded_history(policy.obs_horizon)
         stacked = np.stack([o.low_dim for o in history])
-        for action in policy.sample(stacked[None], 1, generator)[0, 0]:
-            if recorder.step(action):
+        for planned in policy.sample(stacked[None], 1, generator)[0, 0]:
+            if recorder.step(adjusted(policy, recorder.obs.low_dim[None], planned[None])[0]):
                 break
     return recorder.episode()
 

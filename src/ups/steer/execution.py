@@ -7,7 +7,9 @@ Replaying the imagined actions open loop instead would inherit every centimetre 
 error (measured on the simulated task: open-loop plans imagined by the learned world model
 almost never grasp in reality, while the same samples replayed closed loop grasp as often as the
 policy does; see the README).
-Plans of other policies run open loop.
+Plans of other policies run open loop. A :class:`~ups.imagine.protocols.StepAdjustedPolicy`
+(a base policy with a learned correction) has each action adjusted at the real observation in
+front of it.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ups.imagine.protocols import Observation, Policy, SeededPolicy
+from ups.imagine.protocols import Observation, Policy, SeededPolicy, StepAdjustedPolicy
 from ups.steer.environment import SteeringEnv
 
 
@@ -52,10 +54,32 @@ def execute_plan(
         steps = min(policy.action_horizon, horizon - chunk * policy.action_horizon)
         window = np.stack([o.low_dim for o in seen[-to:]])[None]
         planned = policy.sample_from_noise(window, noise[None])[0, :steps]
-        real = env.execute(planned)
+        if isinstance(policy, StepAdjustedPolicy):
+            real, taken = _step_by_step(env, policy, seen[-1], planned)
+        else:
+            real, taken = env.execute(planned), planned
         observations.extend(real)
-        executed.append(planned[: len(real)])
+        executed.append(taken[: len(real)])
         seen.extend(real)
         if len(real) < steps:  # the task ended early
             break
     return ExecutedPlan(observations, np.concatenate(executed, axis=0))
+
+
+def _step_by_step(
+    env: SteeringEnv,
+    policy: StepAdjustedPolicy,
+    latest: Observation,
+    planned: npt.NDArray[np.floating[Any]],
+) -> tuple[list[Observation], npt.NDArray[np.floating[Any]]]:
+    """``planned`` ``(T, A)`` taken one action at a time, each adjusted at the real
+    observation in front of it: the observations after them and the actions taken."""
+    observations: list[Observation] = []
+    taken = []
+    for action in planned:
+        taken.append(policy.adjust(np.asarray(latest.low_dim)[None], action[None])[0])
+        latest, finished = env.step(taken[-1])
+        observations.append(latest)
+        if finished:
+            break
+    return observations, np.asarray(taken)

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ups.imagine.protocols import Observation, Policy
+from ups.imagine.protocols import Observation, Policy, adjusted
 
 
 @dataclass(frozen=True)
@@ -109,5 +109,5 @@ def shadow_base_actions(
         window = [window[0]] * (to - len(window)) + window
         windows.append(np.stack([o.low_dim for o in window]))
     chunks = policy.sample(np.stack(windows), 1, generator)[:, 0]
-    actions = np.concatenate(list(chunks), axis=0)
-    return np.asarray(actions[: len(observations)])
+    planned = np.concatenate(list(chunks), axis=0)[: len(observations)]
+    return np.asarray(adjusted(policy, np.stack([o.low_dim for o in observations]), planned))

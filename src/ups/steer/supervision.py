@@ -30,7 +30,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from ups.imagine.protocols import Observation, Policy, SeededPolicy
+from ups.imagine.protocols import Observation, Policy, SeededPolicy, adjusted
 
 
 class Stepper(Protocol):
@@ -158,7 +158,8 @@ class _ChunkRunner:
             else:
                 self._queue = list(self.policy.sample(window, 1, self.generator)[0, 0])
             self._chunks += 1
-        return self._queue.pop(0)
+        latest = np.asarray(history[-1].low_dim)[None]
+        return np.asarray(adjusted(self.policy, latest, self._queue.pop(0)[None])[0])
 
 
 @dataclass(frozen=True)
