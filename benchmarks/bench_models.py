@@ -1,11 +1,14 @@
 """Speed of the learned models of the square-nut task, on one CPU thread.
 
-    .venv/bin/python benchmarks/bench_models.py [--repeats 5] [--train-steps 50]
+    .venv/bin/python benchmarks/bench_models.py [--repeats 5] [--train-steps 50] [--residual DIR]
 
 Measures: policy sampling for K=10 in one batched call against 10 sequential calls;
 imagining K x T steps with the shipped world-model ensemble against the simulator (target:
 both phases <= 1 s); the full interleaved
-proposal loop (policy + world model) for each phase horizon; training time per step (and the
+proposal loop (policy + world model) for each phase horizon, and with ``--residual`` (a
+residual + gate folder of ``ups learn train``) the same loop for the combined policy, which is
+imagined one step at a time since each action is corrected at its own imagined observation;
+training time per step (and the
 preset's total) for the policy and the world model; and that two trainings with the same seed
 write byte-identical weights. The shipped models are used when present (latency does not
 depend on the weights, only on the architecture).
@@ -28,6 +31,9 @@ from rich.console import Console
 from rich.table import Table
 
 from ups.imagine.interleave import propose
+from ups.imagine.protocols import Policy
+from ups.learn.combined import CombinedPolicy
+from ups.learn.training import corrections_problem, load_corrections
 from ups.policies.dataset import load_trajectories
 from ups.policies.diffusion import WEIGHTS_FILE
 from ups.policies.train_diffusion import train_diffusion_policy
@@ -64,12 +70,21 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--train-steps", type=int, default=50)
     parser.add_argument("--demos", type=Path, default=Path("runs/nut-square/demos.hdf5"))
+    parser.add_argument("--residual", type=Path, default=None, help="residual + gate folder")
     args = parser.parse_args()
+    problem = corrections_problem(args.residual) if args.residual is not None else None
+    if problem is not None:
+        parser.error(f"--residual {args.residual}: {problem}")
     torch.set_num_threads(1)
     rows: list[tuple[str, str, str]] = []
 
     policy = shipped_policy()
     world_model = shipped_world_model()
+    policies: list[tuple[str, Policy]] = [("", policy)]
+    if args.residual is not None:
+        corrections = load_corrections(args.residual)
+        combined = CombinedPolicy(policy, corrections.residual, corrections.gate)
+        policies.append((", combined policy", combined))
     env = NutSquareEnv()
     first, _ = env.reset(seed=0)
     history = [first, first]
@@ -109,11 +124,14 @@ def main() -> None:
             )
         )
         for name, model in (("learned", world_model), ("simulator", simulator)):
-            loop = timed(
-                lambda m=model, h=horizon: propose(policy, m, history, K, h, rng),
-                max(1, args.repeats // 2),
-            )
-            rows.append((f"interleaved proposals K=10, T={horizon}, {name}", f"{loop:.2f} s", ""))
+            for label, proposer in policies:
+                loop = timed(
+                    lambda m=model, h=horizon, p=proposer: propose(p, m, history, K, h, rng),
+                    max(1, args.repeats // 2),
+                )
+                rows.append(
+                    (f"interleaved proposals K=10, T={horizon}, {name}{label}", f"{loop:.2f} s", "")
+                )
 
     if args.demos.exists():
         demos = load_trajectories(args.demos, OBS_LAYOUT)
