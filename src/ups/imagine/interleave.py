@@ -4,7 +4,9 @@ A policy's chunk covers only ``Ha`` steps (a few tenths of a second), too short 
 tell a left placement from a right one. So the proposer samples a chunk for each of K parallel
 futures, lets the world model imagine it, hands the last ``To`` imagined observations back to
 the policy for the next chunk, and repeats until the phase horizon ``T`` is covered. The K
-futures stay batched throughout: one policy call and one world-model call per chunk.
+futures stay batched throughout: one policy call and one world-model call per chunk (per step
+for a :class:`~ups.imagine.protocols.StepAdjustedPolicy`, whose every action is adjusted at the
+imagined observation it is taken at).
 
 A plan is more than its actions: for a :class:`~ups.imagine.protocols.SeededPolicy` the
 proposer keeps each sample's noise, and :func:`realise` replays it on another world model (the
@@ -27,6 +29,7 @@ from ups.imagine.protocols import (
     StepAdjustedPolicy,
     UncertainState,
     WorldModel,
+    adjusted,
 )
 
 
@@ -112,8 +115,8 @@ def propose(
         # it, so its chunk is imagined one step at a time.
         step_by_step = isinstance(policy, StepAdjustedPolicy)
         for piece in np.split(chunks, steps, axis=1) if step_by_step else [chunks]:
-            if isinstance(policy, StepAdjustedPolicy):
-                piece = policy.adjust(history[:, -1], piece[:, 0])[:, None]
+            if step_by_step:
+                piece = adjusted(policy, history[:, -1], piece[:, 0])[:, None]
             state, imagined = world_model.imagine(state, piece, generator)
             if imagined.shape[:2] != piece.shape[:2]:
                 raise ValueError(
