@@ -7,9 +7,9 @@ observation with that step's base action (the base chunk drawn at the chunk's st
 person acting on what they saw), so the correction is applied the same way: as a
 :class:`~ups.imagine.protocols.StepAdjustedPolicy`, whose executors adjust each action with
 the latest observation. Corrected at the chunk's start instead, with an observation up to
-three steps old, the residual learned from teleoperated records lifted far nuts by the ring
-rather than the handle, and the robot succeeded in 11 of 30 shifted development states
-against 21 (README, "Learning from interventions"). The combined policy keeps the base
+three steps old, a residual learned from teleoperated records reached the grasp point less
+precisely, and on the simulated task the robot succeeded in 11 of 30 shifted development
+states against 21 (README, "Corrections step by step"). The combined policy keeps the base
 policy's noise interface: a sample chosen by the verifier is executed closed loop on its own
 noise, and the same noise through the same observations gives the same corrected actions.
 """
