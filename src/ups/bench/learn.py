@@ -40,6 +40,7 @@ from rich.progress import Progress
 
 from ups import tasks
 from ups.bench.figures import plot_effort, plot_success
+from ups.bench.halves import executed_by_source, imagined_by_source, render_halves
 from ups.bench.sim import ClosedLoop, SimBenchConfig, SimBenchmark, SimScenario, scenarios
 from ups.config import SettingError, all_of, at_least, one_of, open_unit
 from ups.conformal.audit import coverage_audit
@@ -672,6 +673,14 @@ class LearnBenchmark:
             }
             for condition, by_deployment in deployed.items()
         }
+        halves = {
+            condition: {
+                d: {"imagined": imagined_by_source(traces), "executed": executed_by_source(traces)}
+                for d, traces in by_deployment.items()
+                if any(p.sample_sources is not None for t in traces for p in t.phases)
+            }
+            for condition, by_deployment in deployed.items()
+        }
         calibration = {}
         for condition, recal in recalibrated.items():
             predictor = functools.partial(SequenceConformalPredictor, recal.epsilon, recal.rule)
@@ -706,6 +715,7 @@ class LearnBenchmark:
             "training": training,
             "steering": steering,
             "mode_balance": modes,
+            "halves": halves,
             "recalibration": calibration,
             "not_trained": dict(self._unavailable),
         }
@@ -714,7 +724,7 @@ class LearnBenchmark:
         plot_effort(effort, self.run.file("effort.png"))
         plot_success(steering, self.run.file("success.png"), LABELS)
         for name, description in {
-            "results.md": "effort, re-deployment table, mode balance, recalibration",
+            "results.md": "effort, re-deployment table, mode balance, halves, recalibration",
             "results.json": "every number of the report",
             "effort.png": "human-effort rate per collection method",
             "success.png": "success (TP) per re-deployed method, condition and category",
@@ -817,6 +827,15 @@ def render_markdown(payload: dict[str, Any]) -> str:
         for deployment, modes in payload["mode_balance"][condition].items():
             counts = ", ".join(f"{k} {v}" for k, v in modes.items()) or "none"
             lines.append(f"- {LABELS[deployment]}: {counts}")
+        for deployment, tallies in payload["halves"].get(condition, {}).items():
+            lines += [
+                "",
+                f"What each half of {LABELS[deployment]}'s proposals imagined, and what the "
+                "samples it executed on its own really did (a world model judging one half "
+                "worse than it acts shows here):",
+                "",
+                *render_halves(tallies["imagined"], tallies["executed"]),
+            ]
     for condition, recal in payload["recalibration"].items():
         audit = recal["audit_after"]
         lines += [
