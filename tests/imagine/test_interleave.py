@@ -242,3 +242,49 @@ def test_a_step_adjusted_plan_is_adjusted_at_each_imagined_observation() -> None
     np.testing.assert_array_equal(proposals.actions[0, :, 0], [2, 2, 2])
     np.testing.assert_array_equal(proposals.observations[0, :, 0], [4, 6, 8])
     assert world.calls == 3  # one step at a time
+
+
+class TiltedPolicy:
+    """A tiny diffusion policy whose every action is nudged by the observation it is taken at
+    (a step-adjusted policy, like a base policy with a learned correction)."""
+
+    def __init__(self, obs_dim: int, action_dim: int) -> None:
+        self.base = _tiny_policy(obs_dim, action_dim)
+        self.obs_horizon, self.action_horizon = self.base.obs_horizon, self.base.action_horizon
+        self.noise_shape = self.base.noise_shape
+
+    def sample(self, obs_history: np.ndarray, k: int, generator: np.random.Generator) -> np.ndarray:
+        return self.base.sample(obs_history, k, generator)
+
+    def sample_from_noise(self, obs_history: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        return self.base.sample_from_noise(obs_history, noise)
+
+    def adjust(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return actions + 0.5 * np.tanh(10 * observations[:, : actions.shape[1]])
+
+
+def test_with_the_simulator_a_step_adjusted_plan_is_imagined_as_it_executes() -> None:
+    from ups.steer.execution import execute_plan
+    from ups.tasks.nut_square.env import NutSquareEnv
+    from ups.tasks.nut_square.simulator import SimulatorWorldModel
+    from ups.tasks.nut_square.steering import NutSquareSteeringEnv
+
+    robot = NutSquareSteeringEnv()
+    first = robot.reset(seed=3)
+    policy = TiltedPolicy(robot.env.obs_dim, robot.env.action_dim)
+    world = SimulatorWorldModel(NutSquareEnv())
+    proposals = propose(
+        policy, world, [first, first], k=2, horizon=20, generator=np.random.default_rng(0)
+    )
+    assert proposals.noises is not None
+    plain = propose(
+        policy.base, world, [first, first], 2, 20, np.random.default_rng(0), proposals.noises
+    )
+    assert not np.allclose(proposals.actions, plain.actions)  # the adjustment mattered
+    for k in range(2):
+        robot.reset(seed=3)
+        run = execute_plan(robot, policy, [first, first], proposals.actions[k], proposals.noises[k])  # type: ignore[arg-type]
+        # the robot took the imagined actions and saw the imagined observations
+        np.testing.assert_allclose(run.actions, proposals.actions[k], rtol=0, atol=1e-5)
+        real = np.stack([o.low_dim for o in run.observations])
+        np.testing.assert_allclose(real, proposals.observations[k], rtol=0, atol=1e-5)
