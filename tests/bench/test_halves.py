@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from ups.bench.halves import executed_by_source, imagined_by_source, render_halves
+from ups.bench.halves import render_halves, tally_halves
 from ups.imagine.protocols import Narration
 from ups.steer.trace import ExecutionTrace, PhaseTrace
 from ups.types import Decision, DecisionKind, PredictionSet, Query
@@ -54,14 +54,15 @@ def _trace(phase: PhaseTrace) -> ExecutionTrace:
 def test_samples_are_counted_by_the_policy_that_drew_them() -> None:
     executed = _trace(_place({"place": [0, 2], "drop": [1, 3]}, DecisionKind.EXECUTE, "drop"))
     handed_over = _trace(_place({"drop": [0, 1], "place": [2, 3]}, DecisionKind.INTERVENE, "place"))
-    traces = [executed, handed_over]
+    tallies = tally_halves([executed, handed_over])
+    assert tallies is not None
     # combined: samples 0, 1 of each trace -> place 1, drop 3; base: samples 2, 3 -> place 3, drop 1
-    assert imagined_by_source(traces) == {
+    assert tallies["imagined"] == {
         "place": {"combined": {"drop": 3, "place": 1}, "base": {"drop": 1, "place": 3}}
     }
     # only the phase the robot executed on its own counts, under the half that drew its sample
-    assert executed_by_source(traces) == {"place": {"combined": {"drop": 1}}}
-    rows = render_halves(imagined_by_source(traces), executed_by_source(traces))
+    assert tallies["executed"] == {"place": {"combined": {"drop": 1}}}
+    rows = render_halves(tallies["imagined"], tallies["executed"])
     assert rows[2:] == [
         "| place | combined | 4 | drop 75%, place 25% | drop 1 |",
         "| place | base | 4 | drop 25%, place 75% | none |",
@@ -71,4 +72,4 @@ def test_samples_are_counted_by_the_policy_that_drew_them() -> None:
 def test_traces_of_an_unmixed_proposer_give_nothing() -> None:
     phase = _place({"place": [0, 1, 2, 3]}, DecisionKind.EXECUTE, "place")
     unmixed = _trace(replace(phase, sample_sources=None))
-    assert imagined_by_source([unmixed]) == {} and executed_by_source([unmixed]) == {}
+    assert tally_halves([unmixed]) is None

@@ -10,8 +10,7 @@ executed on its own, shows such a bias from the traces alone, with no oracle rep
 
 from __future__ import annotations
 
-from collections import Counter, defaultdict
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 
 from ups.steer.trace import ExecutionTrace
 
@@ -19,24 +18,29 @@ Tally = dict[str, dict[str, dict[str, int]]]
 """phase -> source -> outcome key -> count."""
 
 
-def imagined_by_source(traces: Iterable[ExecutionTrace]) -> Tally:
-    """Per phase and source, how many samples the world model imagined with each outcome (the
-    option each sample was narrated into; unlabelled narrations count as ``"?"``)."""
-    counts: defaultdict[tuple[str, str], Counter[str]] = defaultdict(Counter)
+def tally_halves(traces: Iterable[ExecutionTrace]) -> dict[str, Tally] | None:
+    """``{"imagined": ..., "executed": ...}`` for traces of a mixed proposer, None for others."""
+    traces = list(traces)
+    imagined = _tally(_imagined(traces))
+    if not imagined:
+        return None
+    return {"imagined": imagined, "executed": _tally(_executed(traces))}
+
+
+def _imagined(traces: list[ExecutionTrace]) -> Iterator[tuple[str, str, str]]:
+    """(phase, source, outcome) of every sample, as the world model imagined it: the option it
+    was narrated into (an unlabelled narration counts as ``"?"``)."""
     for trace in traces:
         for phase in trace.phases:
             if phase.sample_sources is None:
                 continue
             for option in phase.query.options:
                 for sample in option.samples:
-                    source = phase.sample_sources[sample]
-                    counts[phase.phase, source][option.outcome or "?"] += 1
-    return _nest(counts)
+                    yield phase.phase, phase.sample_sources[sample], option.outcome or "?"
 
 
-def executed_by_source(traces: Iterable[ExecutionTrace]) -> Tally:
-    """Per phase and source, the real outcomes of the samples executed without a person."""
-    counts: defaultdict[tuple[str, str], Counter[str]] = defaultdict(Counter)
+def _executed(traces: list[ExecutionTrace]) -> Iterator[tuple[str, str, str]]:
+    """(phase, source, real outcome) of every sample executed without a person."""
     for trace in traces:
         for phase in trace.phases:
             if (
@@ -47,15 +51,18 @@ def executed_by_source(traces: Iterable[ExecutionTrace]) -> Tally:
             ):
                 continue
             source = phase.sample_sources[phase.executed_sample]
-            counts[phase.phase, source][phase.real_outcome.key or "?"] += 1
-    return _nest(counts)
+            yield phase.phase, source, phase.real_outcome.key or "?"
 
 
-def _nest(counts: dict[tuple[str, str], Counter[str]]) -> Tally:
+def _tally(rows: Iterator[tuple[str, str, str]]) -> Tally:
     tally: Tally = {}
-    for (phase, source), outcomes in counts.items():
-        tally.setdefault(phase, {})[source] = dict(sorted(outcomes.items()))
-    return tally
+    for phase, source, key in rows:
+        outcomes = tally.setdefault(phase, {}).setdefault(source, {})
+        outcomes[key] = outcomes.get(key, 0) + 1
+    return {
+        phase: {source: dict(sorted(o.items())) for source, o in by_source.items()}
+        for phase, by_source in tally.items()
+    }
 
 
 def render_halves(imagined: Tally, executed: Tally) -> list[str]:

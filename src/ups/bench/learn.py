@@ -40,7 +40,7 @@ from rich.progress import Progress
 
 from ups import tasks
 from ups.bench.figures import plot_effort, plot_success
-from ups.bench.halves import executed_by_source, imagined_by_source, render_halves
+from ups.bench.halves import render_halves, tally_halves
 from ups.bench.sim import ClosedLoop, SimBenchConfig, SimBenchmark, SimScenario, scenarios
 from ups.config import SettingError, all_of, at_least, one_of, open_unit
 from ups.conformal.audit import coverage_audit
@@ -675,9 +675,9 @@ class LearnBenchmark:
         }
         halves = {
             condition: {
-                d: {"imagined": imagined_by_source(traces), "executed": executed_by_source(traces)}
+                d: tallies
                 for d, traces in by_deployment.items()
-                if any(p.sample_sources is not None for t in traces for p in t.phases)
+                if (tallies := tally_halves(traces)) is not None
             }
             for condition, by_deployment in deployed.items()
         }

@@ -97,8 +97,8 @@ class StepAdjustedPolicy(Policy, Protocol):
     step (the person acted on what was in front of them), not with the one the chunk was drawn
     from. Applied at the chunk's start it acts on an observation up to ``Ha - 1`` steps old,
     which on a reach is centimetres, so every executor (the runner, the proposer, the steering
-    loop) passes each action through :func:`adjusted` with the latest observation, real or
-    imagined, right before it is taken. ``sample`` and ``sample_from_noise`` return the
+    loop) adjusts each action (:func:`adjusted`) with the latest observation, real or imagined,
+    right before it is taken. ``sample`` and ``sample_from_noise`` return the
     unadjusted plan.
     """
 
