@@ -127,11 +127,10 @@ def test_rollouts_world_model_and_evaluation(root: Path) -> None:
     assert f"success: {success:.1%}" in out
 
 
-def test_evaluate_with_untrained_corrections_runs_the_base_policy_in_a_run_of_its_own(
-    root: Path,
-) -> None:
+def test_untrained_corrections_run_the_base_policy_in_runs_of_their_own(root: Path) -> None:
     """An untrained residual corrects nothing and its gate never fires (both output layers
-    start at zero), so the corrected policy's episodes are the base policy's on the same seeds."""
+    start at zero), so the corrected policy's episodes and rollouts are the base policy's on
+    the same seeds, in folders named after the correction."""
     from learn.synthetic import TINY
     from ups.learn.models import GatingClassifier, ResidualPolicy
     from ups.learn.training import GATE_DIR, RESIDUAL_DIR
@@ -154,6 +153,48 @@ def test_evaluate_with_untrained_corrections_runs_the_base_policy_in_a_run_of_it
     assert len(runs) == 1 and f"+ residual {corrections}" in out
     base = list(read_records(root / "eval" / "episodes.jsonl"))
     assert list(read_records(runs[0] / "episodes.jsonl")) == base
+
+    plain_run = root / "shifted-rollouts"
+    _run(
+        "rollouts",
+        "--root",
+        str(root),
+        "--n",
+        "1",
+        "--condition",
+        "shifted",
+        "--out",
+        str(plain_run),
+    )
+    _run(
+        "rollouts", "--root", str(root), "--n", "1", "--condition", "shifted",
+        "--residual", str(corrections),
+    )  # fmt: skip
+    corrected_runs = list(root.glob("rollouts-residual-*"))
+    assert len(corrected_runs) == 1 and corrected_runs[0].name == f"rollouts{runs[0].name[4:]}"
+    (plain,) = load_trajectories(plain_run / "rollouts.hdf5", OBS_LAYOUT)
+    nominal = load_trajectories(root / "rollouts" / "rollouts.hdf5", OBS_LAYOUT)[0]
+    assert nominal.attrs["seed"] == plain.attrs["seed"]
+    assert not np.allclose(nominal.observations[0], plain.observations[0])  # the nut moved
+    (corrected,) = load_trajectories(corrected_runs[0] / "rollouts.hdf5", OBS_LAYOUT)
+    assert corrected.attrs["source"] == "corrected policy rollout"
+    np.testing.assert_array_equal(corrected.actions, plain.actions)
+    np.testing.assert_array_equal(corrected.observations, plain.observations)
+    manifest = json.loads((corrected_runs[0] / "manifest.json").read_text())
+    assert manifest["config"]["condition"] == "shifted"
+    assert manifest["config"]["residual"]["path"] == str(corrections)
+
+    measured = {}
+    for name, extra in (("plain", []), ("corrected", ["--residual", str(corrections)])):
+        _run(
+            "fidelity", "--root", str(root), "--held-out", str(plain_run / "rollouts.hdf5"),
+            "--starts", "1", "--k", "2", "--out", str(root / f"{name}.json"), *extra,
+        )  # fmt: skip
+        measured[name] = json.loads((root / f"{name}.json").read_text())
+    assert measured["corrected"]["proposals"] == measured["plain"]["proposals"]
+    assert measured["corrected"]["command"] == (
+        measured["plain"]["command"] + f" --residual {corrections}"
+    )
 
 
 def test_fidelity_writes_its_measurement(root: Path) -> None:
@@ -193,6 +234,9 @@ def test_fidelity_writes_its_measurement(root: Path) -> None:
             "error: --residual /nonexistent: has no residual/manifest.json: train it with",
         ),
         (["train-world-model", "--data", "/nonexistent.hdf5"], "error: --data /nonexistent.hdf5"),
+        (["rollouts", "--condition", "moon"], "error: --condition moon: must be one of nominal"),
+        (["rollouts", "--residual", "/nonexistent"], "error: --residual /nonexistent: has no"),
+        (["fidelity", "--residual", "/nonexistent"], "error: --residual /nonexistent: has no"),
     ],
 )
 def test_bad_values_get_one_line_before_any_work(

@@ -46,6 +46,16 @@ WorldModelSpec = Annotated[
         help="World-model directory or 'shipped' (default: ROOT's fine-tuned, else its base)."
     ),
 ]
+ConditionSpec = Annotated[
+    str, typer.Option(help="Deployment condition: where the nut starts (nominal, shifted).")
+]
+ResidualSpec = Annotated[
+    Path | None,
+    typer.Option(
+        help="Residual + gate folder (`ups learn train`, or a `ups bench learn` run's "
+        "residual/METHOD): run the policy with its gated correction."
+    ),
+]
 DEFAULT_ROOT = Path("runs/nut-square")
 
 
@@ -74,6 +84,18 @@ def _overrides(
 def at_least(option: str, value: float, minimum: float) -> None:
     if not value >= minimum:
         fail(option, value, f"must be at least {minimum}")
+
+
+def _deployment(condition: str, residual: Path | None) -> None:
+    """The condition is the task's and the residual folder holds a trained correction."""
+    from ups.learn.training import corrections_problem
+    from ups.tasks.nut_square.conditions import CONDITIONS
+
+    if condition not in CONDITIONS:
+        fail("--condition", condition, f"must be one of {', '.join(CONDITIONS)}")
+    problem = corrections_problem(residual) if residual is not None else None
+    if problem is not None:
+        fail("--residual", residual, problem)
 
 
 def _model_spec(option: str, spec: str | None) -> None:
@@ -234,20 +256,35 @@ def rollouts(
     policy: PolicySpec = None,
     n: Annotated[int, typer.Option(help="Number of rollouts.")] = 480,
     seed_start: Annotated[int, typer.Option(help="Seed of the first rollout.")] = 100_000,
-    out: Annotated[Path | None, typer.Option(help="Run directory (default ROOT/rollouts).")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(help="Run directory (default ROOT/rollouts, suffixed by a residual's)."),
+    ] = None,
+    condition: ConditionSpec = "nominal",
+    residual: ResidualSpec = None,
     parallel: dict[str, Any] | None = None,
 ) -> None:
-    """Collect base-policy rollouts (robomimic HDF5) for world-model training.
+    """Collect policy rollouts (robomimic HDF5) for world-model training.
 
-    Rollout i uses seed SEED_START + i, so rerunning with a larger --n extends the run.
+    Rollout i uses seed SEED_START + i, so rerunning with a larger --n extends the run. With
+    --residual the policy runs corrected: data for a world model that imagines the robot after
+    learning.
     """
     from ups.tasks.nut_square.pipeline import TaskRoot, collect_policy_rollouts
 
     at_least("--n", n, 1)
     _model_spec("--policy", policy)
+    _deployment(condition, residual)
     parallelism = from_options(parallel or {})
     summary, path = collect_policy_rollouts(
-        TaskRoot(root), policy, n, seed_start, out, parallelism=parallelism
+        TaskRoot(root),
+        policy,
+        n,
+        seed_start,
+        out,
+        parallelism=parallelism,
+        condition=condition,
+        residual=residual,
     )
     typer.echo(f"rollouts: {path}")
     _print_summary(summary)
@@ -336,33 +373,19 @@ def evaluate(
         Path | None,
         typer.Option(help="Run directory (default ROOT/eval, or ROOT/eval-CONDITION)."),
     ] = None,
-    condition: Annotated[
-        str, typer.Option(help="Deployment condition: where the nut starts (nominal, shifted).")
-    ] = "nominal",
-    residual: Annotated[
-        Path | None,
-        typer.Option(
-            help="Residual + gate folder (`ups learn train`, or a `ups bench learn` run's "
-            "residual/METHOD): run the policy with its gated correction."
-        ),
-    ] = None,
+    condition: ConditionSpec = "nominal",
+    residual: ResidualSpec = None,
 ) -> None:
     """Run the policy on fresh seeds and print its success and mode rates.
 
     Episode i uses seed SEED_START + i; a rerun with a larger --episodes extends the run and
     the rates printed are those of the first --episodes episodes.
     """
-    from ups.learn.training import corrections_problem
-    from ups.tasks.nut_square.conditions import CONDITIONS
     from ups.tasks.nut_square.pipeline import TaskRoot, evaluate_policy
 
     at_least("--episodes", episodes, 1)
     _model_spec("--policy", policy)
-    if condition not in CONDITIONS:
-        fail("--condition", condition, f"must be one of {', '.join(CONDITIONS)}")
-    problem = corrections_problem(residual) if residual is not None else None
-    if problem is not None:
-        fail("--residual", residual, problem)
+    _deployment(condition, residual)
     summary, name = evaluate_policy(
         TaskRoot(root), policy, episodes, seed_start, out, condition=condition, residual=residual
     )
@@ -386,28 +409,31 @@ def fidelity(
     out: Annotated[
         Path | None, typer.Option(help="Also write the measurement to this JSON file.")
     ] = None,
+    residual: ResidualSpec = None,
     parallel: dict[str, Any] | None = None,
 ) -> None:
     """Imagined vs real outcomes: open-loop replay and interleaved proposals, per phase (the
-    proposals' starts --workers at a time)."""
+    proposals' starts --workers at a time); with --residual, of the corrected policy's."""
     from ups.tasks.nut_square.pipeline import TaskRoot, measure_fidelity
 
     at_least("--starts", starts, 1)
     at_least("--k", k, 1)
     _model_spec("--policy", policy)
     _model_spec("--world-model", world_model)
+    _deployment("nominal", residual)
     _existing("--held-out", [held_out] if held_out else [])
     if out is not None and not out.parent.is_dir():
         fail("--out", out, "its folder does not exist")
     parallelism = from_options(parallel or {})
     report = measure_fidelity(
-        TaskRoot(root), world_model, policy, held_out, starts, k, seed, parallelism
+        TaskRoot(root), world_model, policy, held_out, starts, k, seed, parallelism, residual
     )
     if out is not None:
+        corrected = f" --residual {residual}" if residual else ""
         command = (
             f"ups task nut-square fidelity --root {root} --world-model {report.world_model} "
-            f"--policy {report.policy} --held-out {report.held_out} --starts {starts} --k {k} "
-            f"--seed {seed}"
+            f"--policy {report.policy.removesuffix(corrected.replace(' --', ' + '))} "
+            f"--held-out {report.held_out} --starts {starts} --k {k} --seed {seed}{corrected}"
         )
         record = {"command": command, **report.to_dict()}
         out.write_text(json.dumps(record, indent=2) + "\n")

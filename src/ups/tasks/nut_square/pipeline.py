@@ -144,6 +144,70 @@ def load_policy(spec: str | None, root: TaskRoot) -> tuple[DiffusionPolicy, str]
     return DiffusionPolicy.load(Path(spec)), spec
 
 
+@dataclass(frozen=True)
+class DeployedPolicy:
+    """The policy a stage runs: the base policy, or it with a learned gated correction.
+
+    Runs of a corrected policy are told apart from the base policy's by the correction's
+    weights, in their manifests and default folders, so that neither resumes the other.
+    """
+
+    policy: Policy
+    base_name: str
+    """What :func:`load_policy` calls the base policy."""
+    residual: dict[str, Any] | None = None
+    """``{"path", "sha256": {part: digest}}`` of the correction, None for the base policy."""
+
+    @property
+    def name(self) -> str:
+        if self.residual is None:
+            return self.base_name
+        return f"{self.base_name} + residual {self.residual['path']}"
+
+    @property
+    def suffix(self) -> str:
+        """Appended to a stage's default folder name ("" for the base policy)."""
+        if self.residual is None:
+            return ""
+        from ups.learn.training import RESIDUAL_DIR
+
+        return f"-residual-{self.residual['sha256'][RESIDUAL_DIR][:8]}"
+
+    def run_config(self, condition: str) -> dict[str, Any]:
+        """Manifest configuration; nominal and uncorrected runs keep the keys they had before
+        conditions and corrections existed, so those runs still resume."""
+        config: dict[str, Any] = {"policy": self.base_name}
+        if condition != "nominal":
+            config["condition"] = condition
+        if self.residual is not None:
+            config["residual"] = self.residual
+        return config
+
+
+def load_deployed_policy(
+    spec: str | None, root: TaskRoot, residual: Path | None = None
+) -> DeployedPolicy:
+    """:func:`load_policy`, with the gated correction of ``residual`` (a residual + gate
+    folder of ``ups learn train``) when given."""
+    from ups.learn.combined import CombinedPolicy
+    from ups.learn.models import WEIGHTS_FILE
+    from ups.learn.training import GATE_DIR, RESIDUAL_DIR, load_corrections
+    from ups.runs import file_sha256
+
+    loaded, name = load_policy(spec, root)
+    if residual is None:
+        return DeployedPolicy(loaded, name)
+    corrections = load_corrections(residual)
+    weights = {
+        part: file_sha256(residual / part / WEIGHTS_FILE) for part in (RESIDUAL_DIR, GATE_DIR)
+    }
+    return DeployedPolicy(
+        CombinedPolicy(loaded, corrections.residual, corrections.gate),
+        name,
+        {"path": str(residual), "sha256": weights},
+    )
+
+
 def load_world_model(spec: str | None, root: TaskRoot) -> tuple[LearnedWorldModel, str]:
     """A world model from a directory, ``shipped``, or (``None``) the root's newest one.
 
@@ -312,48 +376,30 @@ def evaluate_policy(
     learning, judged by real outcomes rather than by held-out records; the run is kept apart
     from the base policy's, keyed by the two models' weights.
     """
-    from ups.learn.combined import CombinedPolicy
-    from ups.learn.models import WEIGHTS_FILE
-    from ups.learn.training import GATE_DIR, RESIDUAL_DIR, load_corrections
     from ups.policies.runner import run_episodes
-    from ups.runs import RunDir, file_sha256
+    from ups.runs import RunDir
     from ups.tasks.nut_square.conditions import get_condition
 
     get_condition(condition)
     single_thread()
-    loaded, name = load_policy(policy, root)
-    config: dict[str, Any] = {"policy": name}
-    if condition != "nominal":
-        config["condition"] = condition
-    run_policy: Policy = loaded
+    deployed = load_deployed_policy(policy, root, residual)
     default_out = root.evaluation_under(condition)
-    if residual is not None:
-        corrections = load_corrections(residual)
-        run_policy = CombinedPolicy(loaded, corrections.residual, corrections.gate)
-        weights = {
-            part: file_sha256(residual / part / WEIGHTS_FILE) for part in (RESIDUAL_DIR, GATE_DIR)
-        }
-        config["residual"] = {"path": str(residual), "sha256": weights}
-        default_out = default_out.with_name(
-            f"{default_out.name}-residual-{weights[RESIDUAL_DIR][:8]}"
-        )
-        name = f"{name} + residual {residual}"
     run = RunDir.open(
-        out or default_out,
+        out or default_out.with_name(default_out.name + deployed.suffix),
         kind="nut-square/evaluation",
-        config=config,
+        config=deployed.run_config(condition),
         seeds={"seed_start": seed_start},
     )
     summary = run_episodes(
         partial(make_env, condition),
-        run_policy,
+        deployed.policy,
         range(seed_start, seed_start + episodes),
         run.path / "episodes.jsonl",
         progress=progress,
         description="evaluation",
     )
     run.record_output("episodes.jsonl", "one line per evaluation episode")
-    return summary, name
+    return summary, deployed.name
 
 
 def collect_policy_rollouts(
@@ -364,23 +410,39 @@ def collect_policy_rollouts(
     out: Path | None = None,
     progress: bool = True,
     parallelism: Parallelism = SEQUENTIAL,
+    condition: str = "nominal",
+    residual: Path | None = None,
 ) -> tuple[EvaluationSummary, Path]:
-    """Closed-loop base-policy rollouts stored in the robomimic layout (world-model data)."""
+    """Closed-loop policy rollouts stored in the robomimic layout (world-model data).
+
+    With ``residual`` the policy runs with its learned correction, and with ``condition`` in
+    another deployment regime: the states a world model must imagine once the robot has
+    learned, which the base policy's rollouts never reach.
+    """
     from ups.policies.rollouts import ROLLOUTS_FILE, collect_rollouts
     from ups.runs import RunDir
+    from ups.tasks.nut_square.conditions import get_condition
     from ups.tasks.nut_square.layout import OBS_LAYOUT
 
+    get_condition(condition)
     single_thread()
-    loaded, name = load_policy(policy, root)
+    deployed = load_deployed_policy(policy, root, residual)
     run = RunDir.open(
-        out or root.rollouts,
+        out or root.rollouts.with_name(root.rollouts.name + deployed.suffix),
         kind="nut-square/rollouts",
-        config={"policy": name},
+        config=deployed.run_config(condition),
         seeds={"seed_start": seed_start},
     )
     seeds = range(seed_start, seed_start + n)
     summary = collect_rollouts(
-        make_env, loaded, OBS_LAYOUT, seeds, run.path, progress=progress, parallelism=parallelism
+        partial(make_env, condition),
+        deployed.policy,
+        OBS_LAYOUT,
+        seeds,
+        run.path,
+        progress=progress,
+        parallelism=parallelism,
+        source="base policy rollout" if residual is None else "corrected policy rollout",
     )
     run.record_output(ROLLOUTS_FILE, "policy rollouts in the robomimic layout")
     return summary, run.path / ROLLOUTS_FILE
@@ -509,26 +571,28 @@ def measure_fidelity(
     k: int,
     seed: int,
     parallelism: Parallelism = SEQUENTIAL,
+    residual: Path | None = None,
 ) -> FidelityMeasure:
     """Imagined vs real outcomes on held-out trajectories, per phase (models as in
-    :func:`load_policy` / :func:`load_world_model`)."""
+    :func:`load_deployed_policy` / :func:`load_world_model`): with ``residual``, of the
+    corrected policy's proposals, which steering after learning imagines."""
     from ups.policies.rollouts import ROLLOUTS_FILE
     from ups.tasks.nut_square import fidelity
     from ups.tasks.nut_square.simulator import SimulatorWorldModel
 
     single_thread()
     model, model_name = load_world_model(world_model, root)
-    loaded_policy, policy_name = load_policy(policy, root)
+    deployed = load_deployed_policy(policy, root, residual)
     path = held_out or root.held_out / ROLLOUTS_FILE
     return fidelity.measure_fidelity(
         model,
-        loaded_policy,
+        deployed.policy,
         SimulatorWorldModel,
         path,
         starts,
         k,
         seed,
-        names=(model_name, policy_name),
+        names=(model_name, deployed.name),
         parallelism=parallelism,
     )
 
