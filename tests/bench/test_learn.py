@@ -72,6 +72,8 @@ def test_settings_are_checked_before_anything_runs(tmp_path: Path) -> None:
         replace(NO_ENSEMBLE, watched_condition="moon")
     with pytest.raises(SettingError, match="watched_runs = -1: must be at least 0"):
         replace(NO_ENSEMBLE, watched_runs=-1)
+    with pytest.raises(SettingError, match="is not a world-model folder"):
+        replace(NO_ENSEMBLE, world_model_after=str(tmp_path))
     resolution = replace(NO_ENSEMBLE.steering.resolution, teleoperated_phases=("carry",))
     with pytest.raises(SettingError, match="teleoperated_phases = 'carry'"):
         replace(NO_ENSEMBLE, steering=replace(NO_ENSEMBLE.steering, resolution=resolution))
@@ -84,6 +86,35 @@ def test_settings_are_checked_before_anything_runs(tmp_path: Path) -> None:
     # the defaults need nothing: the shipped members come with their threshold
     members = LearnBenchmark(LearnBenchConfig(), tmp_path / "ok", progress=False).ensemble_members()
     assert [Path(m).name for m in members] == ["seed-1", "seed-2"]
+
+
+def test_only_the_proposer_after_learning_imagines_with_the_world_model_after(
+    tmp_path: Path,
+) -> None:
+    """Before learning nothing changes (so those runs stay comparable and resumable); after
+    it the world model is swapped and nothing else."""
+    from ups.learn.deploy import LearnedProposal
+    from ups.learn.training import GATE_DIR, RESIDUAL_DIR
+
+    after = tmp_path / "world_model"
+    after.mkdir()
+    (after / "config.json").write_text("{}")
+    residual = tmp_path / "residual"
+    for part in (RESIDUAL_DIR, GATE_DIR):
+        (residual / part).mkdir(parents=True)
+        (residual / part / "manifest.json").write_text("{}")
+    config = replace(NO_ENSEMBLE, world_model_after=str(after))
+    before = config.sim("shifted", ("ups",))
+    assert before == NO_ENSEMBLE.sim("shifted", ("ups",))
+    learned = config.sim("shifted", ("ups",), LearnedProposal(str(residual)))
+    plain = NO_ENSEMBLE.sim("shifted", ("ups",), LearnedProposal(str(residual)))
+    assert learned.steering.proposer.world_model_dir == str(after)
+    assert learned == replace(
+        plain,
+        steering=replace(
+            plain.steering, proposer=replace(plain.steering.proposer, world_model_dir=str(after))
+        ),
+    )
 
 
 @dataclass(frozen=True)

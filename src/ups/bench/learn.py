@@ -152,6 +152,13 @@ class LearnBenchConfig:
     watched_condition: str = field(
         default="nominal", metadata={"help": "deployment condition of the watched runs"}
     )
+    world_model_after: str = field(
+        default="",
+        metadata={
+            "help": "world-model folder the proposer imagines with once a residual is learned, "
+            "e.g. one fine-tuned on the corrected policy's rollouts (empty: the same as before)"
+        },
+    )
     steering: SteeringConfig = field(default_factory=SteeringConfig)
     learn: LearnConfig = field(default_factory=LearnConfig)
 
@@ -180,6 +187,13 @@ class LearnBenchConfig:
         all_of("collectors", self.collectors, COLLECTORS)
         all_of("deployments", self.deployments, DEPLOYMENTS)
         open_unit("ensemble_alpha", self.ensemble_alpha)
+        if self.world_model_after and not (Path(self.world_model_after) / "config.json").is_file():
+            raise SettingError(
+                "world_model_after",
+                self.world_model_after,
+                "is not a world-model folder (config.json): train one with `ups task TASK "
+                "train-world-model`",
+            )
         for deployment in self.deployments:
             source = deployment.removesuffix(RESIDUAL)
             if deployment.endswith(RESIDUAL) and source not in self.collectors:
@@ -232,8 +246,11 @@ class LearnBenchConfig:
         methods: tuple[str, ...],
         learned: LearnedProposal | None = None,
     ) -> SimBenchConfig:
-        """The simulated benchmark of one re-deployment (or of the collection's calibration)."""
+        """The simulated benchmark of one re-deployment (or of the collection's calibration);
+        after learning the proposer imagines with :attr:`world_model_after` if one is given."""
         proposer = replace(self.steering.proposer, condition=condition)
+        if learned is not None and learned.residual_dir and self.world_model_after:
+            proposer = replace(proposer, world_model_dir=self.world_model_after)
         return SimBenchConfig(
             task=self.task,
             seed=self.seed,
@@ -844,5 +861,10 @@ def render_markdown(payload: dict[str, Any]) -> str:
             f"({recal['n_before']} episodes, base proposer) -> {recal['q_hat_after']:.3f} "
             f"({recal['n_after']} episodes, K/2 combined + K/2 base); coverage audit on the new "
             f"set: {audit['mean']:.3f} (1-eps = {1 - recal['epsilon']:.2f})",
+        ]
+    if config["world_model_after"]:
+        lines += [
+            "",
+            f"- after learning, the proposer imagined with `{config['world_model_after']}`",
         ]
     return "\n".join(lines)
