@@ -88,33 +88,30 @@ def test_settings_are_checked_before_anything_runs(tmp_path: Path) -> None:
     assert [Path(m).name for m in members] == ["seed-1", "seed-2"]
 
 
-def test_only_the_proposer_after_learning_imagines_with_the_world_model_after(
-    tmp_path: Path,
-) -> None:
-    """Before learning nothing changes (so those runs stay comparable and resumable); after
-    it the world model is swapped and nothing else."""
-    from ups.learn.deploy import LearnedProposal
+def test_only_ups_after_learning_imagines_with_the_world_model_after(tmp_path: Path) -> None:
+    """The world model fine-tuned on UPS's corrected policy serves UPS's re-deployment; the
+    runs before learning and the DAgger baselines' stay as they were (comparable, resumable)."""
     from ups.learn.training import GATE_DIR, RESIDUAL_DIR
 
     after = tmp_path / "world_model"
     after.mkdir()
     (after / "config.json").write_text("{}")
-    residual = tmp_path / "residual"
-    for part in (RESIDUAL_DIR, GATE_DIR):
-        (residual / part).mkdir(parents=True)
-        (residual / part / "manifest.json").write_text("{}")
     config = replace(NO_ENSEMBLE, world_model_after=str(after))
-    before = config.sim("shifted", ("ups",))
-    assert before == NO_ENSEMBLE.sim("shifted", ("ups",))
-    learned = config.sim("shifted", ("ups",), LearnedProposal(str(residual)))
-    plain = NO_ENSEMBLE.sim("shifted", ("ups",), LearnedProposal(str(residual)))
-    assert learned.steering.proposer.world_model_dir == str(after)
-    assert learned == replace(
-        plain,
-        steering=replace(
-            plain.steering, proposer=replace(plain.steering.proposer, world_model_dir=str(after))
-        ),
-    )
+    plain = LearnBenchmark(NO_ENSEMBLE, tmp_path / "plain", progress=False)
+    swapped = LearnBenchmark(config, tmp_path / "swapped", progress=False)
+    for run in (plain, swapped):
+        for collector in ("ups", "hg_dagger"):
+            for part in (RESIDUAL_DIR, GATE_DIR):
+                (run.residual_dir(collector) / part).mkdir(parents=True)
+                (run.residual_dir(collector) / part / "manifest.json").write_text("{}")
+
+    def proposer(run: LearnBenchmark, variant: str) -> Any:
+        return run.benchmark("shifted", variant).config.steering.proposer
+
+    assert proposer(swapped, "before") == proposer(plain, "before")
+    assert proposer(swapped, "hg_dagger") == proposer(plain, "hg_dagger")
+    assert proposer(plain, "ups").world_model_dir == ""
+    assert proposer(swapped, "ups") == replace(proposer(plain, "ups"), world_model_dir=str(after))
 
 
 @dataclass(frozen=True)

@@ -155,8 +155,9 @@ class LearnBenchConfig:
     world_model_after: str = field(
         default="",
         metadata={
-            "help": "world-model folder the proposer imagines with once a residual is learned, "
-            "e.g. one fine-tuned on the corrected policy's rollouts (empty: the same as before)"
+            "help": "world-model folder UPS's proposer imagines with once its residual is "
+            "learned, e.g. one fine-tuned on the corrected policy's rollouts (empty: the same "
+            "as before)"
         },
     )
     steering: SteeringConfig = field(default_factory=SteeringConfig)
@@ -245,12 +246,13 @@ class LearnBenchConfig:
         condition: str,
         methods: tuple[str, ...],
         learned: LearnedProposal | None = None,
+        world_model_dir: str = "",
     ) -> SimBenchConfig:
-        """The simulated benchmark of one re-deployment (or of the collection's calibration);
-        after learning the proposer imagines with :attr:`world_model_after` if one is given."""
+        """The simulated benchmark of one re-deployment (or of the collection's calibration),
+        imagined with ``world_model_dir`` if given."""
         proposer = replace(self.steering.proposer, condition=condition)
-        if learned is not None and learned.residual_dir and self.world_model_after:
-            proposer = replace(proposer, world_model_dir=self.world_model_after)
+        if world_model_dir:
+            proposer = replace(proposer, world_model_dir=world_model_dir)
         return SimBenchConfig(
             task=self.task,
             seed=self.seed,
@@ -407,7 +409,11 @@ class LearnBenchmark:
                 config = self.config.sim(condition, methods or ("base",))
             else:
                 learned = LearnedProposal(str(self.residual_dir(variant)), variant == UPS)
-                config = self.config.sim(condition, (UPS if variant == UPS else "base",), learned)
+                config = (
+                    self.config.sim(condition, (UPS,), learned, self.config.world_model_after)
+                    if variant == UPS
+                    else self.config.sim(condition, ("base",), learned)
+                )
             self._benchmarks[key] = SimBenchmark(
                 config,
                 self.run.file(f"deploy/{condition}/{variant}"),
