@@ -414,7 +414,7 @@ def fidelity(
 ) -> None:
     """Imagined vs real outcomes: open-loop replay and interleaved proposals, per phase (the
     proposals' starts --workers at a time); with --residual, of the corrected policy's."""
-    from ups.tasks.nut_square.pipeline import TaskRoot, measure_fidelity
+    from ups.tasks.nut_square.pipeline import TaskRoot, measure_fidelity, resolve_policy
 
     at_least("--starts", starts, 1)
     at_least("--k", k, 1)
@@ -432,7 +432,7 @@ def fidelity(
         corrected = f" --residual {residual}" if residual else ""
         command = (
             f"ups task nut-square fidelity --root {root} --world-model {report.world_model} "
-            f"--policy {report.policy.removesuffix(corrected.replace(' --', ' + '))} "
+            f"--policy {resolve_policy(policy, TaskRoot(root))} "
             f"--held-out {report.held_out} --starts {starts} --k {k} --seed {seed}{corrected}"
         )
         record = {"command": command, **report.to_dict()}

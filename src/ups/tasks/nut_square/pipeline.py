@@ -132,16 +132,24 @@ def make_env(condition: str = "nominal") -> Any:
     return NutSquareEnv(condition=condition)
 
 
-def load_policy(spec: str | None, root: TaskRoot) -> tuple[DiffusionPolicy, str]:
-    """A policy from a directory, ``shipped``, or (``None``) the root's own if it has one."""
+def resolve_policy(spec: str | None, root: TaskRoot) -> str:
+    """The policy :func:`load_policy` loads for ``spec``, named without loading it, so that a
+    recorded command can say which one a measurement used."""
     from ups.policies.diffusion import WEIGHTS_FILE
-    from ups.tasks.nut_square.shipped import shipped_policy
 
     if spec is None:
-        spec = str(root.policy) if (root.policy / WEIGHTS_FILE).exists() else SHIPPED
-    if spec == SHIPPED:
+        return str(root.policy) if (root.policy / WEIGHTS_FILE).exists() else SHIPPED
+    return spec
+
+
+def load_policy(spec: str | None, root: TaskRoot) -> tuple[DiffusionPolicy, str]:
+    """A policy from a directory, ``shipped``, or (``None``) the root's own if it has one."""
+    from ups.tasks.nut_square.shipped import shipped_policy
+
+    name = resolve_policy(spec, root)
+    if name == SHIPPED:
         return shipped_policy(), SHIPPED
-    return DiffusionPolicy.load(Path(spec)), spec
+    return DiffusionPolicy.load(Path(name)), name
 
 
 @dataclass(frozen=True)
