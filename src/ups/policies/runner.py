@@ -106,16 +106,52 @@ class _Recorder:
         )
 
 
+@dataclass(frozen=True)
+class ActionNoise:
+    """Gaussian noise on every executed action, clipped to the action bounds.
+
+    DART-style data (Laskey et al., 2017) for a world model: the policy, acting closed loop,
+    is pushed into the states it drifts into when it errs and shows how it recovers from them,
+    which its clean rollouts seldom visit. The episode records the perturbed action, since that
+    is the one that moved the world.
+    """
+
+    std: float
+    low: float = -1.0
+    high: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.std >= 0:
+            raise ValueError(f"action noise is a standard deviation, got {self.std}")
+        if not self.low < self.high:
+            raise ValueError(f"action bounds must be low < high, got {self.low}, {self.high}")
+
+    def perturb(
+        self, action: npt.NDArray[np.floating[Any]], generator: np.random.Generator
+    ) -> npt.NDArray[np.floating[Any]]:
+        noise = generator.normal(0.0, self.std, size=action.shape)
+        return np.clip(action + noise, self.low, self.high)
+
+
 def run_episode(
-    env: EpisodicEnv, policy: Policy, seed: int, generator: np.random.Generator
+    env: EpisodicEnv,
+    policy: Policy,
+    seed: int,
+    generator: np.random.Generator,
+    noise: ActionNoise | None = None,
 ) -> Episode:
-    """Reset to ``seed`` and run the policy chunk by chunk until the episode ends."""
+    """Reset to ``seed`` and run the policy chunk by chunk until the episode ends; with
+    ``noise``, every action is perturbed (from ``generator``, after the policy's own draw for
+    its chunk) before it is executed."""
     recorder = _Recorder(env, seed)
     while not recorder.done:
         history = recorder.padded_history(policy.obs_horizon)
         stacked = np.stack([o.low_dim for o in history])
         for planned in policy.sample(stacked[None], 1, generator)[0, 0]:
-            if recorder.step(adjusted(policy, recorder.obs.low_dim[None], planned[None])[0]):
+            action = adjusted(policy, recorder.obs.low_dim[None], planned[None])[0]
+            if noise is not None:
+                action = noise.perturb(action, generator)
+            if recorder.step(action):
                 break
     return recorder.episode()
 
@@ -155,6 +191,18 @@ def run_interleaved_episode(
 
 EpisodeRunner = Callable[[EpisodicEnv, int, np.random.Generator], Episode]
 """Runs one episode of a given seed with a given generator (see :func:`run_episodes`)."""
+
+
+@dataclass(frozen=True)
+class NoisedRunner:
+    """:func:`run_episode` with :class:`ActionNoise`, as an :data:`EpisodeRunner` that
+    pickles, so noised episodes can run on worker processes."""
+
+    policy: Policy
+    noise: ActionNoise
+
+    def __call__(self, env: EpisodicEnv, seed: int, generator: np.random.Generator) -> Episode:
+        return run_episode(env, self.policy, seed, generator, self.noise)
 
 
 @dataclass(frozen=True)

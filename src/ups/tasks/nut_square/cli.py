@@ -262,17 +262,25 @@ def rollouts(
     ] = None,
     condition: ConditionSpec = "nominal",
     residual: ResidualSpec = None,
+    action_noise: Annotated[
+        float,
+        typer.Option(
+            help="Std of Gaussian noise on every executed action (DART); the noised action "
+            "is recorded. Default directory suffix -noise<STD>."
+        ),
+    ] = 0.0,
     parallel: dict[str, Any] | None = None,
 ) -> None:
     """Collect policy rollouts (robomimic HDF5) for world-model training.
 
     Rollout i uses seed SEED_START + i, so rerunning with a larger --n extends the run. With
     --residual the policy runs corrected: data for a world model that imagines the robot after
-    learning.
+    learning. With --action-noise it is pushed off its own path and shows its recoveries.
     """
     from ups.tasks.nut_square.pipeline import TaskRoot, collect_policy_rollouts
 
     at_least("--n", n, 1)
+    at_least("--action-noise", action_noise, 0.0)
     _model_spec("--policy", policy)
     _deployment(condition, residual)
     parallelism = from_options(parallel or {})
@@ -285,6 +293,7 @@ def rollouts(
         parallelism=parallelism,
         condition=condition,
         residual=residual,
+        action_noise=action_noise,
     )
     typer.echo(f"rollouts: {path}")
     _print_summary(summary)

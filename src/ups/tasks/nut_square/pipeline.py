@@ -420,28 +420,40 @@ def collect_policy_rollouts(
     parallelism: Parallelism = SEQUENTIAL,
     condition: str = "nominal",
     residual: Path | None = None,
+    action_noise: float = 0.0,
 ) -> tuple[EvaluationSummary, Path]:
     """Closed-loop policy rollouts stored in the robomimic layout (world-model data).
 
     With ``residual`` the policy runs with its learned correction, and with ``condition`` in
     another deployment regime: the states a world model must imagine once the robot has
-    learned, which the base policy's rollouts never reach.
+    learned, which the base policy's rollouts never reach. With ``action_noise`` (a standard
+    deviation in the action's units) every executed action is perturbed, DART-style: the
+    policy's recoveries from its own drift (see :class:`~ups.policies.runner.ActionNoise`).
     """
     from ups.policies.rollouts import ROLLOUTS_FILE, collect_rollouts
+    from ups.policies.runner import ActionNoise, NoisedRunner
     from ups.runs import RunDir
     from ups.tasks.nut_square.conditions import get_condition
     from ups.tasks.nut_square.layout import OBS_LAYOUT
 
     get_condition(condition)
+    noise = ActionNoise(action_noise) if action_noise > 0 else None
     single_thread()
     deployed = load_deployed_policy(policy, root, residual)
+    config = deployed.run_config(condition)
+    noised = ""
+    if noise is not None:
+        # only noised runs carry the key, so runs made before it existed still resume
+        config["action_noise"] = noise.std
+        noised = f"-noise{noise.std:g}"
     run = RunDir.open(
-        out or root.rollouts.with_name(root.rollouts.name + deployed.suffix),
+        out or root.rollouts.with_name(root.rollouts.name + deployed.suffix + noised),
         kind="nut-square/rollouts",
-        config=deployed.run_config(condition),
+        config=config,
         seeds={"seed_start": seed_start},
     )
     seeds = range(seed_start, seed_start + n)
+    source = "base policy rollout" if residual is None else "corrected policy rollout"
     summary = collect_rollouts(
         partial(make_env, condition),
         deployed.policy,
@@ -449,8 +461,9 @@ def collect_policy_rollouts(
         seeds,
         run.path,
         progress=progress,
+        runner=None if noise is None else NoisedRunner(deployed.policy, noise),
         parallelism=parallelism,
-        source="base policy rollout" if residual is None else "corrected policy rollout",
+        source=source if noise is None else f"{source}, action noise {noise.std:g}",
     )
     run.record_output(ROLLOUTS_FILE, "policy rollouts in the robomimic layout")
     return summary, run.path / ROLLOUTS_FILE
