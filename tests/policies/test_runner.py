@@ -15,7 +15,13 @@ import numpy as np
 import pytest
 
 from ups.imagine.protocols import Observation
-from ups.policies.runner import run_episode, run_interleaved_episode, summarise
+from ups.policies.runner import (
+    ActionNoise,
+    NoisedRunner,
+    run_episode,
+    run_interleaved_episode,
+    summarise,
+)
 
 GOAL = 20.0
 
@@ -161,3 +167,46 @@ def test_a_step_adjusted_policy_is_adjusted_at_each_real_observation() -> None:
     # plan (1, 1, 1) from 0: 1 -> x = 1; 1 + 0.1 -> x = 2.1; 1 + 0.21 -> x = 3.31; the next
     # chunk plans 1.331 from 3.31 and takes 1.331 + 0.331
     np.testing.assert_allclose(episode.actions[:4, 0], [1.0, 1.1, 1.21, 1.662])
+
+
+def test_noised_actions_are_the_plan_plus_the_generators_draws_in_order() -> None:
+    # FakeChunkPolicy draws nothing from the generator, so the noise is the generator's
+    # normal draws in step order; the episode is replayed by hand with a twin generator.
+    noise = ActionNoise(0.5, low=-10.0, high=10.0)
+    episode = run_episode(FakeLineEnv(), FakeChunkPolicy(), 0, np.random.default_rng(7), noise)
+    twin = np.random.default_rng(7)
+    position, expected = 0.0, []
+    while position <= GOAL:
+        step = 1.0 + position / 10.0
+        for _ in range(3):
+            expected.append(step + twin.normal(0.0, 0.5))
+            position += expected[-1]
+            if position > GOAL:
+                break
+    # the recorded action is the perturbed one, the one that moved the world
+    np.testing.assert_allclose(episode.actions[:-1, 0], expected)
+    np.testing.assert_allclose(episode.observations[-1, 0], sum(expected))
+
+
+def test_noised_actions_stay_within_the_bounds_and_no_noise_is_the_plain_episode() -> None:
+    clipped = run_episode(
+        FakeLineEnv(max_steps=30), FakeChunkPolicy(), 0, np.random.default_rng(1), ActionNoise(5.0)
+    )
+    assert clipped.actions.min() >= -1.0 and clipped.actions.max() <= 1.0
+    assert {-1.0, 1.0} <= set(clipped.actions[:-1, 0].tolist())  # std 5: both bounds are hit
+    plain = run_episode(FakeLineEnv(), FakeChunkPolicy(), 0, np.random.default_rng(1))
+    silent = NoisedRunner(FakeChunkPolicy(), ActionNoise(0.0, low=-10.0, high=10.0))(
+        FakeLineEnv(), 0, np.random.default_rng(1)
+    )
+    np.testing.assert_array_equal(silent.actions, plain.actions)
+
+
+@pytest.mark.parametrize(
+    ("std", "low", "high", "message"),
+    [(-0.1, -1.0, 1.0, "standard deviation"), (0.1, 1.0, 1.0, "low < high")],
+)
+def test_action_noise_refuses_a_negative_std_and_empty_bounds(
+    std: float, low: float, high: float, message: str
+) -> None:
+    with pytest.raises(ValueError, match=message):
+        ActionNoise(std, low=low, high=high)

@@ -127,6 +127,22 @@ def test_rollouts_world_model_and_evaluation(root: Path) -> None:
     assert f"success: {success:.1%}" in out
 
 
+def test_noised_rollouts_leave_the_clean_path_in_a_run_of_their_own(root: Path) -> None:
+    _run("rollouts", "--root", str(root), "--n", "1", "--action-noise", "0.1")
+    (noised,) = load_trajectories(root / "rollouts-noise0.1" / "rollouts.hdf5", OBS_LAYOUT)
+    (clean,) = load_trajectories(root / "rollouts" / "rollouts.hdf5", OBS_LAYOUT)[:1]
+    assert noised.attrs["seed"] == clean.attrs["seed"] == 100_000
+    assert noised.attrs["source"] == "base policy rollout, action noise 0.1"
+    # the same reset, then other actions: the recorded ones are the perturbed ones
+    np.testing.assert_array_equal(noised.observations[0], clean.observations[0])
+    assert not np.allclose(noised.actions[:8], clean.actions[:8])
+    manifest = json.loads((root / "rollouts-noise0.1" / "manifest.json").read_text())
+    assert manifest["config"]["action_noise"] == 0.1
+    assert "action_noise" not in json.loads((root / "rollouts" / "manifest.json").read_text())[
+        "config"
+    ]
+
+
 def test_untrained_corrections_run_the_base_policy_in_runs_of_their_own(root: Path) -> None:
     """An untrained residual corrects nothing and its gate never fires (both output layers
     start at zero), so the corrected policy's episodes and rollouts are the base policy's on
@@ -224,6 +240,7 @@ def test_fidelity_writes_its_measurement(root: Path) -> None:
     [
         (["evaluate", "--episodes", "0"], "error: --episodes 0: must be at least 1"),
         (["rollouts", "--n", "-3"], "error: --n -3: must be at least 1"),
+        (["rollouts", "--action-noise", "-1"], "error: --action-noise -1.0: must be at least"),
         (["demos", "--n-demos", "0"], "error: --n-demos 0: must be at least 1"),
         (["demos", "--action-noise", "-0.1"], "error: --action-noise -0.1: must be at least 0"),
         (["fidelity", "--k", "0"], "error: --k 0: must be at least 1"),
