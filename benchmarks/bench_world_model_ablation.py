@@ -14,6 +14,11 @@ default starts, 10-19, are the ones recipes were selected on; starts 0-9 are the
 
 ``unconstrained`` with ``--steps 3000`` is the recipe shipped before the constraints. Trained
 variants and their measurements are kept under ``--out`` and reused when rerun.
+
+``--measure NAME=DIR ...`` adds world models trained elsewhere (``ups task nut-square
+train-world-model``, e.g. on other data or fine-tuned) to the same table, measured the same way;
+their measurements are kept under ``--out`` by the weights' sha256. ``--variants ''`` measures
+only those.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import argparse
 import json
 from dataclasses import replace
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from rich.console import Console
@@ -30,6 +35,7 @@ from rich.table import Table
 
 from ups.parallel import Parallelism
 from ups.policies.dataset import load_trajectories
+from ups.runs import file_sha256
 from ups.tasks.nut_square.fidelity import phase_start_histories
 from ups.tasks.nut_square.layout import (
     OBS_LAYOUT,
@@ -97,11 +103,21 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1234)
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--out", type=Path, default=Path("runs/wm-ablation"))
+    parser.add_argument(
+        "--measure",
+        nargs="*",
+        default=[],
+        metavar="NAME=DIR",
+        help="also measure these trained world models (folders with config.json and weights)",
+    )
     args = parser.parse_args()
-    names = args.variants.split(",")
+    names = [n for n in args.variants.split(",") if n]
     unknown = [n for n in names if n not in VARIANTS]
     if unknown:
         parser.error(f"unknown variants {unknown}: choose from {', '.join(VARIANTS)}")
+    trained = _trained_models(parser, args.measure)
+    if not names and not trained:
+        parser.error("nothing to measure: give --variants or --measure")
     root = TaskRoot(args.root)
     data = args.data or [root.demos, root.rollouts / "rollouts.hdf5"]
     held_out_file = root.held_out / "rollouts.hdf5"
@@ -110,30 +126,16 @@ def main() -> None:
         parser.error(f"{', '.join(missing)} missing: run `ups reproduce sim` to make the data")
     single_thread()
     trajectories = [
-        t for path in data for t in load_trajectories(path, OBS_LAYOUT, executed_actions=True)
+        t
+        for path in (data if names else [])
+        for t in load_trajectories(path, OBS_LAYOUT, executed_actions=True)
     ]
     held_out = load_trajectories(held_out_file, OBS_LAYOUT, with_states=True)
     histories = phase_start_histories(held_out[args.first : args.first + args.starts])
     policy, _ = load_policy("shipped", root)
-    results = {}
-    for name in names:
-        variant = VARIANTS[name]
-        folder = args.out / f"{name}-{args.steps}"
-        measured = folder / "agreement.json"
+
+    def agreement(model: EnsembleWorldModel, measured: Path) -> dict[str, dict[str, Any]]:
         if not measured.exists():
-            if (folder / WEIGHTS_FILE).exists():
-                model = EnsembleWorldModel.load(folder)
-            else:
-                training = replace(WORLD_MODEL_TRAINING, steps=args.steps)
-                model, _ = train_ensemble_world_model(
-                    trajectories,
-                    variant.config,
-                    training,
-                    variant.window,
-                    folder,
-                    moving_scale=variant.moving_scale,
-                    progress=True,
-                )
             comparisons = proposal_comparisons(
                 policy,
                 model,
@@ -145,8 +147,31 @@ def main() -> None:
                 Parallelism(workers=args.workers),
             )
             fidelity = [f.to_dict() for f in score(comparisons, NutSquareNarrator())]
+            measured.parent.mkdir(parents=True, exist_ok=True)
             measured.write_text(json.dumps(fidelity, indent=1) + "\n")
-        results[name] = {f["phase"]: f for f in json.loads(measured.read_text())}
+        return {f["phase"]: f for f in json.loads(measured.read_text())}
+
+    results = {}
+    for name in names:
+        variant = VARIANTS[name]
+        folder = args.out / f"{name}-{args.steps}"
+        if (folder / "agreement.json").exists() or (folder / WEIGHTS_FILE).exists():
+            model = EnsembleWorldModel.load(folder)
+        else:
+            training = replace(WORLD_MODEL_TRAINING, steps=args.steps)
+            model, _ = train_ensemble_world_model(
+                trajectories,
+                variant.config,
+                training,
+                variant.window,
+                folder,
+                moving_scale=variant.moving_scale,
+                progress=True,
+            )
+        results[name] = agreement(model, folder / "agreement.json")
+    for name, (folder, digest) in trained.items():
+        measured = args.out / f"measured-{name}-{digest[:12]}" / "agreement.json"
+        results[name] = agreement(EnsembleWorldModel.load(folder), measured)
     last = args.first + args.starts - 1
     table = Table(title=f"proposal agreement, held-out starts {args.first}-{last}")
     for column in ("variant", "grasp", "place", "place confusions"):
@@ -162,6 +187,22 @@ def main() -> None:
         )
     Console().print(table)
     (args.out / "ablation.json").write_text(json.dumps(results, indent=1) + "\n")
+
+
+def _trained_models(
+    parser: argparse.ArgumentParser, specs: list[str]
+) -> dict[str, tuple[Path, str]]:
+    """``NAME=DIR`` specs as name -> (folder, sha256 of its weights), checked before any work."""
+    trained = {}
+    for spec in specs:
+        name, _, folder = spec.partition("=")
+        path = Path(folder)
+        if not name or not folder or name in VARIANTS or name in trained:
+            parser.error(f"--measure {spec}: give NAME=DIR with a new name for each model")
+        if not (path / "config.json").exists() or not (path / WEIGHTS_FILE).exists():
+            parser.error(f"--measure {spec}: {path} holds no trained world model")
+        trained[name] = (path, file_sha256(path / WEIGHTS_FILE))
+    return trained
 
 
 if __name__ == "__main__":
