@@ -138,9 +138,8 @@ def test_noised_rollouts_leave_the_clean_path_in_a_run_of_their_own(root: Path) 
     assert not np.allclose(noised.actions[:8], clean.actions[:8])
     manifest = json.loads((root / "rollouts-noise0.1" / "manifest.json").read_text())
     assert manifest["config"]["action_noise"] == 0.1
-    assert "action_noise" not in json.loads((root / "rollouts" / "manifest.json").read_text())[
-        "config"
-    ]
+    clean_manifest = json.loads((root / "rollouts" / "manifest.json").read_text())
+    assert "action_noise" not in clean_manifest["config"]
 
 
 def test_untrained_corrections_run_the_base_policy_in_runs_of_their_own(root: Path) -> None:
