@@ -437,7 +437,7 @@ def collect_policy_rollouts(
     from ups.tasks.nut_square.layout import OBS_LAYOUT
 
     get_condition(condition)
-    noise = ActionNoise(action_noise) if action_noise > 0 else None
+    noise = None if action_noise == 0 else ActionNoise(action_noise)
     single_thread()
     deployed = load_deployed_policy(policy, root, residual)
     config = deployed.run_config(condition)
