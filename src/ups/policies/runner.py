@@ -113,7 +113,8 @@ class ActionNoise:
     DART-style data (Laskey et al., 2017) for a world model: the policy, acting closed loop,
     is pushed into the states it drifts into when it errs and shows how it recovers from them,
     which its clean rollouts seldom visit. The episode records the perturbed action, since that
-    is the one that moved the world.
+    is the one that moved the world. The default bounds are the normalised [-1, 1] that
+    robosuite's controllers (and the policies trained on them) take.
     """
 
     std: float
