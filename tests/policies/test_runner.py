@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from ups.imagine.protocols import Observation
+from ups.policies.action_noise import ActionNoise
 from ups.policies.runner import (
-    ActionNoise,
     NoisedRunner,
     run_episode,
     run_interleaved_episode,
@@ -199,14 +199,3 @@ def test_noised_actions_stay_within_the_bounds_and_no_noise_is_the_plain_episode
         FakeLineEnv(), 0, np.random.default_rng(1)
     )
     np.testing.assert_array_equal(silent.actions, plain.actions)
-
-
-@pytest.mark.parametrize(
-    ("std", "low", "high", "message"),
-    [(-0.1, -1.0, 1.0, "standard deviation"), (0.1, 1.0, 1.0, "low < high")],
-)
-def test_action_noise_refuses_a_negative_std_and_empty_bounds(
-    std: float, low: float, high: float, message: str
-) -> None:
-    with pytest.raises(ValueError, match=message):
-        ActionNoise(std, low=low, high=high)

@@ -22,6 +22,7 @@ import numpy.typing as npt
 from ups.imagine.interleave import propose
 from ups.imagine.protocols import Observation, Policy, WorldModel, adjusted
 from ups.parallel import SEQUENTIAL, Parallelism, run_in_order
+from ups.policies.action_noise import ActionNoise
 from ups.policies.training import make_progress
 from ups.records import append_record, read_records
 
@@ -104,34 +105,6 @@ class _Recorder:
             states=np.asarray(states) if has_states else None,
             info={"grasped": self.ever_grasped, **(info or {})},
         )
-
-
-@dataclass(frozen=True)
-class ActionNoise:
-    """Gaussian noise on every executed action, clipped to the action bounds.
-
-    DART-style data (Laskey et al., 2017) for a world model: the policy, acting closed loop,
-    is pushed into the states it drifts into when it errs and shows how it recovers from them,
-    which its clean rollouts seldom visit. The episode records the perturbed action, since that
-    is the one that moved the world. The default bounds are the normalised [-1, 1] that
-    robosuite's controllers (and the policies trained on them) take.
-    """
-
-    std: float
-    low: float = -1.0
-    high: float = 1.0
-
-    def __post_init__(self) -> None:
-        if not self.std >= 0:
-            raise ValueError(f"action noise is a standard deviation, got {self.std}")
-        if not self.low < self.high:
-            raise ValueError(f"action bounds must be low < high, got {self.low}, {self.high}")
-
-    def perturb(
-        self, action: npt.NDArray[np.floating[Any]], generator: np.random.Generator
-    ) -> npt.NDArray[np.floating[Any]]:
-        noise = generator.normal(0.0, self.std, size=action.shape)
-        return np.clip(action + noise, self.low, self.high)
 
 
 def run_episode(

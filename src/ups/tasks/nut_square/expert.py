@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ups.imagine.protocols import Observation
+from ups.policies.action_noise import ActionNoise
 from ups.tasks.nut_square.layout import obs_field
 from ups.tasks.nut_square.outcomes import (
     MODE_YAW,
@@ -194,12 +195,11 @@ class ScriptedExpert:
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-        if action_noise < 0:
-            raise ValueError(f"action_noise is a standard deviation, got {action_noise}")
-        if action_noise > 0 and rng is None:
+        noise = ActionNoise(action_noise)
+        if noise.std > 0 and rng is None:
             raise ValueError("an expert with action noise needs an explicit rng")
         self.mode: Mode = mode
-        self.action_noise = action_noise
+        self._noise = noise if noise.std > 0 else None
         self._rng = rng
         self.clean_action: npt.NDArray[np.float64] | None = None
         """The noise-free action of the last :meth:`act` call (None before the first)."""
@@ -310,10 +310,10 @@ class ScriptedExpert:
         action = np.clip(self._stage_action(obs, q7), -1.0, 1.0)
         self._previous_nut = obs_field(obs, "nut_pos").copy()
         self.clean_action = action
-        if self.action_noise > 0:
-            assert self._rng is not None
-            action = action + self._rng.normal(0.0, self.action_noise, size=action.shape)
-        return np.clip(action, -1.0, 1.0)
+        if self._noise is None:
+            return action
+        assert self._rng is not None
+        return self._noise.perturb(action, self._rng)
 
     def _stage_action(self, obs: npt.NDArray[np.float64], q7: float) -> npt.NDArray[np.float64]:
         eef = obs_field(obs, "eef_pos")

@@ -428,10 +428,12 @@ def collect_policy_rollouts(
     another deployment regime: the states a world model must imagine once the robot has
     learned, which the base policy's rollouts never reach. With ``action_noise`` (a standard
     deviation in the action's units) every executed action is perturbed, DART-style: the
-    policy's recoveries from its own drift (see :class:`~ups.policies.runner.ActionNoise`).
+    policy's recoveries from its own drift (see
+    :class:`~ups.policies.action_noise.ActionNoise`).
     """
+    from ups.policies.action_noise import ActionNoise
     from ups.policies.rollouts import ROLLOUTS_FILE, collect_rollouts
-    from ups.policies.runner import ActionNoise, NoisedRunner
+    from ups.policies.runner import NoisedRunner
     from ups.runs import RunDir
     from ups.tasks.nut_square.conditions import get_condition
     from ups.tasks.nut_square.layout import OBS_LAYOUT
