@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -134,11 +136,14 @@ def main() -> None:
     histories = phase_start_histories(held_out[args.first : args.first + args.starts])
     policy, _ = load_policy("shipped", root)
 
-    def agreement(model: EnsembleWorldModel, measured: Path) -> dict[str, dict[str, Any]]:
+    def agreement(
+        model: Callable[[], EnsembleWorldModel], measured: Path
+    ) -> dict[str, dict[str, Any]]:
+        """The kept measurement, or the model's (made only then) measured and kept."""
         if not measured.exists():
             comparisons = proposal_comparisons(
                 policy,
-                model,
+                model(),
                 SimulatorWorldModel,
                 histories,
                 args.k,
@@ -151,27 +156,30 @@ def main() -> None:
             measured.write_text(json.dumps(fidelity, indent=1) + "\n")
         return {f["phase"]: f for f in json.loads(measured.read_text())}
 
+    def variant_model(variant: Variant, folder: Path) -> EnsembleWorldModel:
+        if (folder / WEIGHTS_FILE).exists():
+            return EnsembleWorldModel.load(folder)
+        training = replace(WORLD_MODEL_TRAINING, steps=args.steps)
+        model, _ = train_ensemble_world_model(
+            trajectories,
+            variant.config,
+            training,
+            variant.window,
+            folder,
+            moving_scale=variant.moving_scale,
+            progress=True,
+        )
+        return model
+
     results = {}
     for name in names:
-        variant = VARIANTS[name]
         folder = args.out / f"{name}-{args.steps}"
-        if (folder / "agreement.json").exists() or (folder / WEIGHTS_FILE).exists():
-            model = EnsembleWorldModel.load(folder)
-        else:
-            training = replace(WORLD_MODEL_TRAINING, steps=args.steps)
-            model, _ = train_ensemble_world_model(
-                trajectories,
-                variant.config,
-                training,
-                variant.window,
-                folder,
-                moving_scale=variant.moving_scale,
-                progress=True,
-            )
-        results[name] = agreement(model, folder / "agreement.json")
+        results[name] = agreement(
+            partial(variant_model, VARIANTS[name], folder), folder / "agreement.json"
+        )
     for name, (folder, digest) in trained.items():
         measured = args.out / f"measured-{name}-{digest[:12]}" / "agreement.json"
-        results[name] = agreement(EnsembleWorldModel.load(folder), measured)
+        results[name] = agreement(partial(EnsembleWorldModel.load, folder), measured)
     last = args.first + args.starts - 1
     table = Table(title=f"proposal agreement, held-out starts {args.first}-{last}")
     for column in ("variant", "grasp", "place", "place confusions"):
