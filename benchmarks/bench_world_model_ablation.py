@@ -12,6 +12,12 @@ closed loop: the table is how often the imagined narration is the real one, per 
 default starts, 10-19, are the ones recipes were selected on; starts 0-9 are the report's
 (``ups task nut-square fidelity``), so selecting here does not touch the reported figures.
 
+Beside the closed-loop agreement the table gives each model's open-loop error on the same
+held-out trajectories: its members unrolled over their recorded actions for 16, 64 and 128
+steps from the same windows (:func:`rollout_loss`, the training loss's normalised units), so a
+recipe's effect on short- and long-horizon precision can be set against its effect in closed
+loop.
+
 ``unconstrained`` with ``--steps 3000`` is the recipe shipped before the constraints. Trained
 variants and their measurements are kept under ``--out`` and reused when rerun.
 
@@ -27,16 +33,17 @@ import argparse
 import json
 from collections.abc import Callable
 from dataclasses import replace
-from functools import partial
+from functools import cache, partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
+import torch
 from rich.console import Console
 from rich.table import Table
 
 from ups.parallel import Parallelism
-from ups.policies.dataset import load_trajectories
+from ups.policies.dataset import Trajectory, load_trajectories
 from ups.runs import file_sha256
 from ups.tasks.nut_square.fidelity import phase_start_histories
 from ups.tasks.nut_square.layout import (
@@ -51,8 +58,13 @@ from ups.tasks.nut_square.pipeline import TaskRoot, load_policy, single_thread
 from ups.tasks.nut_square.presets import ROLLOUT_STEPS, WORLD_MODEL, WORLD_MODEL_TRAINING
 from ups.tasks.nut_square.simulator import SimulatorWorldModel
 from ups.world_models.ensemble import WEIGHTS_FILE, EnsembleWorldModel, EnsembleWorldModelConfig
-from ups.world_models.ensemble_training import train_ensemble_world_model
+from ups.world_models.ensemble_training import rollout_loss, train_ensemble_world_model
 from ups.world_models.fidelity import proposal_comparisons, score
+from ups.world_models.training import SequenceWindows
+
+OPEN_LOOP_HORIZONS = (16, 64, 128)
+OPEN_LOOP_WINDOWS = 64
+"""Windows per member and horizon of the open-loop error."""
 
 # The nut's position follows the gripper's (rather than the relative fields the absolute ones).
 FOLLOW_THE_GRIPPER: FieldTies = {
@@ -67,6 +79,8 @@ class Variant(NamedTuple):
     """Steps a training window is unrolled over."""
     moving_scale: float = 0.0
     """Weight of the moving-group loss (``rollout_loss``)."""
+    batch_size: int = WORLD_MODEL_TRAINING.batch_size
+    """Windows per member and step: longer windows take fewer, for the same steps a batch."""
 
 
 MOVING_NUT = replace(WORLD_MODEL, moving_groups=nut_pose_dimensions())
@@ -85,6 +99,12 @@ VARIANTS: dict[str, Variant] = {
     # learned from the loss alone or also from whether the real nut moved
     "moving-nut-unsupervised": Variant(MOVING_NUT, ROLLOUT_STEPS),
     "moving-nut": Variant(MOVING_NUT, ROLLOUT_STEPS, moving_scale=1.0),
+    # losses unrolled over a place phase's median length (133 steps) or half of it, with as
+    # many imagined steps a batch as the shipped recipe (64 windows of 16 steps)
+    "window-64": Variant(WORLD_MODEL, 64, batch_size=16),
+    "window-128": Variant(WORLD_MODEL, 128, batch_size=8),
+    # the same windows as many a batch as the shipped recipe's: four times its work a step
+    "window-64-full-batch": Variant(WORLD_MODEL, 64),
 }
 
 
@@ -134,6 +154,8 @@ def main() -> None:
     ]
     held_out = load_trajectories(held_out_file, OBS_LAYOUT, with_states=True)
     histories = phase_start_histories(held_out[args.first : args.first + args.starts])
+    replayed = load_trajectories(held_out_file, OBS_LAYOUT, executed_actions=True)
+    replayed = replayed[args.first : args.first + args.starts]
     policy, _ = load_policy("shipped", root)
 
     def agreement(
@@ -156,10 +178,18 @@ def main() -> None:
             measured.write_text(json.dumps(fidelity, indent=1) + "\n")
         return {f["phase"]: f for f in json.loads(measured.read_text())}
 
+    def open_loop(model: Callable[[], EnsembleWorldModel], measured: Path) -> dict[str, float]:
+        """The kept open-loop errors, or the model's measured and kept."""
+        if not measured.exists():
+            errors = open_loop_errors(model(), replayed, args.seed)
+            measured.parent.mkdir(parents=True, exist_ok=True)
+            measured.write_text(json.dumps(errors, indent=1) + "\n")
+        return dict(json.loads(measured.read_text()))
+
     def variant_model(variant: Variant, folder: Path) -> EnsembleWorldModel:
         if (folder / WEIGHTS_FILE).exists():
             return EnsembleWorldModel.load(folder)
-        training = replace(WORLD_MODEL_TRAINING, steps=args.steps)
+        training = replace(WORLD_MODEL_TRAINING, steps=args.steps, batch_size=variant.batch_size)
         model, _ = train_ensemble_world_model(
             trajectories,
             variant.config,
@@ -171,18 +201,26 @@ def main() -> None:
         )
         return model
 
-    results = {}
-    for name in names:
-        folder = args.out / f"{name}-{args.steps}"
-        results[name] = agreement(
-            partial(variant_model, VARIANTS[name], folder), folder / "agreement.json"
-        )
+    # each model is made (trained or loaded) at most once, and only if a measurement needs it
+    models: dict[str, tuple[Callable[[], EnsembleWorldModel], Path]] = {
+        name: (cache(partial(variant_model, VARIANTS[name], folder)), folder)
+        for name in names
+        for folder in [args.out / f"{name}-{args.steps}"]
+    }
     for name, (folder, digest) in trained.items():
-        measured = args.out / f"measured-{name}-{digest[:12]}" / "agreement.json"
-        results[name] = agreement(partial(EnsembleWorldModel.load, folder), measured)
+        measured = args.out / f"measured-{name}-{digest[:12]}"
+        models[name] = (cache(partial(EnsembleWorldModel.load, folder)), measured)
+    results = {
+        name: {
+            **agreement(model, folder / "agreement.json"),
+            "open_loop": open_loop(model, folder / "open_loop.json"),
+        }
+        for name, (model, folder) in models.items()
+    }
     last = args.first + args.starts - 1
     table = Table(title=f"proposal agreement, held-out starts {args.first}-{last}")
-    for column in ("variant", "grasp", "place", "place confusions"):
+    horizons = " / ".join(str(h) for h in OPEN_LOOP_HORIZONS)
+    for column in ("variant", "grasp", "place", "place confusions", f"open loop {horizons}"):
         table.add_column(column)
     for name, phases in results.items():
         grasp, place = phases.get("grasp", {}), phases.get("place", {})
@@ -192,9 +230,30 @@ def main() -> None:
             f"{grasp.get('agreement', float('nan')):.0%} of {grasp.get('compared', 0)}",
             f"{place.get('agreement', float('nan')):.0%} of {place.get('compared', 0)}",
             ", ".join(f"{pair} {count}" for pair, count in confusions[:4]),
+            " / ".join(f"{error:.4f}" for error in phases["open_loop"].values()),
         )
     Console().print(table)
     (args.out / "ablation.json").write_text(json.dumps(results, indent=1) + "\n")
+
+
+def open_loop_errors(
+    model: EnsembleWorldModel, trajectories: list[Trajectory], seed: int
+) -> dict[str, float]:
+    """The members' error unrolled over each of :data:`OPEN_LOOP_HORIZONS` steps of recorded
+    actions, from windows drawn with ``seed`` (the same for every model of equal size)."""
+    members, errors = model.config.members, {}
+    for steps in OPEN_LOOP_HORIZONS:
+        windows = SequenceWindows.from_trajectories(trajectories, steps + 2, front_padding=1)
+        drawn = np.random.default_rng(seed).integers(
+            0, len(windows), size=members * OPEN_LOOP_WINDOWS
+        )
+        obs, actions = (
+            torch.from_numpy(a).reshape(members, OPEN_LOOP_WINDOWS, *a.shape[1:])
+            for a in windows.gather(drawn)
+        )
+        with torch.no_grad():
+            errors[str(steps)] = rollout_loss(model.network, model.scales, obs, actions).item()
+    return errors
 
 
 def _trained_models(
