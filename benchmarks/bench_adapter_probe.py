@@ -31,9 +31,8 @@ from rich.table import Table
 
 from ups import tasks
 from ups.outcomes import true_option_set
-from ups.tasks import Domain
 from ups.types import Query
-from ups.verify.adaptation.examples import Example, ExampleMaker
+from ups.verify.adaptation.examples import Domain, Example, ExampleMaker
 from ups.verify.adaptation.grammar import SIDES
 from ups.verify.adaptation.trainer import AdapterConfig, train_adapter
 from ups.verify.backends.decoder import DTYPES

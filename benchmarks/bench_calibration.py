@@ -18,13 +18,16 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+import numpy.typing as npt
 from rich.console import Console
 from rich.table import Table
 
 from ups.conformal import EpisodeBatch, SequenceConformalPredictor, episode_score, quantile_rank
 
 
-def synthetic(n: int, m: int, k: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def synthetic(
+    n: int, m: int, k: int, seed: int
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
     rng = np.random.default_rng(seed)
     probs = rng.dirichlet(np.ones(k), size=(n, m))
     true_mask = np.zeros((n, m, k), dtype=bool)

@@ -37,6 +37,7 @@ from transformers import AutoModelForCausalLM, DynamicCache
 from bench_verifier import EPISODE, Sample, fresh_scorer, timed_score
 from ups.verify.backends.local import LocalBackend, LocalModel
 from ups.verify.backends.weights import KNOWN_MODELS, converted_dir
+from ups.verify.scores import ScoreSettings
 
 TARGETS = {"logits": 0.3, "vanilla": 1.0, "bayesian_intent": 3.0}
 """Latency targets per verifier query on one core, in seconds."""
@@ -72,15 +73,15 @@ class TransformersRun:
     def _forward(self, ids: torch.Tensor) -> torch.Tensor:
         output = self.model(input_ids=ids, cache=self.cache, use_cache=True)
         self.cache = output.cache
-        return output.logits[0, -1].float()
+        logits: torch.Tensor = output.logits[0, -1].float()
+        return logits
 
 
 def variants(float32: LocalModel, bfloat16: LocalModel) -> list[Variant]:
     directory = converted_dir(KNOWN_MODELS["smollm2"])
     reference = TransformersRun(float32._model)
-    halved = TransformersRun(
-        AutoModelForCausalLM.from_pretrained(directory, dtype=torch.bfloat16).eval()
-    )
+    bfloat16_model: Any = AutoModelForCausalLM.from_pretrained(directory, dtype=torch.bfloat16)
+    halved = TransformersRun(bfloat16_model.eval())
     return [
         Variant("transformers float32", reference.prefill, reference.step),
         Variant("transformers bfloat16", halved.prefill, halved.step),
@@ -157,7 +158,7 @@ class ScoreRow:
     samples: list[Sample] = field(default_factory=list)
 
     def median(self, attribute: str) -> float:
-        return statistics.median(getattr(s, attribute) for s in self.samples)
+        return float(statistics.median(getattr(s, attribute) for s in self.samples))
 
 
 def measure_scores(
@@ -174,7 +175,7 @@ def measure_scores(
             for (score, dtype), row in rows.items():
                 for index, query in enumerate(EPISODE):
                     cache = Path(scratch) / f"{score}-{dtype}-{repeat}-{index}.sqlite3"
-                    scorer, counter = fresh_scorer(score, backends[dtype], cache)
+                    scorer, counter = fresh_scorer(score, backends[dtype], cache, ScoreSettings())
                     row.samples.append(timed_score(scorer, counter, query))
             console.print(f"score repeat {repeat + 1}/{args.repeats} done")
     return score_table(list(rows.values()), args.repeats)

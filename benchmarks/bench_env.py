@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+import numpy.typing as npt
 from rich.console import Console
 from rich.table import Table
 
@@ -48,7 +49,7 @@ def _steps_per_second(env: NutSquareEnv, steps: int, repeats: int, fast: bool) -
 
 def _expert_episodes(env: NutSquareEnv, episodes: int) -> dict[str, tuple[float, float, float]]:
     """Per mode: success rate, mean seconds and mean steps per episode."""
-    results = {}
+    results: dict[str, tuple[float, float, float]] = {}
     for mode in MODES:
         successes, seconds, steps = 0, [], []
         for seed in range(episodes):
@@ -114,7 +115,7 @@ def main() -> None:
     for phase, horizon in PHASE_HORIZONS.items():
         actions = np.random.default_rng(1).uniform(-0.3, 0.3, size=(args.k, horizon, 7))
 
-        def imagine(plans: np.ndarray = actions) -> None:
+        def imagine(plans: npt.NDArray[np.float64] = actions) -> None:
             model.imagine(state, plans, np.random.default_rng(0))
 
         latency = _median_seconds(imagine, args.repeats)

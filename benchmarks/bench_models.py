@@ -23,15 +23,18 @@ import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import torch
 from rich.console import Console
 from rich.table import Table
 
 from ups.imagine.interleave import propose
-from ups.imagine.protocols import Policy
+from ups.imagine.protocols import Observation, Policy, WorldModel
 from ups.learn.combined import CombinedPolicy
 from ups.learn.training import corrections_problem, load_corrections
 from ups.policies.dataset import load_trajectories
@@ -52,6 +55,16 @@ from ups.tasks.nut_square.simulator import SimulatorWorldModel
 from ups.world_models.ensemble_training import train_ensemble_world_model
 
 K = 10
+
+
+def _imagine(
+    model: WorldModel[Any],
+    history: list[Observation],
+    actions: npt.NDArray[np.floating[Any]],
+    rng: np.random.Generator,
+) -> object:
+    """One imagination of K plans from the history (what the proposer pays per call)."""
+    return model.imagine(model.start(history, K), actions, rng)
 
 
 def timed(function: Callable[[], object], repeats: int) -> float:
@@ -105,14 +118,8 @@ def main() -> None:
     simulator = SimulatorWorldModel(NutSquareEnv())
     for phase, horizon in PHASE_HORIZONS.items():
         actions = rng.uniform(-1, 1, size=(K, horizon, 7))
-        learned = timed(
-            lambda a=actions: world_model.imagine(world_model.start(history, K), a, rng),
-            args.repeats,
-        )
-        sim = timed(
-            lambda a=actions: simulator.imagine(simulator.start(history, K), a, rng),
-            max(1, args.repeats // 2),
-        )
+        learned = timed(partial(_imagine, world_model, history, actions, rng), args.repeats)
+        sim = timed(partial(_imagine, simulator, history, actions, rng), max(1, args.repeats // 2))
         rows.append(
             (f"imagine K=10 x T={horizon} ({phase}), learned", f"{learned * 1e3:.0f} ms", "")
         )
@@ -126,7 +133,7 @@ def main() -> None:
         for name, model in (("learned", world_model), ("simulator", simulator)):
             for label, proposer in policies:
                 loop = timed(
-                    lambda m=model, h=horizon, p=proposer: propose(p, m, history, K, h, rng),
+                    partial(propose, proposer, model, history, K, horizon, rng),
                     max(1, args.repeats // 2),
                 )
                 rows.append(

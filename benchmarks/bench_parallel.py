@@ -19,6 +19,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from rich.console import Console
@@ -104,7 +105,7 @@ def _phase_starts() -> dict[str, list[Observation]]:
 
 
 def _timed(
-    model: WorldModel[object], history: list[Observation], k: int, horizon: int, repeats: int
+    model: WorldModel[Any], history: list[Observation], k: int, horizon: int, repeats: int
 ) -> tuple[float, Proposals]:
     """Median seconds of one K-sample proposal over a phase, and the proposal."""
     policy = shipped_policy()

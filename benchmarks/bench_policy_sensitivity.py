@@ -51,7 +51,7 @@ class NoisyObservations:
     generator: np.random.Generator
 
     def __post_init__(self) -> None:
-        self.mask = np.zeros(OBS_DIM)
+        self.mask: npt.NDArray[np.float64] = np.zeros(OBS_DIM)
         for key in POSITION_FIELDS:
             self.mask[obs_slice(key)] = 1.0
 
@@ -68,7 +68,8 @@ class NoisyObservations:
         return self.policy.noise_shape
 
     def _noisy(self, history: npt.NDArray[np.floating[Any]]) -> npt.NDArray[np.floating[Any]]:
-        return history + self.generator.normal(0.0, self.sigma, history.shape) * self.mask
+        noise: npt.NDArray[np.float64] = self.generator.normal(0.0, self.sigma, history.shape)
+        return history + noise * self.mask
 
     def sample(
         self, obs_history: npt.NDArray[np.floating[Any]], k: int, generator: np.random.Generator

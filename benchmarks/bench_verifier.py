@@ -121,7 +121,7 @@ class Row:
     hit_seconds: list[float] = field(default_factory=list)
 
     def median(self, attribute: str) -> float:
-        return statistics.median(getattr(s, attribute) for s in self.cold)
+        return float(statistics.median(getattr(s, attribute) for s in self.cold))
 
 
 def timed_score(scorer: ScoreFunction, counter: CountingBackend, query: Query) -> Sample:
@@ -149,7 +149,7 @@ def fresh_scorer(
     name: str, local: LocalBackend, cache: Path, settings: ScoreSettings
 ) -> tuple[ScoreFunction, CountingBackend]:
     counter = CountingBackend(local)
-    return score_function(name, cached(counter, cache), settings), counter  # type: ignore[arg-type]
+    return score_function(name, cached(counter, cache), settings), counter
 
 
 def replay_seconds(

@@ -105,6 +105,9 @@ VARIANTS: dict[str, Variant] = {
     "window-128": Variant(WORLD_MODEL, 128, batch_size=8),
     # the same windows as many a batch as the shipped recipe's: four times its work a step
     "window-64-full-batch": Variant(WORLD_MODEL, 64),
+    # more capacity, for a lower short-horizon error: twice as wide, or one layer deeper
+    "hidden-512": Variant(replace(WORLD_MODEL, hidden_dim=512), ROLLOUT_STEPS),
+    "layers-4": Variant(replace(WORLD_MODEL, layers=4), ROLLOUT_STEPS),
 }
 
 
