@@ -58,7 +58,7 @@ from ups.tasks.nut_square.pipeline import TaskRoot, load_policy, single_thread
 from ups.tasks.nut_square.presets import ROLLOUT_STEPS, WORLD_MODEL, WORLD_MODEL_TRAINING
 from ups.tasks.nut_square.simulator import SimulatorWorldModel
 from ups.world_models.ensemble import WEIGHTS_FILE, EnsembleWorldModel, EnsembleWorldModelConfig
-from ups.world_models.ensemble_training import rollout_loss, train_ensemble_world_model
+from ups.world_models.ensemble_training import train_ensemble_world_model, windows_loss
 from ups.world_models.fidelity import proposal_comparisons, score
 from ups.world_models.training import SequenceWindows
 
@@ -155,10 +155,10 @@ def main() -> None:
         for path in (data if names else [])
         for t in load_trajectories(path, OBS_LAYOUT, executed_actions=True)
     ]
-    held_out = load_trajectories(held_out_file, OBS_LAYOUT, with_states=True)
-    histories = phase_start_histories(held_out[args.first : args.first + args.starts])
-    replayed = load_trajectories(held_out_file, OBS_LAYOUT, executed_actions=True)
-    replayed = replayed[args.first : args.first + args.starts]
+    held_out = load_trajectories(
+        held_out_file, OBS_LAYOUT, with_states=True, executed_actions=True
+    )[args.first : args.first + args.starts]
+    histories = phase_start_histories(held_out)
     policy, _ = load_policy("shipped", root)
 
     def agreement(
@@ -184,7 +184,7 @@ def main() -> None:
     def open_loop(model: Callable[[], EnsembleWorldModel], measured: Path) -> dict[str, float]:
         """The kept open-loop errors, or the model's measured and kept."""
         if not measured.exists():
-            errors = open_loop_errors(model(), replayed, args.seed)
+            errors = open_loop_errors(model(), held_out, args.seed)
             measured.parent.mkdir(parents=True, exist_ok=True)
             measured.write_text(json.dumps(errors, indent=1) + "\n")
         return dict(json.loads(measured.read_text()))
@@ -244,18 +244,14 @@ def open_loop_errors(
 ) -> dict[str, float]:
     """The members' error unrolled over each of :data:`OPEN_LOOP_HORIZONS` steps of recorded
     actions, from windows drawn with ``seed`` (the same for every model of equal size)."""
-    members, errors = model.config.members, {}
+    errors = {}
     for steps in OPEN_LOOP_HORIZONS:
         windows = SequenceWindows.from_trajectories(trajectories, steps + 2, front_padding=1)
         drawn = np.random.default_rng(seed).integers(
-            0, len(windows), size=members * OPEN_LOOP_WINDOWS
-        )
-        obs, actions = (
-            torch.from_numpy(a).reshape(members, OPEN_LOOP_WINDOWS, *a.shape[1:])
-            for a in windows.gather(drawn)
+            0, len(windows), size=model.config.members * OPEN_LOOP_WINDOWS
         )
         with torch.no_grad():
-            errors[str(steps)] = rollout_loss(model.network, model.scales, obs, actions).item()
+            errors[str(steps)] = windows_loss(model, windows, drawn).item()
     return errors
 
 

@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import torch
 from torch import nn
 
@@ -102,6 +103,24 @@ def rollout_loss(
     return loss
 
 
+def windows_loss(
+    model: EnsembleWorldModel,
+    windows: SequenceWindows,
+    numbers: npt.NDArray[np.int64],
+    one_step_scale: float = 0.0,
+    moving_scale: float = 0.0,
+) -> torch.Tensor:
+    """:func:`rollout_loss` of the windows numbered ``numbers``, dealt out in equal consecutive
+    shares to the members: how training draws each member's own minibatch, and how a held-out
+    error is measured the same way."""
+    members = model.config.members
+    obs, actions = (
+        torch.from_numpy(a).reshape(members, len(numbers) // members, *a.shape[1:])
+        for a in windows.gather(numbers)
+    )
+    return rollout_loss(model.network, model.scales, obs, actions, one_step_scale, moving_scale)
+
+
 def check_moving_scale(config: EnsembleWorldModelConfig, moving_scale: float) -> None:
     """Refuse a moving-group loss for a model without moving groups."""
     if moving_scale < 0 or (moving_scale and not config.moving_groups):
@@ -173,17 +192,11 @@ def train_ensemble_world_model(
     else:
         model = initial
     windows = SequenceWindows.from_trajectories(trajectories, rollout_steps + 2, front_padding=1)
-    members, batch = config.members, train_config.batch_size
+    drawn = config.members * train_config.batch_size
 
     def loss_fn(rng: np.random.Generator, torch_rng: torch.Generator) -> torch.Tensor:
-        obs, actions = windows.gather(rng.integers(0, len(windows), size=members * batch))
-        return rollout_loss(
-            model.network,
-            model.scales,
-            torch.from_numpy(obs).reshape(members, batch, *obs.shape[1:]),
-            torch.from_numpy(actions).reshape(members, batch, *actions.shape[1:]),
-            one_step_scale,
-            moving_scale,
+        return windows_loss(
+            model, windows, rng.integers(0, len(windows), size=drawn), one_step_scale, moving_scale
         )
 
     result = fit_and_save(
