@@ -16,7 +16,7 @@ simulator, the robot) with the policy in the loop, which is how a chosen sample 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -26,9 +26,11 @@ from ups.imagine.protocols import (
     Observation,
     Policy,
     SeededPolicy,
+    SelectableState,
     StepAdjustedPolicy,
     UncertainState,
     WorldModel,
+    WorldState,
     adjusted,
 )
 
@@ -50,6 +52,10 @@ class Proposals:
     uncertainty: npt.NDArray[np.float64] | None = None
     """Per sample, the world model's uncertainty about its imagined future, ``(K,)``, when
     its state reports one (:class:`~ups.imagine.protocols.UncertainState`)."""
+    final: WorldState | None = field(default=None, compare=False)
+    """The world model's state after the last imagined step, from which
+    :func:`continue_samples` imagines on (None when the proposals were put together from
+    several imaginations)."""
 
     @property
     def k(self) -> int:
@@ -95,6 +101,61 @@ def propose(
     real = np.stack([np.asarray(o.low_dim) for o in obs_history[-to:]])
     history = np.broadcast_to(real, (k, *real.shape)).copy()
     state = world_model.start(list(obs_history), k)
+    return _unroll(policy, world_model, state, history, horizon, generator, noises)
+
+
+def continue_samples(
+    policy: Policy,
+    world_model: WorldModel[Any],
+    proposals: Proposals,
+    samples: Sequence[int],
+    horizon: int,
+    generator: np.random.Generator,
+) -> Proposals:
+    """Imagine on from where ``samples`` of ``proposals`` ended: ``horizon`` more steps of
+    fresh policy samples, one future per entry of ``samples`` (repeat an index to continue it
+    several times), conditioned on that sample's last imagined observations.
+
+    This is how a plan is judged by what it leaves possible afterwards (look-ahead): the world
+    model goes on from its own state, which an observation need not hold in full.
+    """
+    final = proposals.final
+    if not isinstance(final, SelectableState):
+        raise ValueError(
+            "imagining on needs the world model's final state, and one that can select "
+            "samples (SelectableState); these proposals carry "
+            f"{type(final).__name__}: use a world model whose state implements select()"
+        )
+    to = policy.obs_horizon
+    if horizon < 1:
+        raise ValueError(f"horizon must be positive, got {horizon}")
+    if proposals.horizon < to:
+        raise ValueError(
+            f"the policy conditions on {to} observations but the proposals imagined only "
+            f"{proposals.horizon} steps to continue from"
+        )
+    if not samples or min(samples) < 0 or max(samples) >= proposals.k:
+        raise ValueError(
+            f"samples must be indices among the {proposals.k} proposals, got {list(samples)}"
+        )
+    history = proposals.observations[list(samples), -to:].copy()
+    return _unroll(policy, world_model, final.select(samples), history, horizon, generator)
+
+
+def _unroll(
+    policy: Policy,
+    world_model: WorldModel[Any],
+    state: Any,
+    history: npt.NDArray[np.floating[Any]],
+    horizon: int,
+    generator: np.random.Generator,
+    noises: npt.NDArray[np.float64] | None = None,
+) -> Proposals:
+    """The interleaved loop from ``state``, with each future's last observations
+    ``history`` ``(K, To, D)``."""
+    k, to = history.shape[0], policy.obs_horizon
+    chunk_size = policy.action_horizon
+    n_chunks = -(-horizon // chunk_size)
     action_parts: list[npt.NDArray[np.floating[Any]]] = []
     observation_parts: list[npt.NDArray[np.floating[Any]]] = []
     noise_parts: list[npt.NDArray[np.float64]] = []
@@ -131,6 +192,7 @@ def propose(
         observations=np.concatenate(observation_parts, axis=1),
         noises=np.stack(noise_parts, axis=1) if noise_parts else None,
         uncertainty=state.uncertainty if isinstance(state, UncertainState) else None,
+        final=state,
     )
 
 

@@ -13,9 +13,9 @@ Array conventions (numpy, float32 or float64):
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol, TypeVar, runtime_checkable
+from typing import Any, Protocol, Self, TypeVar, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
@@ -142,6 +142,21 @@ class UncertainState(WorldState, Protocol):
     @property
     def uncertainty(self) -> npt.NDArray[np.float64]:
         """Shape ``(K,)``, accumulated since :meth:`WorldModel.start`; 0 means certain."""
+        ...
+
+
+@runtime_checkable
+class SelectableState(WorldState, Protocol):
+    """A state whose imaginations can be picked out and repeated.
+
+    Optional: imagining past the end of a phase (:func:`ups.imagine.interleave.continue_samples`)
+    goes on from the state some samples ended in, each as often as it is continued, so the
+    world model need not be started again from observations that may not hold all of its
+    state (a simulator's exact state, a latent belief).
+    """
+
+    def select(self, samples: Sequence[int]) -> Self:
+        """The imaginations ``samples`` (indices into the batch, repeats allowed), in order."""
         ...
 
 

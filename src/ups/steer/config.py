@@ -71,6 +71,14 @@ class ProposerConfig:
         default=True,
         metadata={"help": "replay every sample in the simulator to know its real outcome"},
     )
+    lookahead: int = field(
+        default=0,
+        metadata={
+            "help": "futures per sample imagined through the next phase, to choose which sample "
+            "of UPS's chosen option runs (and which one the calibration annotator executes) by "
+            "what it leaves possible there (0: a sample drawn at random, the paper's)"
+        },
+    )
     condition: str = field(
         default="nominal",
         metadata={"help": "deployment condition of the simulated environment (the task's)"},
@@ -78,6 +86,7 @@ class ProposerConfig:
 
     def __post_init__(self) -> None:
         at_least("k", self.k, 1)
+        at_least("lookahead", self.lookahead, 0)
         for phase, steps in self.horizons:
             if steps < 1:
                 raise SettingError("horizons", f"{phase}={steps}", "every horizon must be >= 1")

@@ -179,4 +179,5 @@ def make_steerer(
         oracle=parts.oracle,
         observer=observer,
         mix=parts.mix,
+        lookahead=config.proposer.lookahead,
     )

@@ -36,7 +36,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ups.conformal.predictors import SetPredictor
-from ups.imagine.interleave import propose, realise
+from ups.imagine.interleave import Proposals, propose, realise
 from ups.imagine.mixture import PolicyMix, propose_mixed, realise_mixed
 from ups.imagine.options import query_from_narrations
 from ups.imagine.protocols import (
@@ -46,6 +46,7 @@ from ups.imagine.protocols import (
     Observation,
     Policy,
     WorldModel,
+    WorldState,
 )
 from ups.outcomes import TaskOutcomes, correct_option, true_option_set
 from ups.steer.clarifiers import Clarifier, StructuredClarifier
@@ -53,6 +54,7 @@ from ups.steer.config import InterventionMode, Method
 from ups.steer.environment import SteeringEnv
 from ups.steer.execution import ExecutedPlan, execute_plan
 from ups.steer.interventions import InterventionRecord, shadow_base_actions
+from ups.steer.lookahead import Judge, LookAhead, annotator_judge, look_ahead
 from ups.steer.supervision import Human, HumanGate, run_supervised
 from ups.steer.trace import ClarificationRound, ExecutionTrace, PhaseTrace
 from ups.types import Category, Decision, DecisionKind, Episode, PredictionSet, Query
@@ -112,6 +114,12 @@ class PhaseProposal:
     """Which policy of the mix drew each sample (None: the base policy drew them all)."""
     uncertainty: npt.NDArray[np.float64] | None = None
     """The world model's uncertainty about each sample's imagined future, when it has one."""
+    final: WorldState | None = field(default=None, compare=False)
+    """The world model's state at the end of the imagined phase (look-ahead goes on from it)."""
+
+    def proposals(self) -> Proposals:
+        """The imagined plans, as the proposer's functions take them."""
+        return Proposals(self.actions, self.imagined, self.noises, self.sources, final=self.final)
 
 
 @dataclass(frozen=True)
@@ -177,6 +185,8 @@ class Acted:
     """The record of the phase: intervened (flags set) or executed by the robot (clear)."""
     outcome: Narration | None = None
     """The narration of the real end of the phase."""
+    lookahead: LookAhead | None = None
+    """How the executed sample was chosen by its imagined future, when look-ahead chose it."""
 
 
 @dataclass
@@ -240,6 +250,7 @@ class Steerer:
         oracle: WorldModel[Any] | None = None,
         observer: Callable[[SteeringEvent], None] | None = None,
         mix: PolicyMix | None = None,
+        lookahead: int = 0,
     ) -> None:
         """``mix``: draw the proposals in shares from several policies (after learning, the
         combined and the base policy) instead of from ``policy`` alone; ``policy`` stays the
@@ -248,7 +259,10 @@ class Steerer:
         (0: never). ``intervention``: how a person intervenes when a method asks for it (the
         calibration annotator always has the phase teleoperated); supervised needs ``human``,
         the person who watches for a given user intent. ``teleoperated_phases``: phases the
-        person always does themselves when asked."""
+        person always does themselves when asked. ``lookahead``: futures per sample imagined
+        through the next phase to choose which sample of UPS's chosen option runs, and which
+        one the calibration annotator executes (:mod:`ups.steer.lookahead`; 0: a sample drawn
+        at random, the paper's)."""
         supervised = InterventionMode(intervention) is InterventionMode.SUPERVISED
         if supervised and Method(method) is not Method.BASE and human is None:
             raise ValueError(
@@ -265,6 +279,13 @@ class Steerer:
                 f"the environment's phases {list(env.phases)} are not the outcome table's "
                 f"{list(outcomes.names)}"
             )
+        if lookahead < 0:
+            raise ValueError(f"lookahead must be 0 (off) or a number of futures, got {lookahead}")
+        if lookahead and mix is not None:
+            raise ValueError(
+                "look-ahead cannot yet imagine on from proposals drawn from a mix of policies: "
+                "leave lookahead at 0 after learning"
+            )
         self.env = env
         self.policy = policy
         self.world_model = world_model
@@ -280,6 +301,7 @@ class Steerer:
         self.human = human
         self.oracle = oracle
         self.mix = mix
+        self.lookahead = lookahead
         self._observer = observer
 
     def _emit(self, kind: EventKind, phase: str, **data: Any) -> None:
@@ -321,6 +343,7 @@ class Steerer:
             proposals.noises,
             proposals.sources,
             proposals.uncertainty,
+            proposals.final,
         )
         self._emit(EventKind.PROPOSAL, phase, proposal=proposal)
         return proposal
@@ -439,12 +462,18 @@ class Steerer:
         *,
         record: bool,
         intervention: InterventionMode,
+        judge: Callable[[str], Judge] | None = None,
     ) -> Acted:
-        """Carry out a decision: execute one sample of the chosen option, or intervene."""
+        """Carry out a decision: execute one sample of the chosen option, or intervene.
+
+        ``judge``, given the next phase, scores that phase's options for look-ahead (None: the
+        sample is drawn at random)."""
         self._emit(EventKind.DECISION, proposal.phase, decision=decision, query=proposal.query)
         if decision.kind is DecisionKind.EXECUTE:
             assert decision.option is not None
-            sample = int(rng.choice(proposal.query.options[decision.option].samples))
+            members = proposal.query.options[decision.option].samples
+            chosen = self._look_ahead(proposal, members, run, rng, judge)
+            sample = int(rng.choice(members)) if chosen is None else chosen.chosen
             plan = self.execute(proposal, sample, run.history)
             before = [run.history[-1], *plan.observations[:-1]][: len(plan.actions)]
             robot = _Segment(
@@ -454,11 +483,55 @@ class Steerer:
                 plan.actions,
                 np.zeros(len(plan.actions), dtype=bool),
             )
-            return self._acted(proposal.phase, run, [robot], sample, record=record, monitored=False)
+            acted = self._acted(
+                proposal.phase, run, [robot], sample, record=record, monitored=False
+            )
+            return replace(acted, lookahead=chosen)
         supervised = intervention is InterventionMode.SUPERVISED
         if supervised and proposal.phase not in self.teleoperated_phases:
             return self.supervise(proposal, run, rng, record=record)
         return self.teleoperate(proposal.phase, run, rng, record=record)
+
+    def _look_ahead(
+        self,
+        proposal: PhaseProposal,
+        members: Sequence[int],
+        run: _Run,
+        rng: np.random.Generator,
+        judge: Callable[[str], Judge] | None,
+    ) -> LookAhead | None:
+        """Look-ahead's choice among ``members``, or None where there is nothing to look into
+        (off, the last phase) or to choose from (one sample)."""
+        phases = list(self.env.phases)
+        following = phases.index(proposal.phase) + 1
+        if judge is None or not self.lookahead or following == len(phases) or len(members) < 2:
+            return None
+        phase = phases[following]
+        return look_ahead(
+            self.policy,
+            self.world_model,
+            self.narrator,
+            proposal.proposals(),
+            members,
+            phase=phase,
+            horizon=self.env.horizon(phase),
+            instruction=run.instruction,
+            continuations=self.lookahead,
+            judge=judge(phase),
+            rng=rng,
+        )
+
+    def _verifier_judge(self, phase: str) -> Judge:
+        """The verifier's probabilities of a ``phase`` query (look-ahead for UPS)."""
+        assert self.verifier is not None
+        verifier = self.verifier
+
+        def judge(query: Query, usage: Usage) -> Sequence[float]:
+            result = verifier.score.score(query)
+            usage.add(result.usage)
+            return result.probs
+
+        return judge
 
     def _policy_of(self, proposal: PhaseProposal, sample: int) -> Policy:
         """The policy that drew ``sample`` (one of the mix's after learning)."""
@@ -588,8 +661,10 @@ class Steerer:
         *,
         record: bool,
         intervention: InterventionMode,
+        judge: Callable[[str], Judge] | None = None,
     ) -> _Run:
-        """Every phase of one execution: propose, resolve (by ``resolve``), act."""
+        """Every phase of one execution: propose, resolve (by ``resolve``), act (choosing the
+        executed sample by ``judge``'s look-ahead when it is given)."""
         first = self.env.reset(spec.seed)
         run = _Run(spec, [first] * self.policy.obs_horizon, spec.instruction)
         for phase in self.env.phases:
@@ -597,7 +672,13 @@ class Steerer:
             resolution = resolve(proposal)
             run.instruction = resolution.query.instruction
             acted = self.act(
-                proposal, resolution.decision, run, rng, record=record, intervention=intervention
+                proposal,
+                resolution.decision,
+                run,
+                rng,
+                record=record,
+                intervention=intervention,
+                judge=judge,
             )
             run.history = [*run.history, *acted.observations][-self.policy.obs_horizon :]
             run.phase_ends.append(np.asarray(run.history[-1].low_dim))
@@ -624,6 +705,7 @@ class Steerer:
             lambda proposal: self.resolve_proposal(proposal, user, rng),
             record=True,
             intervention=self.intervention,
+            judge=self._verifier_judge if self.method is Method.UPS else None,
         )
         phases = [
             _phase_trace(p, r, a)
@@ -678,7 +760,12 @@ class Steerer:
             return Resolution(query, chosen, chosen, chosen.decision)
 
         run = self._phases(
-            spec, rng, annotate, record=False, intervention=InterventionMode.TELEOPERATED
+            spec,
+            rng,
+            annotate,
+            record=False,
+            intervention=InterventionMode.TELEOPERATED,
+            judge=lambda phase: annotator_judge(self.outcomes, phase, spec.user_intent),
         )
         queries = [p.query for p in run.proposals]
         category = Category(spec.category)
@@ -743,6 +830,7 @@ def _phase_trace(proposal: PhaseProposal, resolution: Resolution, acted: Acted) 
         usage=resolution.usage,
         verifier_error=resolution.initial.error or resolution.final.error,
         uncertainty_gated=resolution.gated,
+        lookahead=acted.lookahead,
     )
 
 

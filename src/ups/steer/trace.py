@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ups.imagine.protocols import Narration
+from ups.steer.lookahead import LookAhead
 from ups.types import Decision, DecisionKind, PredictionSet, Query
 from ups.verify.conversation import Usage
 
@@ -87,6 +88,8 @@ class PhaseTrace:
     """Why the verifier produced no scores, if it did not (the robot then asked for help)."""
     uncertainty_gated: bool = False
     """The world model's uncertainty reached the gate, so a person took the phase unscored."""
+    lookahead: LookAhead | None = None
+    """How the executed sample was chosen by its imagined future, when look-ahead chose it."""
 
     @property
     def intervened(self) -> bool:
@@ -110,6 +113,7 @@ class PhaseTrace:
             "usage": self.usage.to_dict(),
             "verifier_error": self.verifier_error,
             "uncertainty_gated": self.uncertainty_gated,
+            "lookahead": None if self.lookahead is None else self.lookahead.to_dict(),
         }
 
     @classmethod
@@ -117,6 +121,7 @@ class PhaseTrace:
         outcomes = data.get("sample_outcomes")
         sources = data.get("sample_sources")
         real = data.get("real_outcome")
+        lookahead = data.get("lookahead")
         return cls(
             phase=data["phase"],
             query=Query.from_dict(data["query"]),
@@ -134,6 +139,7 @@ class PhaseTrace:
             usage=Usage.from_dict(data.get("usage", {})),
             verifier_error=data.get("verifier_error", ""),
             uncertainty_gated=bool(data.get("uncertainty_gated", False)),
+            lookahead=None if lookahead is None else LookAhead.from_dict(lookahead),
         )
 
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -291,7 +291,8 @@ class Scales:
 class EnsembleState:
     """K imaginations: the last two observations (raw units) and the spread accumulated so far.
 
-    Implements :class:`ups.imagine.protocols.UncertainState`.
+    Implements :class:`ups.imagine.protocols.UncertainState` and
+    :class:`~ups.imagine.protocols.SelectableState`.
     """
 
     previous: torch.Tensor
@@ -304,6 +305,10 @@ class EnsembleState:
     @property
     def batch_size(self) -> int:
         return int(self.current.shape[0])
+
+    def select(self, samples: Sequence[int]) -> EnsembleState:
+        index = torch.as_tensor(list(samples), dtype=torch.long)
+        return EnsembleState(self.previous[index], self.current[index], self.disagreement[index])
 
     @property
     def uncertainty(self) -> npt.NDArray[np.float64]:

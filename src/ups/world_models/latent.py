@@ -20,6 +20,7 @@ hidden (zeroed), which is how :meth:`LatentWorldModel.start` filters a real hist
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -80,7 +81,7 @@ def _mlp(in_dim: int, hidden: int, out_dim: int) -> nn.Sequential:
 
 @dataclass(frozen=True)
 class LatentState:
-    """Batched RSSM state; implements :class:`ups.imagine.protocols.WorldState`."""
+    """Batched RSSM state; implements :class:`ups.imagine.protocols.SelectableState`."""
 
     deter: torch.Tensor
     """Shape ``(K, deter_dim)``."""
@@ -90,6 +91,10 @@ class LatentState:
     @property
     def batch_size(self) -> int:
         return int(self.deter.shape[0])
+
+    def select(self, samples: Sequence[int]) -> LatentState:
+        index = torch.as_tensor(list(samples), dtype=torch.long)
+        return LatentState(self.deter[index], self.stoch[index])
 
 
 class RSSM(nn.Module):

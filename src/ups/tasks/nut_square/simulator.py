@@ -12,6 +12,7 @@ for the protocol and not used.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,6 +32,10 @@ class SimulatorState:
     @property
     def batch_size(self) -> int:
         return int(self.states.shape[0])
+
+    def select(self, samples: Sequence[int]) -> SimulatorState:
+        """:class:`~ups.imagine.protocols.SelectableState`: those samples' exact states."""
+        return SimulatorState(self.states[list(samples)])
 
 
 def checked_plans(
