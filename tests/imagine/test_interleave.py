@@ -5,7 +5,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from ups.imagine.interleave import propose, realise
+from ups.imagine.interleave import continue_samples, propose, realise
 from ups.imagine.protocols import Observation
 from ups.policies.denoisers import DenoiserConfig
 from ups.policies.diffusion import DiffusionPolicy, DiffusionPolicyConfig
@@ -174,6 +174,28 @@ def test_with_the_latent_world_model_shapes_and_reproducibility() -> None:
     np.testing.assert_array_equal(first.actions, again.actions)
 
 
+def test_going_on_from_every_sample_in_order_is_the_longer_proposal() -> None:
+    """With real models (a seeded diffusion policy, a stochastic latent world model), the
+    continuation of every sample in order draws the same noise a longer proposal draws after
+    its first chunk, so the two agree exactly: the final state carries all that matters."""
+    world = LatentWorldModel.create(
+        LatentWorldModelConfig(
+            obs_dim=5, action_dim=2, embed_dim=8, deter_dim=8, stoch_dim=4, hidden_dim=8
+        ),
+        MinMaxNormalizer.fit(np.random.default_rng(1).normal(size=(20, 5))),
+        MinMaxNormalizer.fit(np.random.default_rng(2).uniform(-1, 1, size=(20, 2))),
+        seed=0,
+    )
+    policy = _tiny_policy(5, 2)
+    history = [Observation(np.zeros(5)), Observation(np.ones(5))]
+    whole = propose(policy, world, history, k=3, horizon=16, generator=np.random.default_rng(4))
+    rng = np.random.default_rng(4)
+    first = propose(policy, world, history, k=3, horizon=8, generator=rng)
+    then = continue_samples(policy, world, first, [0, 1, 2], horizon=8, generator=rng)
+    np.testing.assert_array_equal(then.observations, whole.observations[:, 8:])
+    np.testing.assert_array_equal(then.actions, whole.actions[:, 8:])
+
+
 class ShiftedWorldModel(FakeWorldModel):
     """The fake world, but every future starts 100 further on (a world model's error)."""
 
@@ -288,3 +310,54 @@ def test_with_the_simulator_a_step_adjusted_plan_is_imagined_as_it_executes() ->
         np.testing.assert_allclose(run.actions, proposals.actions[k], rtol=0, atol=1e-5)
         real = np.stack([o.low_dim for o in run.observations])
         np.testing.assert_allclose(real, proposals.observations[k], rtol=0, atol=1e-5)
+
+
+@dataclass(frozen=True)
+class SelectableFakeState(FakeState):
+    def select(self, samples: list[int]) -> SelectableFakeState:
+        return SelectableFakeState(self.position[list(samples)])
+
+
+class SelectableFakeWorldModel(FakeWorldModel):
+    def start(self, obs_history: list[Observation], k: int) -> SelectableFakeState:
+        return SelectableFakeState(super().start(obs_history, k).position)
+
+    def imagine(
+        self, state: FakeState, actions: np.ndarray, generator: np.random.Generator
+    ) -> tuple[SelectableFakeState, np.ndarray]:
+        following, observations = super().imagine(state, actions, generator)
+        return SelectableFakeState(following.position), observations
+
+
+def test_continuing_samples_goes_on_from_where_each_ended() -> None:
+    history = [Observation(np.array([0.0])), Observation(np.array([1.0]))]
+    rng = np.random.default_rng(0)
+    world = SelectableFakeWorldModel()
+    # 6 steps are two whole chunks, so going on for 4 more is the tail of a 10-step proposal
+    short = propose(FakePolicy(), world, history, k=3, horizon=6, generator=rng)
+    whole = propose(FakePolicy(), world, history, k=3, horizon=10, generator=rng)
+    futures = continue_samples(FakePolicy(), world, short, [2, 0, 2], horizon=4, generator=rng)
+    assert futures.k == 3 and futures.horizon == 4
+    np.testing.assert_array_equal(futures.actions, whole.actions[[2, 0, 2], 6:])
+    np.testing.assert_array_equal(futures.observations, whole.observations[[2, 0, 2], 6:])
+    for k in (0, 2):  # and by hand, the serial loop of each future
+        _, observations = _reference(0.0, 1.0, float(k), 10)
+        row = [2, 0, 2].index(k)
+        np.testing.assert_array_equal(futures.observations[row, :, 0], observations[6:])
+
+
+def test_continuing_needs_a_selectable_final_state_and_samples_of_the_proposals() -> None:
+    history = [Observation(np.array([0.0])), Observation(np.array([1.0]))]
+    rng = np.random.default_rng(0)
+    plain = propose(FakePolicy(), FakeWorldModel(), history, k=2, horizon=3, generator=rng)
+    with pytest.raises(ValueError, match="SelectableState"):
+        continue_samples(FakePolicy(), FakeWorldModel(), plain, [0], horizon=3, generator=rng)
+    world = SelectableFakeWorldModel()
+    proposals = propose(FakePolicy(), world, history, k=2, horizon=3, generator=rng)
+    with pytest.raises(ValueError, match="indices among the 2 proposals"):
+        continue_samples(FakePolicy(), world, proposals, [0, 2], horizon=3, generator=rng)
+    with pytest.raises(ValueError, match="horizon must be positive"):
+        continue_samples(FakePolicy(), world, proposals, [0], horizon=0, generator=rng)
+    one_step = propose(FakePolicy(), world, history, k=2, horizon=1, generator=rng)
+    with pytest.raises(ValueError, match="conditions on 2 observations"):
+        continue_samples(FakePolicy(), world, one_step, [0], horizon=3, generator=rng)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -188,6 +189,22 @@ def test_the_proposer_records_each_plans_disagreement_over_the_whole_phase() -> 
     # two chunks of two steps, each step adding sqrt(0.05) as in the test above
     assert proposals.uncertainty is not None
     np.testing.assert_allclose(proposals.uncertainty, [4 * np.sqrt(0.05)] * 3, rtol=1e-5)
+
+
+def test_a_selected_state_goes_on_as_those_samples_would_have() -> None:
+    """Selecting samples (repeats and reordering allowed) keeps each one's observations and
+    accumulated spread, so imagining on from it is imagining on from those samples."""
+    model = _constant_model([[1.0, 1.0, 0.0], [-1.0, -1.0, 0.0]])
+    rng = np.random.default_rng(0)
+    state, _ = model.imagine(model.start(HISTORY, k=3), np.zeros((3, 2, 2)), rng)
+    nudged = replace(state, current=state.current + torch.arange(3.0)[:, None])
+    picked = nudged.select([2, 0, 2])
+    np.testing.assert_array_equal(picked.current, nudged.current[[2, 0, 2]])
+    np.testing.assert_array_equal(picked.previous, nudged.previous[[2, 0, 2]])
+    np.testing.assert_array_equal(picked.uncertainty, nudged.uncertainty[[2, 0, 2]])
+    _, on_picked = model.imagine(picked, np.zeros((3, 2, 2)), rng)
+    _, on_all = model.imagine(nudged, np.zeros((3, 2, 2)), rng)
+    np.testing.assert_array_equal(on_picked, on_all[[2, 0, 2]])
 
 
 def test_rollout_loss_is_zero_for_a_model_that_predicts_the_true_motion() -> None:

@@ -170,6 +170,13 @@ class LearnBenchConfig:
         simulated = tasks.get(self.task).simulated()
         conditions = simulated.conditions
         self.steering.resolution.check_phases(simulated.horizons)
+        if self.steering.proposer.lookahead:
+            raise SettingError(
+                "lookahead",
+                self.steering.proposer.lookahead,
+                "look-ahead cannot continue the mixed proposals of UPS + Residual yet: "
+                "leave it at 0 for ups bench learn",
+            )
         one_of("collection_condition", self.collection_condition, conditions)
         one_of("watched_condition", self.watched_condition, conditions)
         at_least("watched_runs", self.watched_runs, 0)

@@ -56,6 +56,24 @@ def test_imagination_equals_real_execution(real: NutSquareEnv, model: SimulatorW
     assert not np.allclose(second[0, -1], second[1, -1])
 
 
+def test_a_selected_state_imagines_on_as_those_samples_execute(
+    real: NutSquareEnv, model: SimulatorWorldModel
+) -> None:
+    history = _mid_episode(real)
+    rng = np.random.default_rng(0)
+    first, then = rng.uniform(-1, 1, size=(3, 6, 7)), rng.uniform(-1, 1, size=(2, 6, 7))
+    state, _ = model.imagine(model.start(history[-2:], k=3), first, rng)
+    picked = model.imagine(state.select([2, 0]), then, rng)[1]
+    start = history[-1].sim_state
+    assert start is not None
+    for row, sample in enumerate([2, 0]):
+        real.set_state(start)
+        for action in first[sample]:
+            real.step(action)
+        executed = np.array([real.step(a)[0].low_dim for a in then[row]])
+        np.testing.assert_array_equal(picked[row], executed)
+
+
 def test_bad_requests_are_refused(real: NutSquareEnv, model: SimulatorWorldModel) -> None:
     obs, _ = real.reset(seed=0)
     with pytest.raises(ValueError, match="sim_state"):
