@@ -29,7 +29,7 @@ from ups.steer.config import (
 )
 from ups.steer.environment import TeleoperatedPhase
 from ups.steer.factory import SteeringParts, make_steerer
-from ups.steer.lookahead import LookAhead, annotator_judge, look_ahead
+from ups.steer.lookahead import LookAhead, LookAheadValue, annotator_judge, look_ahead
 from ups.steer.steerer import ExecutionSpec, Steerer
 from ups.types import Category, Episode, Query, ScoredEpisode
 from ups.users import SimulatedUser
@@ -131,6 +131,44 @@ def test_only_the_options_samples_are_candidates_and_ties_are_drawn_among_the_be
     assert _look(judge, [0, 1, 4]).chosen in (0, 1)
     chosen = _look(judge, [4, 5])  # both drops: all equal, and still one of them
     assert chosen.values == pytest.approx((0.0, 0.0)) and chosen.chosen in (4, 5)
+
+
+@dataclass
+class ScriptedPlacements:
+    """Narrates placements in the order they are shown, from a script."""
+
+    script: list[str]
+
+    def narrate(self, outcome: ImaginedOutcome, phase: str) -> Narration:
+        key = self.script.pop(0) if phase == "place" else "grasp"
+        return Narration(OUTCOMES.phase(phase).outcome(key).text, key)
+
+
+@pytest.mark.parametrize(
+    ("value", "worth", "chosen"),
+    [(LookAheadValue.REACH, (0.9, 0.6), 0), (LookAheadValue.MEAN, (0.45, 0.6), 1)],
+)
+def test_reaching_both_sides_beats_one_side_twice_only_by_reach(
+    value: LookAheadValue, worth: tuple[float, float], chosen: int
+) -> None:
+    rng = np.random.default_rng(0)
+    grasps = propose(StillPolicy(), StandingWorld(), [Observation(np.zeros(1))], 2, 4, rng)
+    looked = look_ahead(
+        StillPolicy(),
+        StandingWorld(),
+        ScriptedPlacements(["left", "right", "right", "right"]),  # sample 0, 0, 1, 1
+        grasps,
+        [0, 1],
+        phase="place",
+        horizon=4,
+        instruction="place the nut",
+        continuations=2,
+        judge=by_outcome({"left": 0.3, "right": 0.6}),  # type: ignore[arg-type]
+        rng=rng,
+        value=value,
+    )
+    assert looked.outcomes == (("left", "right"), ("right", "right"))
+    assert looked.values == pytest.approx(worth) and looked.chosen == chosen
 
 
 def test_the_annotator_prefers_a_future_achieving_the_users_intent() -> None:

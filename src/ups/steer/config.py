@@ -14,6 +14,7 @@ from enum import StrEnum
 
 from ups.config import SettingError, all_of, at_least, one_of, open_unit
 from ups.conformal.scores import RULES, Rule
+from ups.steer.lookahead import LookAheadValue
 from ups.verify.config import VerifierConfig
 
 
@@ -79,6 +80,13 @@ class ProposerConfig:
             "what it leaves possible there (0: a sample drawn at random, the paper's)"
         },
     )
+    lookahead_value: str = field(
+        default=LookAheadValue.REACH.value,
+        metadata={
+            "help": "what a sample's futures are worth to look-ahead: reach (the probability of "
+            "the distinct options they reach) | mean (the mean probability of their options)"
+        },
+    )
     condition: str = field(
         default="nominal",
         metadata={"help": "deployment condition of the simulated environment (the task's)"},
@@ -87,6 +95,7 @@ class ProposerConfig:
     def __post_init__(self) -> None:
         at_least("k", self.k, 1)
         at_least("lookahead", self.lookahead, 0)
+        one_of("lookahead_value", self.lookahead_value, [v.value for v in LookAheadValue])
         for phase, steps in self.horizons:
             if steps < 1:
                 raise SettingError("horizons", f"{phase}={steps}", "every horizon must be >= 1")

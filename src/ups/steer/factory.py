@@ -19,6 +19,7 @@ from ups.outcomes import TaskOutcomes, realised_scores
 from ups.steer.clarifiers import Clarifier, FreeTextClarifier, StructuredClarifier
 from ups.steer.config import SIMULATOR, ClarifyMode, Method, ProposerConfig, SteeringConfig
 from ups.steer.environment import SteeringEnv
+from ups.steer.lookahead import LookAheadValue
 from ups.steer.steerer import Steerer, SteeringEvent, Verifier
 from ups.steer.supervision import DeviationMonitor, Expert, Human
 from ups.types import ScoredEpisode
@@ -180,4 +181,5 @@ def make_steerer(
         observer=observer,
         mix=parts.mix,
         lookahead=config.proposer.lookahead,
+        lookahead_value=LookAheadValue(config.proposer.lookahead_value),
     )

@@ -10,8 +10,9 @@ With look-ahead, each sample of the chosen option is imagined on through the nex
 (``continuations`` futures of fresh policy samples from where it ended), the futures are
 narrated and grouped into that phase's query under the instruction in force, and a judge gives
 the options' probabilities: the verifier's (UPS), or, when a calibration episode is collected,
-the annotator's (1 on the options achieving the user's intent). A sample is worth the mean
-probability of its futures' options, and the best one runs (ties drawn at random).
+the annotator's (1 on the options achieving the user's intent). A sample is worth what its
+futures are judged to offer (:class:`LookAheadValue`), and the best one runs (ties drawn at
+random).
 
 It only chooses *within* an option the prediction set already settled on, so the phase's
 decision, and with it conformal prediction's guarantee for the phase, is untouched; the
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -39,6 +41,19 @@ Judge = Callable[[Query, Usage], Sequence[float]]
 """The probability of each option of a query (``"none"`` last), its cost added to the usage."""
 
 
+class LookAheadValue(StrEnum):
+    """What a sample's imagined futures are worth."""
+
+    REACH = "reach"
+    """The judged probability of the distinct options its futures reach: the chance that the
+    option the instruction wants is among them. The next phase proposes K samples of its own
+    from where this one ends, so an outcome a future reaches even once is likely among its
+    options, and a grasp that leaves both sides open serves an ambiguous request either way."""
+    MEAN = "mean"
+    """The mean probability of its futures' options: how likely one more sample from there
+    serves the instruction."""
+
+
 @dataclass(frozen=True)
 class LookAhead:
     """What look-ahead saw of the next phase, and what it chose."""
@@ -50,8 +65,8 @@ class LookAhead:
     outcomes: tuple[tuple[str, ...], ...]
     """Per sample, the outcome keys of its imagined futures."""
     values: tuple[float, ...]
-    """Per sample, the mean probability the judge gave its futures' options (empty when the
-    judge gave none)."""
+    """Per sample, what its futures are worth (:class:`LookAheadValue`; empty when the judge
+    gave no probabilities)."""
     chosen: int
     usage: Usage = field(default_factory=Usage, hash=False)
     error: str = ""
@@ -112,6 +127,7 @@ def look_ahead(
     continuations: int,
     judge: Judge,
     rng: np.random.Generator,
+    value: LookAheadValue = LookAheadValue.REACH,
 ) -> LookAhead:
     """Choose among ``samples`` of ``proposals`` by their imagined futures in ``phase``
     (``horizon`` steps, ``continuations`` futures each)."""
@@ -136,8 +152,12 @@ def look_ahead(
         chosen = int(rng.choice(members))
         return LookAhead(phase, members, per_sample, (), chosen, usage, str(error))
     option_of = {s: o.index for o in query.options for s in o.samples}
-    futures_values = np.array([probs[option_of[i]] for i in range(len(continued))])
-    values = futures_values.reshape(len(members), continuations).mean(axis=1)
+    options = np.array([option_of[i] for i in range(len(continued))])
+    reached = options.reshape(len(members), continuations)
+    if LookAheadValue(value) is LookAheadValue.MEAN:
+        values = np.array([[probs[o] for o in row] for row in reached]).mean(axis=1)
+    else:
+        values = np.array([sum(probs[o] for o in set(row.tolist())) for row in reached])
     best = np.flatnonzero(values >= values.max() - 1e-12)
     chosen = members[int(rng.choice(best))]
     return LookAhead(phase, members, per_sample, tuple(float(v) for v in values), chosen, usage)

@@ -54,7 +54,7 @@ from ups.steer.config import InterventionMode, Method
 from ups.steer.environment import SteeringEnv
 from ups.steer.execution import ExecutedPlan, execute_plan
 from ups.steer.interventions import InterventionRecord, shadow_base_actions
-from ups.steer.lookahead import Judge, LookAhead, annotator_judge, look_ahead
+from ups.steer.lookahead import Judge, LookAhead, LookAheadValue, annotator_judge, look_ahead
 from ups.steer.supervision import Human, HumanGate, run_supervised
 from ups.steer.trace import ClarificationRound, ExecutionTrace, PhaseTrace
 from ups.types import Category, Decision, DecisionKind, Episode, PredictionSet, Query
@@ -251,6 +251,7 @@ class Steerer:
         observer: Callable[[SteeringEvent], None] | None = None,
         mix: PolicyMix | None = None,
         lookahead: int = 0,
+        lookahead_value: LookAheadValue = LookAheadValue.REACH,
     ) -> None:
         """``mix``: draw the proposals in shares from several policies (after learning, the
         combined and the base policy) instead of from ``policy`` alone; ``policy`` stays the
@@ -262,7 +263,7 @@ class Steerer:
         person always does themselves when asked. ``lookahead``: futures per sample imagined
         through the next phase to choose which sample of UPS's chosen option runs, and which
         one the calibration annotator executes (:mod:`ups.steer.lookahead`; 0: a sample drawn
-        at random, the paper's)."""
+        at random, the paper's), valued by ``lookahead_value``."""
         supervised = InterventionMode(intervention) is InterventionMode.SUPERVISED
         if supervised and Method(method) is not Method.BASE and human is None:
             raise ValueError(
@@ -302,6 +303,7 @@ class Steerer:
         self.oracle = oracle
         self.mix = mix
         self.lookahead = lookahead
+        self.lookahead_value = LookAheadValue(lookahead_value)
         self._observer = observer
 
     def _emit(self, kind: EventKind, phase: str, **data: Any) -> None:
@@ -519,6 +521,7 @@ class Steerer:
             continuations=self.lookahead,
             judge=judge(phase),
             rng=rng,
+            value=self.lookahead_value,
         )
 
     def _verifier_judge(self, phase: str) -> Judge:
