@@ -296,3 +296,29 @@ def test_look_ahead_is_refused_for_proposals_drawn_from_a_mix() -> None:
 def test_a_negative_number_of_futures_is_refused_by_name() -> None:
     with pytest.raises(SettingError, match="lookahead = -1: must be at least 0"):
         ProposerConfig(lookahead=-1)
+
+
+@dataclass(frozen=True)
+class Unselectable:
+    batch_size: int
+
+
+class ForgetfulWorld(StandingWorld):
+    """A world model whose state cannot pick samples out."""
+
+    def start(self, obs_history: list[Observation], k: int) -> Unselectable:  # type: ignore[override]
+        return Unselectable(k)
+
+    def imagine(  # type: ignore[override]
+        self, state: Unselectable, actions: np.ndarray, generator: np.random.Generator
+    ) -> tuple[Unselectable, np.ndarray]:
+        return state, np.zeros((*actions.shape[:2], 1))
+
+
+def test_a_world_model_that_cannot_select_samples_gets_a_random_sample_and_a_warning() -> None:
+    steerer = _steerer(Method.BASE, 2)
+    steerer.world_model = ForgetfulWorld()
+    spec = ExecutionSpec("calibration/000", "handle left", "straightforward", "left", seed=1)
+    with pytest.warns(UserWarning, match=r"state \(Unselectable\) cannot select samples"):
+        episode, _ = steerer.collect(spec, ("left",), np.random.default_rng(0))
+    assert episode.metadata["executed"][0].startswith("sample ")

@@ -401,7 +401,8 @@ def _collect(
     parts = SteeringParts(
         env, FakePolicy(), FakeWorldModel(), ScriptedNarrator(script), OUTCOMES, None
     )
-    config = SteeringConfig(method=Method.BASE, proposer=ProposerConfig(k=K))
+    # the paper's random sample of an option: look-ahead has tests/steer/test_lookahead.py
+    config = SteeringConfig(method=Method.BASE, proposer=ProposerConfig(k=K, lookahead=0))
     steerer = make_steerer(config, TASK, parts=parts)
     spec = ExecutionSpec("calibration/000", "instruction", category, intent, seed=1)
     episode, _ = steerer.collect(spec, intents, np.random.default_rng(0))
@@ -463,7 +464,7 @@ def test_a_verifier_without_scores_asks_for_help_and_says_why() -> None:
     )
     config = SteeringConfig(
         method=Method.UPS,
-        proposer=ProposerConfig(k=K),
+        proposer=ProposerConfig(k=K, lookahead=0),
         resolution=ResolutionConfig(intervention=InterventionMode.TELEOPERATED),
     )
     steerer = make_steerer(
@@ -549,7 +550,7 @@ def test_the_uncertainty_gate_hands_unsure_phases_to_a_person_unscored() -> None
         )
         config = SteeringConfig(
             method=Method.UPS,
-            proposer=ProposerConfig(k=K),
+            proposer=ProposerConfig(k=K, lookahead=0),
             resolution=replace(TELEOPERATED, uncertainty_gate=gate),
             calibration=CalibrationConfig(epsilon=0.5),
         )

@@ -65,7 +65,7 @@ from ups.parallel import SEQUENTIAL, Job, Parallelism, Workers, run_in_order
 from ups.policies.diffusion import DiffusionPolicy
 from ups.records import append_record, read_records
 from ups.runs import RunDir
-from ups.steer.config import Method, SteeringConfig
+from ups.steer.config import Method, ProposerConfig, SteeringConfig
 from ups.steer.evaluation import SteeringSummary, classify, human_effort, summarize
 from ups.steer.interventions import InterventionRecord
 from ups.steer.supervision import HumanGate
@@ -91,6 +91,10 @@ LABELS = {
     UPS: "UPS w/ clarification",
     UPS + RESIDUAL: "UPS w/ clarification + Residual",
 }
+NO_LOOKAHEAD = SteeringConfig(proposer=ProposerConfig(lookahead=0))
+"""The steering of ``ups bench learn``: look-ahead cannot continue UPS + Residual's mixed
+proposals yet, and every table of the learning benchmark was measured without it."""
+
 STREAM_SEED_BASE = 6_000_000
 """Initial states of the collection stream: apart from every other seed range of the project
 (demos, rollouts, held-out states, the benchmark's calibration and test scenarios)."""
@@ -160,7 +164,7 @@ class LearnBenchConfig:
             "as before)"
         },
     )
-    steering: SteeringConfig = field(default_factory=SteeringConfig)
+    steering: SteeringConfig = field(default_factory=lambda: NO_LOOKAHEAD)
     learn: LearnConfig = field(default_factory=LearnConfig)
 
     def __post_init__(self) -> None:
@@ -244,7 +248,7 @@ class LearnBenchConfig:
             watched_runs=2,
             n_calibration=sim.n_calibration,
             n_test=sim.n_test,
-            steering=sim.steering,
+            steering=replace(sim.steering, proposer=replace(sim.steering.proposer, lookahead=0)),
             learn=LearnConfig(iterations=200, validate_every=50, patience=2),
         )
 

@@ -58,7 +58,7 @@ class ReproduceConfig:
                 learn,
                 n_calibration=1,
                 conditions=(learn.collection_condition,),
-                steering=replace(steering, proposer=replace(steering.proposer, k=2)),
+                steering=replace(learn.steering, proposer=replace(learn.steering.proposer, k=2)),
             ),
         )
 

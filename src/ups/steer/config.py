@@ -73,7 +73,7 @@ class ProposerConfig:
         metadata={"help": "replay every sample in the simulator to know its real outcome"},
     )
     lookahead: int = field(
-        default=0,
+        default=2,
         metadata={
             "help": "futures per sample imagined through the next phase, to choose which sample "
             "of UPS's chosen option runs (and which one the calibration annotator executes) by "
@@ -81,10 +81,10 @@ class ProposerConfig:
         },
     )
     lookahead_value: str = field(
-        default=LookAheadValue.REACH.value,
+        default=LookAheadValue.MEAN.value,
         metadata={
-            "help": "what a sample's futures are worth to look-ahead: reach (the probability of "
-            "the distinct options they reach) | mean (the mean probability of their options)"
+            "help": "what a sample's futures are worth to look-ahead: mean (the mean probability "
+            "of their options) | reach (the probability of the distinct options they reach)"
         },
     )
     condition: str = field(

@@ -44,14 +44,15 @@ Judge = Callable[[Query, Usage], Sequence[float]]
 class LookAheadValue(StrEnum):
     """What a sample's imagined futures are worth."""
 
+    MEAN = "mean"
+    """The mean probability of its futures' options: how likely one more sample from there
+    serves the instruction (the default, chosen on development scenarios; README,
+    "Look-ahead")."""
     REACH = "reach"
     """The judged probability of the distinct options its futures reach: the chance that the
     option the instruction wants is among them. The next phase proposes K samples of its own
     from where this one ends, so an outcome a future reaches even once is likely among its
     options, and a grasp that leaves both sides open serves an ambiguous request either way."""
-    MEAN = "mean"
-    """The mean probability of its futures' options: how likely one more sample from there
-    serves the instruction."""
 
 
 @dataclass(frozen=True)
@@ -127,7 +128,7 @@ def look_ahead(
     continuations: int,
     judge: Judge,
     rng: np.random.Generator,
-    value: LookAheadValue = LookAheadValue.REACH,
+    value: LookAheadValue = LookAheadValue.MEAN,
 ) -> LookAhead:
     """Choose among ``samples`` of ``proposals`` by their imagined futures in ``phase``
     (``horizon`` steps, ``continuations`` futures each)."""

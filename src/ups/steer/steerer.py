@@ -27,6 +27,7 @@ a state its labels can be judged in).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
@@ -45,6 +46,7 @@ from ups.imagine.protocols import (
     Narrator,
     Observation,
     Policy,
+    SelectableState,
     WorldModel,
     WorldState,
 )
@@ -251,7 +253,7 @@ class Steerer:
         observer: Callable[[SteeringEvent], None] | None = None,
         mix: PolicyMix | None = None,
         lookahead: int = 0,
-        lookahead_value: LookAheadValue = LookAheadValue.REACH,
+        lookahead_value: LookAheadValue = LookAheadValue.MEAN,
     ) -> None:
         """``mix``: draw the proposals in shares from several policies (after learning, the
         combined and the base policy) instead of from ``policy`` alone; ``policy`` stays the
@@ -263,7 +265,8 @@ class Steerer:
         person always does themselves when asked. ``lookahead``: futures per sample imagined
         through the next phase to choose which sample of UPS's chosen option runs, and which
         one the calibration annotator executes (:mod:`ups.steer.lookahead`; 0: a sample drawn
-        at random, the paper's), valued by ``lookahead_value``."""
+        at random, the paper's), valued by ``lookahead_value``; a world model whose state
+        cannot select samples gets the random sample, with a warning."""
         supervised = InterventionMode(intervention) is InterventionMode.SUPERVISED
         if supervised and Method(method) is not Method.BASE and human is None:
             raise ValueError(
@@ -304,6 +307,7 @@ class Steerer:
         self.mix = mix
         self.lookahead = lookahead
         self.lookahead_value = LookAheadValue(lookahead_value)
+        self._warned_unselectable = False
         self._observer = observer
 
     def _emit(self, kind: EventKind, phase: str, **data: Any) -> None:
@@ -507,6 +511,17 @@ class Steerer:
         phases = list(self.env.phases)
         following = phases.index(proposal.phase) + 1
         if judge is None or not self.lookahead or following == len(phases) or len(members) < 2:
+            return None
+        if not isinstance(proposal.final, SelectableState):
+            if not self._warned_unselectable:
+                warnings.warn(
+                    f"look-ahead is on, but the world model's state "
+                    f"({type(proposal.final).__name__}) cannot select samples: a random sample "
+                    "of the chosen option runs, as in the paper (implement select() on the "
+                    "state, or pass lookahead=0)",
+                    stacklevel=2,
+                )
+                self._warned_unselectable = True
             return None
         phase = phases[following]
         return look_ahead(
