@@ -156,8 +156,9 @@ def test_with_the_simulator_the_imagined_future_is_what_execution_gives() -> Non
         np.testing.assert_allclose(proposals.observations[k], np.stack(real), rtol=0, atol=1e-5)
 
 
-def test_with_the_latent_world_model_shapes_and_reproducibility() -> None:
-    world = LatentWorldModel.create(
+def _untrained_latent() -> LatentWorldModel:
+    """A small latent world model, untrained: its imagination is stochastic."""
+    return LatentWorldModel.create(
         LatentWorldModelConfig(
             obs_dim=5, action_dim=2, embed_dim=8, deter_dim=8, stoch_dim=4, hidden_dim=8
         ),
@@ -165,6 +166,10 @@ def test_with_the_latent_world_model_shapes_and_reproducibility() -> None:
         MinMaxNormalizer.fit(np.random.default_rng(2).uniform(-1, 1, size=(20, 2))),
         seed=0,
     )
+
+
+def test_with_the_latent_world_model_shapes_and_reproducibility() -> None:
+    world = _untrained_latent()
     policy = _tiny_policy(5, 2)
     history = [Observation(np.zeros(5)), Observation(np.ones(5))]
     first = propose(policy, world, history, k=4, horizon=12, generator=np.random.default_rng(9))
@@ -178,14 +183,7 @@ def test_going_on_from_every_sample_in_order_is_the_longer_proposal() -> None:
     """With real models (a seeded diffusion policy, a stochastic latent world model), the
     continuation of every sample in order draws the same noise a longer proposal draws after
     its first chunk, so the two agree exactly: the final state carries all that matters."""
-    world = LatentWorldModel.create(
-        LatentWorldModelConfig(
-            obs_dim=5, action_dim=2, embed_dim=8, deter_dim=8, stoch_dim=4, hidden_dim=8
-        ),
-        MinMaxNormalizer.fit(np.random.default_rng(1).normal(size=(20, 5))),
-        MinMaxNormalizer.fit(np.random.default_rng(2).uniform(-1, 1, size=(20, 2))),
-        seed=0,
-    )
+    world = _untrained_latent()
     policy = _tiny_policy(5, 2)
     history = [Observation(np.zeros(5)), Observation(np.ones(5))]
     whole = propose(policy, world, history, k=3, horizon=16, generator=np.random.default_rng(4))

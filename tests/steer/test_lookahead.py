@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from steer.fakes import RecordingEnv, ZeroPolicy
 from ups import tasks
 from ups.config import SettingError
 from ups.imagine.interleave import propose
@@ -27,7 +28,6 @@ from ups.steer.config import (
     ResolutionConfig,
     SteeringConfig,
 )
-from ups.steer.environment import TeleoperatedPhase
 from ups.steer.factory import SteeringParts, make_steerer
 from ups.steer.lookahead import LookAhead, LookAheadValue, annotator_judge, look_ahead
 from ups.steer.steerer import ExecutionSpec, Steerer
@@ -38,14 +38,6 @@ from ups.verify.errors import NoChoiceProbabilityError
 from ups.verify.scores import ScoreResult
 
 OUTCOMES = tasks.get("nut_square").outcomes
-
-
-class StillPolicy:
-    obs_horizon = 1
-    action_horizon = 2
-
-    def sample(self, obs_history: np.ndarray, k: int, generator: np.random.Generator) -> np.ndarray:
-        return np.zeros((obs_history.shape[0], k, 2, 1))
 
 
 @dataclass(frozen=True)
@@ -99,9 +91,9 @@ def by_outcome(probs: dict[str, float]) -> object:
 def _look(judge: object, samples: Sequence[int], continuations: int = 2) -> LookAhead:
     rng = np.random.default_rng(0)
     history = [Observation(np.zeros(1))]
-    grasps = propose(StillPolicy(), StandingWorld(), history, k=6, horizon=4, generator=rng)
+    grasps = propose(ZeroPolicy(), StandingWorld(), history, k=6, horizon=4, generator=rng)
     return look_ahead(
-        StillPolicy(),
+        ZeroPolicy(),
         StandingWorld(),
         SideNarrator(),
         grasps,
@@ -152,9 +144,9 @@ def test_reaching_both_sides_beats_one_side_twice_only_by_reach(
     value: LookAheadValue, worth: tuple[float, float], chosen: int
 ) -> None:
     rng = np.random.default_rng(0)
-    grasps = propose(StillPolicy(), StandingWorld(), [Observation(np.zeros(1))], 2, 4, rng)
+    grasps = propose(ZeroPolicy(), StandingWorld(), [Observation(np.zeros(1))], 2, 4, rng)
     looked = look_ahead(
-        StillPolicy(),
+        ZeroPolicy(),
         StandingWorld(),
         ScriptedPlacements(["left", "right", "right", "right"]),  # sample 0, 0, 1, 1
         grasps,
@@ -192,34 +184,6 @@ def test_at_least_one_future_per_sample() -> None:
 
 # ---------------------------------------------------------------------- in the steering loop
 @dataclass
-class StandingEnv:
-    """The robot's side of the fakes: every executed plan leaves it where it was."""
-
-    task: str = "nut_square"
-    phases: tuple[str, ...] = ("grasp", "place")
-
-    def horizon(self, phase: str) -> int:
-        return 4
-
-    def reset(self, seed: int) -> Observation:
-        return Observation(np.zeros(1))
-
-    def execute(self, actions: np.ndarray) -> list[Observation]:
-        return [Observation(np.zeros(1)) for _ in actions]
-
-    def teleoperate(self, phase: str, intent: str) -> TeleoperatedPhase:
-        return TeleoperatedPhase(
-            np.zeros((3, 1)), [Observation(np.zeros(1))] * 3, Observation(np.zeros(1)), True
-        )
-
-    def finish(self) -> list[Observation]:
-        return []
-
-    def achieved(self, intent: str) -> bool:
-        return False
-
-
-@dataclass
 class FirstOptionScore:
     """A scripted verifier: all mass on option A, whatever it is."""
 
@@ -233,7 +197,7 @@ class FirstOptionScore:
 
 def _steerer(method: Method, lookahead: int) -> Steerer:
     parts = SteeringParts(
-        StandingEnv(), StillPolicy(), StandingWorld(), SideNarrator(), OUTCOMES, None
+        RecordingEnv(), ZeroPolicy(), StandingWorld(), SideNarrator(), OUTCOMES, None
     )
     config = SteeringConfig(
         method=method,
@@ -281,14 +245,14 @@ def test_ups_runs_the_sample_of_its_option_whose_future_the_verifier_prefers() -
 def test_look_ahead_is_refused_for_proposals_drawn_from_a_mix() -> None:
     with pytest.raises(ValueError, match="mix of policies"):
         Steerer(
-            env=StandingEnv(),  # type: ignore[arg-type]
-            policy=StillPolicy(),
+            env=RecordingEnv(),  # type: ignore[arg-type]
+            policy=ZeroPolicy(),
             world_model=StandingWorld(),
             narrator=SideNarrator(),
             outcomes=OUTCOMES,
             verifier=None,
             method=Method.BASE,
-            mix=PolicyMix((("combined", StillPolicy()), ("base", StillPolicy()))),
+            mix=PolicyMix((("combined", ZeroPolicy()), ("base", ZeroPolicy()))),
             lookahead=2,
         )
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pytest
 
+from steer.fakes import RecordingEnv, ZeroPolicy
 from ups import tasks
 from ups.config import SettingError
 from ups.conformal.predictors import SequenceConformalPredictor
@@ -28,7 +29,6 @@ from ups.steer.config import (
     ResolutionConfig,
     SteeringConfig,
 )
-from ups.steer.environment import TeleoperatedPhase
 from ups.steer.evaluation import classify
 from ups.steer.factory import SteeringParts, make_parts, make_steerer
 from ups.steer.steerer import ExecutionSpec, Steerer
@@ -237,7 +237,7 @@ def test_a_teleoperated_phase_goes_to_the_person_while_the_others_stay_supervise
 
 def test_teleoperated_phases_must_be_the_environments() -> None:
     parts = SteeringParts(
-        RecordingEnv(), FakePolicy(), FakeWorldModel(), ScriptedNarrator({}), OUTCOMES, None
+        RecordingEnv(), ZeroPolicy(), FakeWorldModel(), ScriptedNarrator({}), OUTCOMES, None
     )
     config = SteeringConfig(
         method=Method.BASE, resolution=ResolutionConfig(teleoperated_phases=("reach",))
@@ -320,14 +320,6 @@ def test_base_policy_executes_a_random_sample(nut_square: SteeringParts) -> None
 K = 4
 
 
-class FakePolicy:
-    obs_horizon = 1
-    action_horizon = 2
-
-    def sample(self, obs_history: np.ndarray, k: int, generator: np.random.Generator) -> np.ndarray:
-        return np.zeros((obs_history.shape[0], k, 2, 1))
-
-
 @dataclass(frozen=True)
 class FakeState:
     batch_size: int
@@ -361,45 +353,12 @@ class ScriptedNarrator:
         return Narration(OUTCOMES.phase(phase).outcome(key).text, key)
 
 
-@dataclass
-class RecordingEnv:
-    task: str = "nut_square"
-    phases: tuple[str, ...] = ("grasp", "place")
-    executed: list[int] = field(default_factory=list)
-    teleoperated: list[tuple[str, str]] = field(default_factory=list)
-
-    def horizon(self, phase: str) -> int:
-        return 4
-
-    def reset(self, seed: int) -> Observation:
-        return Observation(np.zeros(1))
-
-    def execute(self, actions: np.ndarray) -> list[Observation]:
-        self.executed.append(len(actions))
-        return [Observation(np.zeros(1)) for _ in actions]
-
-    def teleoperate(self, phase: str, intent: str) -> TeleoperatedPhase:
-        self.teleoperated.append((phase, intent))
-        return TeleoperatedPhase(
-            np.zeros((3, 1)), [Observation(np.zeros(1))] * 3, Observation(np.zeros(1)), True
-        )
-
-    def finish(self) -> list[Observation]:
-        return []
-
-    def achieved(self, intent: str) -> bool:
-        return False
-
-    def render(self, size: int) -> np.ndarray:
-        return np.zeros((size, size, 3), dtype=np.uint8)
-
-
 def _collect(
     script: dict[str, list[str]], category: str, intents: tuple[str, ...], intent: str
 ) -> tuple[Episode, RecordingEnv]:
     env = RecordingEnv()
     parts = SteeringParts(
-        env, FakePolicy(), FakeWorldModel(), ScriptedNarrator(script), OUTCOMES, None
+        env, ZeroPolicy(), FakeWorldModel(), ScriptedNarrator(script), OUTCOMES, None
     )
     # the paper's random sample of an option: look-ahead has tests/steer/test_lookahead.py
     config = SteeringConfig(method=Method.BASE, proposer=ProposerConfig(k=K, lookahead=0))
@@ -460,7 +419,7 @@ class FakeLetterlessScore:
 def test_a_verifier_without_scores_asks_for_help_and_says_why() -> None:
     script = {"grasp": ["grasp"] * K, "place": ["left"] * K}
     parts = SteeringParts(
-        RecordingEnv(), FakePolicy(), FakeWorldModel(), ScriptedNarrator(script), OUTCOMES, None
+        RecordingEnv(), ZeroPolicy(), FakeWorldModel(), ScriptedNarrator(script), OUTCOMES, None
     )
     config = SteeringConfig(
         method=Method.UPS,
@@ -489,7 +448,7 @@ def test_calibrating_on_real_outcomes_judges_the_calibration_options_by_their_sa
     episode = Episode((query,), (frozenset({0}),), Category.STRAIGHTFORWARD, "c", metadata=metadata)
     calibration = [ScoredEpisode(episode, ((0.7, 0.3),))]
     parts = SteeringParts(
-        RecordingEnv(), FakePolicy(), FakeWorldModel(), ScriptedNarrator({}), OUTCOMES, None
+        RecordingEnv(), ZeroPolicy(), FakeWorldModel(), ScriptedNarrator({}), OUTCOMES, None
     )
     qhats = {}
     for truth in ("imagined", "real"):
@@ -542,7 +501,7 @@ def test_the_uncertainty_gate_hands_unsure_phases_to_a_person_unscored() -> None
     for gate in (0.0, 1.0, 1e9):
         parts = SteeringParts(
             RecordingEnv(),
-            FakePolicy(),
+            ZeroPolicy(),
             UncertainFakeWorldModel(),
             ScriptedNarrator(script),
             OUTCOMES,
@@ -582,7 +541,7 @@ def test_a_supervised_intervention_needs_someone_to_supervise() -> None:
     with pytest.raises(SettingError, match="must be one of supervised, teleoperated"):
         ResolutionConfig(intervention="watch")  # type: ignore[arg-type]
     parts = SteeringParts(
-        RecordingEnv(), FakePolicy(), FakeWorldModel(), ScriptedNarrator({}), OUTCOMES, None
+        RecordingEnv(), ZeroPolicy(), FakeWorldModel(), ScriptedNarrator({}), OUTCOMES, None
     )
     with pytest.raises(ValueError, match="need the person who supervises"):
         make_steerer(
