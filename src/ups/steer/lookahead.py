@@ -141,10 +141,9 @@ def look_ahead(
         narrator.narrate(ImaginedOutcome(obs, act), phase)
         for obs, act in zip(futures.observations, futures.actions, strict=True)
     ]
-    keys = [n.key or "" for n in narrations]
-    per_sample = tuple(
-        tuple(keys[i * continuations : (i + 1) * continuations]) for i in range(len(members))
-    )
+    # row i: the futures of members[i], as continue_samples returned them
+    rows = np.arange(len(continued)).reshape(len(members), continuations)
+    per_sample = tuple(tuple(narrations[i].key or "" for i in row) for row in rows)
     query = query_from_narrations(instruction, narrations, rng, phase=phase)
     usage = Usage()
     try:
@@ -153,12 +152,11 @@ def look_ahead(
         chosen = int(rng.choice(members))
         return LookAhead(phase, members, per_sample, (), chosen, usage, str(error))
     option_of = {s: o.index for o in query.options for s in o.samples}
-    options = np.array([option_of[i] for i in range(len(continued))])
-    reached = options.reshape(len(members), continuations)
+    reached = [[option_of[int(i)] for i in row] for row in rows]
     if LookAheadValue(value) is LookAheadValue.MEAN:
-        values = np.array([[probs[o] for o in row] for row in reached]).mean(axis=1)
+        values = np.array([np.mean([probs[o] for o in row]) for row in reached])
     else:
-        values = np.array([sum(probs[o] for o in set(row.tolist())) for row in reached])
+        values = np.array([sum(probs[o] for o in set(row)) for row in reached])
     best = np.flatnonzero(values >= values.max() - 1e-12)
     chosen = members[int(rng.choice(best))]
     return LookAhead(phase, members, per_sample, tuple(float(v) for v in values), chosen, usage)
