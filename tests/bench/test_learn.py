@@ -77,9 +77,6 @@ def test_settings_are_checked_before_anything_runs(tmp_path: Path) -> None:
     resolution = replace(NO_ENSEMBLE.steering.resolution, teleoperated_phases=("carry",))
     with pytest.raises(SettingError, match="teleoperated_phases = 'carry'"):
         replace(NO_ENSEMBLE, steering=replace(NO_ENSEMBLE.steering, resolution=resolution))
-    proposer = replace(NO_ENSEMBLE.steering.proposer, lookahead=2)
-    with pytest.raises(SettingError, match="lookahead = 2: look-ahead cannot continue"):
-        replace(NO_ENSEMBLE, steering=replace(NO_ENSEMBLE.steering, proposer=proposer))
     policy = str(tasks.get("nut_square").simulated().shipped_models()["policy"])
     with pytest.raises(SettingError, match="an ensemble of >= 3"):
         LearnBenchmark(replace(LearnBenchConfig(), ensemble=(policy,)), tmp_path / "run")

@@ -5,9 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from imagine.test_interleave import FakePolicy, FakeSeededPolicy, FakeWorldModel
+from imagine.test_interleave import (
+    FakePolicy,
+    FakeSeededPolicy,
+    FakeWorldModel,
+    SelectableFakeWorldModel,
+)
 from ups.imagine.interleave import propose
-from ups.imagine.mixture import PolicyMix, propose_mixed, realise_mixed
+from ups.imagine.mixture import PolicyMix, continue_mixed, propose_mixed, realise_mixed
 from ups.imagine.protocols import Observation
 
 
@@ -61,3 +66,38 @@ def test_a_mix_of_policies_that_act_differently_is_refused() -> None:
         PolicyMix((("a", FakePolicy()), ("b", FakeSeededPolicy())))
     with pytest.raises(ValueError, match="distinct names"):
         PolicyMix((("a", FakeSeededPolicy()), ("a", FakeSeededPolicy())))
+
+
+def test_a_mix_is_imagined_on_from_each_samples_end_by_the_mixs_policies_in_turn() -> None:
+    mix, world, rng = _mix(), SelectableFakeWorldModel(), np.random.default_rng(3)
+    proposals = propose_mixed(mix, world, HISTORY, 4, 4, rng)
+    samples = [3, 3, 0, 0, 1]
+    futures = continue_mixed(mix, world, proposals, samples, 2, rng)
+    # a sample's first future is the combined policy's, its second the base policy's
+    assert futures.sources == ("combined", "base", "combined", "base", "combined")
+    assert futures.noises is not None and futures.noises.shape == (5, 1, 2, 1)
+    offsets = {"combined": 100.0, "base": 0.0}
+    for i, (sample, source) in enumerate(zip(samples, futures.sources, strict=True)):
+        # by hand: one chunk a_j = x0 + noise_j + offset from where the sample ended, x += a
+        x0 = proposals.observations[sample, -1, 0]
+        actions = x0 + futures.noises[i, 0, :, 0] + offsets[source]
+        np.testing.assert_allclose(futures.actions[i, :, 0], actions)
+        np.testing.assert_allclose(futures.observations[i, :, 0], x0 + np.cumsum(actions))
+    # and the futures can be imagined on again, from where they ended
+    again = continue_mixed(mix, world, futures, [4], 2, rng)
+    assert again.noises is not None
+    x0 = futures.observations[4, -1, 0]
+    np.testing.assert_allclose(again.actions[0, :, 0], x0 + again.noises[0, 0, :, 0] + 100.0)
+
+
+def test_imagining_on_needs_every_shares_state_able_to_select_and_samples_of_the_mix() -> None:
+    mix, rng = _mix(), np.random.default_rng(0)
+    plain = propose(OffsetPolicy(0.0), SelectableFakeWorldModel(), HISTORY, 4, 4, rng)
+    with pytest.raises(ValueError, match="state of every share"):
+        continue_mixed(mix, SelectableFakeWorldModel(), plain, [0], 2, rng)
+    unselectable = propose_mixed(mix, FakeWorldModel(), HISTORY, 4, 4, rng)
+    with pytest.raises(ValueError, match="state of every share"):
+        continue_mixed(mix, FakeWorldModel(), unselectable, [0], 2, rng)
+    proposals = propose_mixed(mix, SelectableFakeWorldModel(), HISTORY, 4, 4, rng)
+    with pytest.raises(ValueError, match="indices among the 4 proposals"):
+        continue_mixed(mix, SelectableFakeWorldModel(), proposals, [4], 2, rng)

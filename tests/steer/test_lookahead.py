@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ import pytest
 from steer.fakes import RecordingEnv, ZeroPolicy
 from ups import tasks
 from ups.config import SettingError
-from ups.imagine.interleave import propose
+from ups.imagine.interleave import continue_samples, propose
 from ups.imagine.mixture import PolicyMix
 from ups.imagine.protocols import ImaginedOutcome, Narration, Observation
 from ups.steer.config import (
@@ -93,10 +94,8 @@ def _look(judge: object, samples: Sequence[int], continuations: int = 2) -> Look
     history = [Observation(np.zeros(1))]
     grasps = propose(ZeroPolicy(), StandingWorld(), history, k=6, horizon=4, generator=rng)
     return look_ahead(
-        ZeroPolicy(),
-        StandingWorld(),
+        partial(continue_samples, ZeroPolicy(), StandingWorld(), grasps),
         SideNarrator(),
-        grasps,
         samples,
         phase="place",
         horizon=4,
@@ -146,10 +145,8 @@ def test_reaching_both_sides_beats_one_side_twice_only_by_reach(
     rng = np.random.default_rng(0)
     grasps = propose(ZeroPolicy(), StandingWorld(), [Observation(np.zeros(1))], 2, 4, rng)
     looked = look_ahead(
-        ZeroPolicy(),
-        StandingWorld(),
+        partial(continue_samples, ZeroPolicy(), StandingWorld(), grasps),
         ScriptedPlacements(["left", "right", "right", "right"]),  # sample 0, 0, 1, 1
-        grasps,
         [0, 1],
         phase="place",
         horizon=4,
@@ -242,19 +239,17 @@ def test_ups_runs_the_sample_of_its_option_whose_future_the_verifier_prefers() -
     assert off.phases[0].lookahead is None
 
 
-def test_look_ahead_is_refused_for_proposals_drawn_from_a_mix() -> None:
-    with pytest.raises(ValueError, match="mix of policies"):
-        Steerer(
-            env=RecordingEnv(),  # type: ignore[arg-type]
-            policy=ZeroPolicy(),
-            world_model=StandingWorld(),
-            narrator=SideNarrator(),
-            outcomes=OUTCOMES,
-            verifier=None,
-            method=Method.BASE,
-            mix=PolicyMix((("combined", ZeroPolicy()), ("base", ZeroPolicy()))),
-            lookahead=2,
-        )
+def test_after_learning_the_annotator_looks_ahead_through_both_halves_of_the_mix() -> None:
+    """With a mix each half is imagined in its own batch (StandingWorld starts both halves at
+    positions 0, 1), so samples 1 and 3 are the ones left at an odd position, where the
+    placement goes right, and each is imagined on from its own half's state."""
+    steerer = _steerer(Method.BASE, 2)
+    steerer.mix = PolicyMix((("combined", ZeroPolicy()), ("base", ZeroPolicy())))
+    spec = ExecutionSpec("calibration/000", "handle right", "straightforward", "right", seed=1)
+    for seed in range(5):
+        episode, proposals = steerer.collect(spec, ("right",), np.random.default_rng(seed))
+        assert proposals[0].sources == ("combined", "combined", "base", "base")
+        assert episode.metadata["executed"][0] in ("sample 1", "sample 3")
 
 
 def test_a_negative_number_of_futures_is_refused_by_name() -> None:

@@ -92,8 +92,9 @@ LABELS = {
     UPS + RESIDUAL: "UPS w/ clarification + Residual",
 }
 NO_LOOKAHEAD = SteeringConfig(proposer=ProposerConfig(lookahead=0))
-"""The steering of ``ups bench learn``: look-ahead cannot continue UPS + Residual's mixed
-proposals yet, and every table of the learning benchmark was measured without it."""
+"""The steering of ``ups bench learn``: the paper's random sample of the chosen option, as every
+table of the learning benchmark was measured (``--lookahead N`` turns look-ahead on; README,
+"Look-ahead after learning")."""
 
 STREAM_SEED_BASE = 6_000_000
 """Initial states of the collection stream: apart from every other seed range of the project
@@ -174,13 +175,6 @@ class LearnBenchConfig:
         simulated = tasks.get(self.task).simulated()
         conditions = simulated.conditions
         self.steering.resolution.check_phases(simulated.horizons)
-        if self.steering.proposer.lookahead:
-            raise SettingError(
-                "lookahead",
-                self.steering.proposer.lookahead,
-                "look-ahead cannot continue the mixed proposals of UPS + Residual yet: "
-                "leave it at 0 for ups bench learn",
-            )
         one_of("collection_condition", self.collection_condition, conditions)
         one_of("watched_condition", self.watched_condition, conditions)
         at_least("watched_runs", self.watched_runs, 0)

@@ -4,11 +4,13 @@ After learning from interventions the paper draws K/2 samples from the combined 
 residual) policy and K/2 from the frozen base policy. Both halves are imagined by the world
 model and narrated alike, so the verifier can still pick a base behaviour where the learned
 correction made things worse, and the trace records which half each sample came from. A sample
-is executed (or replayed by an oracle) with the policy that drew it, on its own noise.
+is executed (or replayed by an oracle) with the policy that drew it, on its own noise, and
+imagined on (look-ahead) from the world model's state its share ended in.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -16,8 +18,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ups.imagine.interleave import Proposals, propose, realise
-from ups.imagine.protocols import Observation, Policy, SeededPolicy, WorldModel
+from ups.imagine.interleave import Proposals, continue_samples, propose, realise
+from ups.imagine.protocols import (
+    Observation,
+    Policy,
+    SeededPolicy,
+    SelectableState,
+    WorldModel,
+    WorldState,
+)
 
 
 @dataclass(frozen=True)
@@ -65,6 +74,23 @@ class PolicyMix:
         )
 
 
+@dataclass(frozen=True)
+class MixedState:
+    """Where a mix's proposals ended: each policy's share is imagined in a batch of its own, so
+    there is one world-model state per share, with the rows of the proposals it holds."""
+
+    parts: tuple[tuple[npt.NDArray[np.intp], WorldState | None], ...]
+
+    @property
+    def batch_size(self) -> int:
+        return sum(len(rows) for rows, _ in self.parts)
+
+    @property
+    def selectable(self) -> bool:
+        """Whether every share's state can pick samples out (to imagine on from them)."""
+        return all(isinstance(state, SelectableState) for _, state in self.parts)
+
+
 def propose_mixed(
     mix: PolicyMix,
     world_model: WorldModel[Any],
@@ -79,16 +105,99 @@ def propose_mixed(
         propose(policy, world_model, obs_history, share, horizon, generator)
         for (_, policy), share in zip(mix.policies, mix.shares(k), strict=True)
     ]
-    noises = [p.noises for p in parts]
-    uncertainties = [p.uncertainty for p in parts]
+    ends = np.cumsum([p.k for p in parts])
+    rows = [np.arange(end - p.k, end) for p, end in zip(parts, ends, strict=True)]
+    return _joined(parts, rows, mix.sources(k))
+
+
+def continue_mixed(
+    mix: PolicyMix,
+    world_model: WorldModel[Any],
+    proposals: Proposals,
+    samples: Sequence[int],
+    horizon: int,
+    generator: np.random.Generator,
+) -> Proposals:
+    """:func:`~ups.imagine.interleave.continue_samples` for proposals of :func:`propose_mixed`:
+    each future goes on from the state of the share its sample came from.
+
+    The next phase draws from every policy of the mix again, so the futures of a sample are
+    drawn by the mix's policies in turn (its first by the first policy, its second by the
+    second, ...); ``sources`` of the result says which policy drew each future.
+    """
+    final = proposals.final
+    if not isinstance(final, MixedState) or not final.selectable:
+        raise ValueError(
+            "imagining on from a mix's proposals needs the state of every share, each able to "
+            f"select samples (SelectableState); these proposals carry {type(final).__name__}"
+        )
+    if not samples or min(samples) < 0 or max(samples) >= proposals.k:
+        raise ValueError(
+            f"samples must be indices among the {proposals.k} proposals, got {list(samples)}"
+        )
+    share_of = np.empty(proposals.k, dtype=np.intp)
+    local = np.empty(proposals.k, dtype=np.intp)
+    for share, (rows, _) in enumerate(final.parts):
+        share_of[rows] = share
+        local[rows] = np.arange(len(rows))
+    seen: Counter[int] = Counter()
+    drawn_by = []
+    for sample in samples:
+        drawn_by.append(mix.names[seen[sample] % len(mix.names)])
+        seen[sample] += 1
+    parts: list[Proposals] = []
+    positions: list[npt.NDArray[np.intp]] = []
+    for share, (rows, state) in enumerate(final.parts):
+        own = _rows(proposals, rows, state)
+        for name in mix.names:
+            futures = np.array(
+                [i for i, s in enumerate(samples) if share_of[s] == share and drawn_by[i] == name],
+                dtype=np.intp,
+            )
+            if len(futures):
+                starts = [int(local[samples[i]]) for i in futures]
+                policy = mix.policy(name)
+                parts.append(continue_samples(policy, world_model, own, starts, horizon, generator))
+                positions.append(futures)
+    return _joined(parts, positions, tuple(drawn_by))
+
+
+def _rows(proposals: Proposals, rows: npt.NDArray[np.intp], final: WorldState | None) -> Proposals:
+    """The proposals of ``rows``, ending in ``final``."""
     return Proposals(
-        actions=np.concatenate([p.actions for p in parts]),
-        observations=np.concatenate([p.observations for p in parts]),
-        noises=None if any(n is None for n in noises) else np.concatenate(noises),  # type: ignore[arg-type]
-        sources=mix.sources(k),
-        uncertainty=(
-            None if any(u is None for u in uncertainties) else np.concatenate(uncertainties)  # type: ignore[arg-type]
-        ),
+        actions=proposals.actions[rows],
+        observations=proposals.observations[rows],
+        noises=None if proposals.noises is None else proposals.noises[rows],
+        uncertainty=None if proposals.uncertainty is None else proposals.uncertainty[rows],
+        final=final,
+    )
+
+
+def _joined(
+    parts: Sequence[Proposals],
+    positions: Sequence[npt.NDArray[np.intp]],
+    sources: tuple[str, ...],
+) -> Proposals:
+    """One set of proposals from ``parts``, part ``i`` at rows ``positions[i]``."""
+    k = sum(len(rows) for rows in positions)
+
+    def placed(arrays: Sequence[npt.NDArray[Any]]) -> npt.NDArray[Any]:
+        out = np.empty((k, *arrays[0].shape[1:]), dtype=arrays[0].dtype)
+        for rows, array in zip(positions, arrays, strict=True):
+            out[rows] = array
+        return out
+
+    def placed_if_all(arrays: Sequence[npt.NDArray[Any] | None]) -> npt.NDArray[Any] | None:
+        present = [array for array in arrays if array is not None]
+        return placed(present) if len(present) == len(arrays) else None
+
+    return Proposals(
+        actions=placed([p.actions for p in parts]),
+        observations=placed([p.observations for p in parts]),
+        noises=placed_if_all([p.noises for p in parts]),
+        sources=sources,
+        uncertainty=placed_if_all([p.uncertainty for p in parts]),
+        final=MixedState(tuple((rows, p.final) for rows, p in zip(positions, parts, strict=True))),
     )
 
 

@@ -14,7 +14,7 @@ from enum import StrEnum
 
 from ups.config import SettingError, all_of, at_least, one_of, open_unit
 from ups.conformal.scores import RULES, Rule
-from ups.steer.lookahead import LookAheadValue
+from ups.steer.lookahead import DEFAULT_CONTINUATIONS, LookAheadValue
 from ups.verify.config import VerifierConfig
 
 
@@ -73,7 +73,7 @@ class ProposerConfig:
         metadata={"help": "replay every sample in the simulator to know its real outcome"},
     )
     lookahead: int = field(
-        default=2,
+        default=DEFAULT_CONTINUATIONS,
         metadata={
             "help": "futures per sample imagined through the next phase, to choose which sample "
             "of UPS's chosen option runs (and which one the calibration annotator executes) by "

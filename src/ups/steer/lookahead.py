@@ -29,16 +29,26 @@ from typing import Any
 
 import numpy as np
 
-from ups.imagine.interleave import Proposals, continue_samples
+from ups.imagine.interleave import Proposals
 from ups.imagine.options import query_from_narrations
-from ups.imagine.protocols import ImaginedOutcome, Narrator, Policy, WorldModel
+from ups.imagine.protocols import ImaginedOutcome, Narrator
 from ups.outcomes import TaskOutcomes
 from ups.types import Query
 from ups.verify.conversation import Usage
 from ups.verify.errors import VerifyError
 
+DEFAULT_CONTINUATIONS = 2
+"""Futures imagined per sample by default (chosen on development scenarios with the mean value;
+README, "Look-ahead")."""
+
 Judge = Callable[[Query, Usage], Sequence[float]]
 """The probability of each option of a query (``"none"`` last), its cost added to the usage."""
+
+Continuation = Callable[[Sequence[int], int, np.random.Generator], Proposals]
+"""Imagines on from where some samples of a phase's proposals ended: one future of the given
+number of steps per entry of the samples (:func:`~ups.imagine.interleave.continue_samples`
+bound to the policy, world model and proposals; :func:`~ups.imagine.mixture.continue_mixed`
+after learning)."""
 
 
 class LookAheadValue(StrEnum):
@@ -116,10 +126,8 @@ def annotator_judge(outcomes: TaskOutcomes, phase: str, intent: str) -> Judge:
 
 
 def look_ahead(
-    policy: Policy,
-    world_model: WorldModel[Any],
+    continuation: Continuation,
     narrator: Narrator,
-    proposals: Proposals,
     samples: Sequence[int],
     *,
     phase: str,
@@ -130,18 +138,18 @@ def look_ahead(
     rng: np.random.Generator,
     value: LookAheadValue = LookAheadValue.MEAN,
 ) -> LookAhead:
-    """Choose among ``samples`` of ``proposals`` by their imagined futures in ``phase``
+    """Choose among ``samples`` by their futures in ``phase`` imagined by ``continuation``
     (``horizon`` steps, ``continuations`` futures each)."""
     if continuations < 1:
         raise ValueError(f"continuations must be at least 1, got {continuations}")
     members = tuple(int(s) for s in samples)
     continued = [s for s in members for _ in range(continuations)]
-    futures = continue_samples(policy, world_model, proposals, continued, horizon, rng)
+    futures = continuation(continued, horizon, rng)
     narrations = [
         narrator.narrate(ImaginedOutcome(obs, act), phase)
         for obs, act in zip(futures.observations, futures.actions, strict=True)
     ]
-    # row i: the futures of members[i], as continue_samples returned them
+    # row i: the futures of members[i], as the continuation returned them
     rows = np.arange(len(continued)).reshape(len(members), continuations)
     per_sample = tuple(tuple(narrations[i].key or "" for i in row) for row in rows)
     query = query_from_narrations(instruction, narrations, rng, phase=phase)

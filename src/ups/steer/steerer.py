@@ -31,14 +31,21 @@ import warnings
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
+from functools import partial
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from ups.conformal.predictors import SetPredictor
-from ups.imagine.interleave import Proposals, propose, realise
-from ups.imagine.mixture import PolicyMix, propose_mixed, realise_mixed
+from ups.imagine.interleave import Proposals, continue_samples, propose, realise
+from ups.imagine.mixture import (
+    MixedState,
+    PolicyMix,
+    continue_mixed,
+    propose_mixed,
+    realise_mixed,
+)
 from ups.imagine.options import query_from_narrations
 from ups.imagine.protocols import (
     ImaginedOutcome,
@@ -56,7 +63,15 @@ from ups.steer.config import InterventionMode, Method
 from ups.steer.environment import SteeringEnv
 from ups.steer.execution import ExecutedPlan, execute_plan
 from ups.steer.interventions import InterventionRecord, shadow_base_actions
-from ups.steer.lookahead import Judge, LookAhead, LookAheadValue, annotator_judge, look_ahead
+from ups.steer.lookahead import (
+    DEFAULT_CONTINUATIONS,
+    Continuation,
+    Judge,
+    LookAhead,
+    LookAheadValue,
+    annotator_judge,
+    look_ahead,
+)
 from ups.steer.supervision import Human, HumanGate, run_supervised
 from ups.steer.trace import ClarificationRound, ExecutionTrace, PhaseTrace
 from ups.types import Category, Decision, DecisionKind, Episode, PredictionSet, Query
@@ -252,7 +267,7 @@ class Steerer:
         oracle: WorldModel[Any] | None = None,
         observer: Callable[[SteeringEvent], None] | None = None,
         mix: PolicyMix | None = None,
-        lookahead: int = 0,
+        lookahead: int = DEFAULT_CONTINUATIONS,
         lookahead_value: LookAheadValue = LookAheadValue.MEAN,
     ) -> None:
         """``mix``: draw the proposals in shares from several policies (after learning, the
@@ -265,8 +280,9 @@ class Steerer:
         person always does themselves when asked. ``lookahead``: futures per sample imagined
         through the next phase to choose which sample of UPS's chosen option runs, and which
         one the calibration annotator executes (:mod:`ups.steer.lookahead`; 0: a sample drawn
-        at random, the paper's), valued by ``lookahead_value``; a world model whose state
-        cannot select samples gets the random sample, with a warning."""
+        at random, the paper's), valued by ``lookahead_value``; with a ``mix``, each sample's
+        futures are drawn by the mix's policies in turn; a world model whose state cannot
+        select samples gets the random sample, with a warning."""
         supervised = InterventionMode(intervention) is InterventionMode.SUPERVISED
         if supervised and Method(method) is not Method.BASE and human is None:
             raise ValueError(
@@ -285,11 +301,6 @@ class Steerer:
             )
         if lookahead < 0:
             raise ValueError(f"lookahead must be 0 (off) or a number of futures, got {lookahead}")
-        if lookahead and mix is not None:
-            raise ValueError(
-                "look-ahead cannot yet imagine on from proposals drawn from a mix of policies: "
-                "leave lookahead at 0 after learning"
-            )
         self.env = env
         self.policy = policy
         self.world_model = world_model
@@ -512,23 +523,22 @@ class Steerer:
         following = phases.index(proposal.phase) + 1
         if judge is None or not self.lookahead or following == len(phases) or len(members) < 2:
             return None
-        if not isinstance(proposal.final, SelectableState):
+        continuation = self._continuation(proposal)
+        if continuation is None:
             if not self._warned_unselectable:
                 warnings.warn(
                     f"look-ahead is on, but the world model's state "
-                    f"({type(proposal.final).__name__}) cannot select samples: a random sample "
-                    "of the chosen option runs, as in the paper (implement select() on the "
-                    "state, or pass lookahead=0)",
+                    f"({_state_name(proposal.final)}) cannot select samples: a random sample of "
+                    "the chosen option runs, as in the paper (implement select() on the state, "
+                    "or pass lookahead=0)",
                     stacklevel=2,
                 )
                 self._warned_unselectable = True
             return None
         phase = phases[following]
         return look_ahead(
-            self.policy,
-            self.world_model,
+            continuation,
             self.narrator,
-            proposal.proposals(),
             members,
             phase=phase,
             horizon=self.env.horizon(phase),
@@ -538,6 +548,18 @@ class Steerer:
             rng=rng,
             value=self.lookahead_value,
         )
+
+    def _continuation(self, proposal: PhaseProposal) -> Continuation | None:
+        """How to imagine on from the end of ``proposal``'s samples (with the policy that will
+        propose the next phase), or None when its world-model state cannot select them."""
+        proposals = proposal.proposals()
+        if self.mix is None:
+            if not isinstance(proposals.final, SelectableState):
+                return None
+            return partial(continue_samples, self.policy, self.world_model, proposals)
+        if not isinstance(proposals.final, MixedState) or not proposals.final.selectable:
+            return None
+        return partial(continue_mixed, self.mix, self.world_model, proposals)
 
     def _verifier_judge(self, phase: str) -> Judge:
         """The verifier's probabilities of a ``phase`` query (look-ahead for UPS)."""
@@ -850,6 +872,13 @@ def _phase_trace(proposal: PhaseProposal, resolution: Resolution, acted: Acted) 
         uncertainty_gated=resolution.gated,
         lookahead=acted.lookahead,
     )
+
+
+def _state_name(state: WorldState | None) -> str:
+    """The type of a world-model state, or of the states of a mix's shares."""
+    if isinstance(state, MixedState):
+        return ", ".join(sorted({type(part).__name__ for _, part in state.parts}))
+    return type(state).__name__
 
 
 def _key(narration: Narration) -> str:
