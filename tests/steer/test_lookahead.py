@@ -248,7 +248,7 @@ def test_after_learning_the_annotator_looks_ahead_through_both_halves_of_the_mix
     spec = ExecutionSpec("calibration/000", "handle right", "straightforward", "right", seed=1)
     for seed in range(5):
         episode, proposals = steerer.collect(spec, ("right",), np.random.default_rng(seed))
-        assert proposals[0].sources == ("combined", "combined", "base", "base")
+        assert proposals[0].plans.sources == ("combined", "combined", "base", "base")
         assert episode.metadata["executed"][0] in ("sample 1", "sample 3")
 
 

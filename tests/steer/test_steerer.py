@@ -147,7 +147,7 @@ def test_execute_runs_the_chosen_sample_on_the_robot(nut_square: SteeringParts) 
     for phase, proposal in zip(result.trace.phases, result.proposals, strict=True):
         assert phase.decision.kind is DecisionKind.EXECUTE and phase.decision.option == 0
         assert phase.executed_sample in proposal.query.options[0].samples
-        plan = proposal.actions[phase.executed_sample]
+        plan = proposal.plans.actions[phase.executed_sample]
         assert 0 < phase.steps <= nut_square.env.horizon(phase.phase)
         # closed loop on the sample's noise: the first chunk sees the same real observations
         # as the proposal did, so it is the planned one; later chunks follow the real robot
@@ -195,7 +195,7 @@ def test_a_supervised_intervention_runs_a_sample_and_the_person_corrects_where_i
         np.testing.assert_allclose(record.human_actions, np.array(phase.actions))
         # the robot first ran the sample closed loop on its noise, as an execution does
         assert not record.flags[:ha].any()
-        plan = proposal.actions[phase.executed_sample]
+        plan = proposal.plans.actions[phase.executed_sample]
         np.testing.assert_allclose(record.human_actions[:ha], plan[:ha], atol=1e-5)
         # the person stepped in where a rule fired, and handed back only once back on track
         first = int(np.flatnonzero(record.flags)[0])

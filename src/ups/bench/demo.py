@@ -281,7 +281,7 @@ def run_demo(config: DemoConfig, console: Console, cache_path: Path | None = Non
         for number, proposal in enumerate(result.proposals):
             pictures = {}
             for option in proposal.query.options[:-1]:
-                final = proposal.imagined[option.samples[0]][-1]
+                final = proposal.plans.observations[option.samples[0]][-1]
                 name = f"{index}-{number}-{option.letter}"
                 pictures[option.index] = save_image(runner.run.path, name, renderer.render(final))
             images.append(pictures)

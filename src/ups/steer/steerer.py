@@ -120,23 +120,13 @@ class PhaseProposal:
 
     phase: str
     query: Query
-    actions: npt.NDArray[np.floating[Any]]
-    imagined: npt.NDArray[np.floating[Any]]
+    plans: Proposals
+    """The plans as the proposer imagined them: actions, imagined observations, each sample's
+    noise (executing a sample replays it), which policy of a mix drew it, the world model's
+    uncertainty and its final state (look-ahead goes on from it)."""
     narrations: tuple[Narration, ...]
     sample_outcomes: tuple[str, ...] | None
     """Outcome key of each plan's real outcome, when an oracle (simulator) replayed them."""
-    noises: npt.NDArray[np.float64] | None = None
-    """Each sample's policy noise (seeded policies): executing a sample replays it."""
-    sources: tuple[str, ...] | None = None
-    """Which policy of the mix drew each sample (None: the base policy drew them all)."""
-    uncertainty: npt.NDArray[np.float64] | None = None
-    """The world model's uncertainty about each sample's imagined future, when it has one."""
-    final: WorldState | None = field(default=None, compare=False)
-    """The world model's state at the end of the imagined phase (look-ahead goes on from it)."""
-
-    def proposals(self) -> Proposals:
-        """The imagined plans, as the proposer's functions take them."""
-        return Proposals(self.actions, self.imagined, self.noises, self.sources, final=self.final)
 
 
 @dataclass(frozen=True)
@@ -350,18 +340,7 @@ class Steerer:
                 _key(self.narrator.narrate(ImaginedOutcome(obs, act), phase))
                 for obs, act in zip(real, proposals.actions, strict=True)
             )
-        proposal = PhaseProposal(
-            phase,
-            query,
-            proposals.actions,
-            proposals.observations,
-            narrations,
-            outcomes,
-            proposals.noises,
-            proposals.sources,
-            proposals.uncertainty,
-            proposals.final,
-        )
+        proposal = PhaseProposal(phase, query, proposals, narrations, outcomes)
         self._emit(EventKind.PROPOSAL, phase, proposal=proposal)
         return proposal
 
@@ -385,8 +364,8 @@ class Steerer:
         return (
             self.verifier is not None
             and self.uncertainty_gate > 0
-            and proposal.uncertainty is not None
-            and float(proposal.uncertainty.max()) >= self.uncertainty_gate
+            and proposal.plans.uncertainty is not None
+            and float(proposal.plans.uncertainty.max()) >= self.uncertainty_gate
         )
 
     def resolve_proposal(
@@ -528,9 +507,9 @@ class Steerer:
             if not self._warned_unselectable:
                 warnings.warn(
                     f"look-ahead is on, but the world model's state "
-                    f"({_state_name(proposal.final)}) cannot select samples: a random sample of "
-                    "the chosen option runs, as in the paper (implement select() on the state, "
-                    "or pass lookahead=0)",
+                    f"({_state_name(proposal.plans.final)}) cannot select samples: a random "
+                    "sample of the chosen option runs, as in the paper (implement select() on "
+                    "the state, or pass lookahead=0)",
                     stacklevel=2,
                 )
                 self._warned_unselectable = True
@@ -552,14 +531,14 @@ class Steerer:
     def _continuation(self, proposal: PhaseProposal) -> Continuation | None:
         """How to imagine on from the end of ``proposal``'s samples (with the policy that will
         propose the next phase), or None when its world-model state cannot select them."""
-        proposals = proposal.proposals()
+        plans, final = proposal.plans, proposal.plans.final
         if self.mix is None:
-            if not isinstance(proposals.final, SelectableState):
+            if not isinstance(final, SelectableState):
                 return None
-            return partial(continue_samples, self.policy, self.world_model, proposals)
-        if not isinstance(proposals.final, MixedState) or not proposals.final.selectable:
+            return partial(continue_samples, self.policy, self.world_model, plans)
+        if not isinstance(final, MixedState) or not final.selectable:
             return None
-        return partial(continue_mixed, self.mix, self.world_model, proposals)
+        return partial(continue_mixed, self.mix, self.world_model, plans)
 
     def _verifier_judge(self, phase: str) -> Judge:
         """The verifier's probabilities of a ``phase`` query (look-ahead for UPS)."""
@@ -575,19 +554,19 @@ class Steerer:
 
     def _policy_of(self, proposal: PhaseProposal, sample: int) -> Policy:
         """The policy that drew ``sample`` (one of the mix's after learning)."""
-        if proposal.sources is None:
+        if proposal.plans.sources is None:
             return self.policy
         assert self.mix is not None
-        return self.mix.policy(proposal.sources[sample])
+        return self.mix.policy(proposal.plans.sources[sample])
 
     def execute(
         self, proposal: PhaseProposal, sample: int, history: list[Observation]
     ) -> ExecutedPlan:
         """Run plan ``sample`` on the real environment (closed loop when it has noise), with
         the policy that drew it."""
-        noises = None if proposal.noises is None else proposal.noises[sample]
+        noises = None if proposal.plans.noises is None else proposal.plans.noises[sample]
         policy = self._policy_of(proposal, sample)
-        return execute_plan(self.env, policy, history, proposal.actions[sample], noises)
+        return execute_plan(self.env, policy, history, proposal.plans.actions[sample], noises)
 
     def supervise(
         self, proposal: PhaseProposal, run: _Run, rng: np.random.Generator, *, record: bool
@@ -604,7 +583,7 @@ class Steerer:
         """
         assert self.human is not None
         intent = run.spec.user_intent
-        sample = int(rng.integers(len(proposal.actions)))
+        sample = int(rng.integers(len(proposal.plans.actions)))
         person = self.human(intent)
         policy = self._policy_of(proposal, sample)
         steps = run_supervised(
@@ -613,10 +592,10 @@ class Steerer:
             HumanGate(person.monitor),
             person.expert,
             run.history,
-            steps=len(proposal.actions[sample]),
+            steps=len(proposal.plans.actions[sample]),
             generator=rng,
-            noises=None if proposal.noises is None else proposal.noises[sample],
-            plan=proposal.actions[sample],
+            noises=None if proposal.plans.noises is None else proposal.plans.noises[sample],
+            plan=proposal.plans.actions[sample],
         )
         segments = [
             _Segment(
@@ -828,7 +807,8 @@ class Steerer:
                 for p in run.proposals
             ],
             "sample_uncertainty": [
-                None if p.uncertainty is None else p.uncertainty.tolist() for p in run.proposals
+                None if p.plans.uncertainty is None else p.plans.uncertainty.tolist()
+                for p in run.proposals
             ],
             **spec.metadata,
         }
@@ -866,7 +846,7 @@ def _phase_trace(proposal: PhaseProposal, resolution: Resolution, acted: Acted) 
         intervention_steps=acted.human_steps,
         real_outcome=acted.outcome,
         sample_outcomes=proposal.sample_outcomes,
-        sample_sources=proposal.sources,
+        sample_sources=proposal.plans.sources,
         usage=resolution.usage,
         verifier_error=resolution.initial.error or resolution.final.error,
         uncertainty_gated=resolution.gated,
