@@ -10,9 +10,11 @@ intended intent (1 is right) and how often it is above one half; for an ambiguou
 on its least likely plausible intent (0.5 is right) and how often every plausible intent keeps
 at least a quarter; and, for both, how often the belief all but rules out a true intent (mass
 below 0.1): the tail that sets conformal prediction's q-hat, since an episode's score is one
-minus its least likely true option. Intents are matched to the task's canonical intents up to
-case; a hypothesis that matches none carries mass that counts for no side. Seconds per instruction
-are medians of single runs on a shared machine: compare them within one run only.
+minus its least likely true option. A second table splits the straightforward instructions by
+the intent they name, so that a reading which favours one side shows as a gap between sides.
+Intents are matched to the task's canonical intents up to case; a hypothesis that matches none
+carries mass that counts for no side. Seconds per instruction are medians of single runs on a
+shared machine: compare them within one run only.
 
 Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_intent_dev.py [--per-task 30]
       [--out runs/bench-intent-dev.json]
@@ -50,6 +52,8 @@ class Belief:
     instruction: str
     category: str
     reading: str
+    intents: tuple[str, ...]
+    """The task's intents the instruction leaves open (one: straightforward)."""
     true_mass: float
     """Straightforward: the intended intent's mass; ambiguous: the least plausible one's."""
     seconds: float
@@ -91,17 +95,32 @@ def beliefs(
                     mass[side] += p
             category = "ambiguous" if len(spec.intents) > 1 else "straightforward"
             true_mass = min(mass[side] for side in spec.intents)
-            found.append(Belief(domain.task, spec.text, category, reading, true_mass, seconds))
+            found.append(
+                Belief(
+                    domain.task,
+                    spec.text,
+                    category,
+                    reading,
+                    tuple(sorted(spec.intents)),
+                    true_mass,
+                    seconds,
+                )
+            )
     return found
 
 
-def summary(found: list[Belief]) -> list[Row]:
+def summary(found: list[Belief], *, by_intent: bool = False) -> list[Row]:
+    """One row per task, category and reading; with ``by_intent``, one per task, reading and
+    intended intent of the straightforward instructions (in the category column)."""
     groups: dict[tuple[str, str, str], list[Belief]] = defaultdict(list)
     for belief in found:
-        groups[(belief.task, belief.category, belief.reading)].append(belief)
+        if not by_intent:
+            groups[(belief.task, belief.category, belief.reading)].append(belief)
+        elif belief.category == "straightforward":
+            groups[(belief.task, belief.intents[0], belief.reading)].append(belief)
     rows = []
     for (task, category, reading), group in sorted(groups.items()):
-        bar = 0.5 if category == "straightforward" else 0.25
+        bar = 0.25 if category == "ambiguous" else 0.5
         rows.append(
             Row(
                 task,
@@ -115,6 +134,33 @@ def summary(found: list[Belief]) -> list[Row]:
             )
         )
     return rows
+
+
+def _table(title: str, group: str, rows: list[Row]) -> Table:
+    table = Table(title=title)
+    for column in (
+        "task",
+        group,
+        "reading",
+        "n",
+        "true mass",
+        "right share",
+        f"ruled out (< {RULED_OUT})",
+        "s / instr.",
+    ):
+        table.add_column(column)
+    for row in rows:
+        table.add_row(
+            row.task,
+            row.category,
+            row.reading,
+            str(row.n),
+            f"{row.mean_true_mass:.2f}",
+            f"{row.right_share:.2f}",
+            f"{row.ruled_out_share:.2f}",
+            f"{row.median_seconds:.2f}",
+        )
+    return table
 
 
 def main() -> None:
@@ -142,30 +188,11 @@ def main() -> None:
         for b in beliefs(backend, d, args.per_task, rng, readings)
     ]
     rows = summary(found)
-    table = Table(title=f"{backend.model}: P(intent | instruction), generated dev split")
-    for column in (
-        "task",
-        "category",
-        "reading",
-        "n",
-        "true mass",
-        "right share",
-        f"ruled out (< {RULED_OUT})",
-        "s / instr.",
-    ):
-        table.add_column(column)
-    for row in rows:
-        table.add_row(
-            row.task,
-            row.category,
-            row.reading,
-            str(row.n),
-            f"{row.mean_true_mass:.2f}",
-            f"{row.right_share:.2f}",
-            f"{row.ruled_out_share:.2f}",
-            f"{row.median_seconds:.2f}",
-        )
-    Console(width=140).print(table)
+    per_intent = summary(found, by_intent=True)
+    console = Console(width=140)
+    title = f"{backend.model}: P(intent | instruction), generated dev split"
+    console.print(_table(title, "category", rows))
+    console.print(_table(f"{title}, straightforward, by intended intent", "intent", per_intent))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(
         json.dumps(
@@ -173,6 +200,7 @@ def main() -> None:
                 "model": backend.model,
                 "seed": args.seed,
                 "rows": [asdict(r) for r in rows],
+                "rows_by_intent": [asdict(r) for r in per_intent],
                 "beliefs": [asdict(b) for b in found],
             },
             indent=2,

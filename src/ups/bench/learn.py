@@ -65,7 +65,7 @@ from ups.parallel import SEQUENTIAL, Job, Parallelism, Workers, run_in_order
 from ups.policies.diffusion import DiffusionPolicy
 from ups.records import append_record, read_records
 from ups.runs import RunDir
-from ups.steer.config import Method, ProposerConfig, SteeringConfig
+from ups.steer.config import Method, SteeringConfig
 from ups.steer.evaluation import SteeringSummary, classify, human_effort, summarize
 from ups.steer.interventions import InterventionRecord
 from ups.steer.supervision import HumanGate
@@ -91,10 +91,6 @@ LABELS = {
     UPS: "UPS w/ clarification",
     UPS + RESIDUAL: "UPS w/ clarification + Residual",
 }
-NO_LOOKAHEAD = SteeringConfig(proposer=ProposerConfig(lookahead=0))
-"""The steering of ``ups bench learn``: the paper's random sample of the chosen option, as every
-table of the learning benchmark was measured (``--lookahead N`` turns look-ahead on; README,
-"Look-ahead after learning")."""
 
 STREAM_SEED_BASE = 6_000_000
 """Initial states of the collection stream: apart from every other seed range of the project
@@ -165,7 +161,7 @@ class LearnBenchConfig:
             "as before)"
         },
     )
-    steering: SteeringConfig = field(default_factory=lambda: NO_LOOKAHEAD)
+    steering: SteeringConfig = field(default_factory=SteeringConfig)
     learn: LearnConfig = field(default_factory=LearnConfig)
 
     def __post_init__(self) -> None:
@@ -242,7 +238,7 @@ class LearnBenchConfig:
             watched_runs=2,
             n_calibration=sim.n_calibration,
             n_test=sim.n_test,
-            steering=replace(sim.steering, proposer=replace(sim.steering.proposer, lookahead=0)),
+            steering=sim.steering,
             learn=LearnConfig(iterations=200, validate_every=50, patience=2),
         )
 
