@@ -101,3 +101,20 @@ def test_imagining_on_needs_every_shares_state_able_to_select_and_samples_of_the
     proposals = propose_mixed(mix, SelectableFakeWorldModel(), HISTORY, 4, 4, rng)
     with pytest.raises(ValueError, match="indices among the 4 proposals"):
         continue_mixed(mix, SelectableFakeWorldModel(), proposals, [4], 2, rng)
+
+
+class Float32Policy(OffsetPolicy):
+    """The offset policy, acting in single precision."""
+
+    def sample_from_noise(self, obs_history: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        return super().sample_from_noise(obs_history, noise).astype(np.float32)
+
+
+def test_shares_of_different_precision_are_joined_without_rounding_either() -> None:
+    mix = PolicyMix((("combined", Float32Policy(0.1)), ("base", OffsetPolicy(0.0))))
+    proposals = propose_mixed(mix, FakeWorldModel(), HISTORY, 4, 4, np.random.default_rng(5))
+    rng = np.random.default_rng(5)
+    propose(Float32Policy(0.1), FakeWorldModel(), HISTORY, 2, 4, rng)  # the first share's draws
+    base = propose(OffsetPolicy(0.0), FakeWorldModel(), HISTORY, 2, 4, rng)
+    assert proposals.actions.dtype == np.float64
+    np.testing.assert_array_equal(proposals.actions[2:], base.actions)  # exact, not float32

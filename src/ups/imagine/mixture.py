@@ -182,7 +182,7 @@ def _joined(
     k = sum(len(rows) for rows in positions)
 
     def placed(arrays: Sequence[npt.NDArray[Any]]) -> npt.NDArray[Any]:
-        out = np.empty((k, *arrays[0].shape[1:]), dtype=arrays[0].dtype)
+        out = np.empty((k, *arrays[0].shape[1:]), dtype=np.result_type(*arrays))
         for rows, array in zip(positions, arrays, strict=True):
             out[rows] = array
         return out
