@@ -104,6 +104,12 @@ def propose(
     return _unroll(policy, world_model, state, history, horizon, generator, noises)
 
 
+def check_samples(samples: Sequence[int], k: int) -> None:
+    """Refuse a continuation of no samples, or of indices outside the ``k`` proposals."""
+    if not samples or min(samples) < 0 or max(samples) >= k:
+        raise ValueError(f"samples must be indices among the {k} proposals, got {list(samples)}")
+
+
 def continue_samples(
     policy: Policy,
     world_model: WorldModel[Any],
@@ -134,10 +140,7 @@ def continue_samples(
             f"the policy conditions on {to} observations but the proposals imagined only "
             f"{proposals.horizon} steps to continue from"
         )
-    if not samples or min(samples) < 0 or max(samples) >= proposals.k:
-        raise ValueError(
-            f"samples must be indices among the {proposals.k} proposals, got {list(samples)}"
-        )
+    check_samples(samples, proposals.k)
     history = proposals.observations[list(samples), -to:].copy()
     return _unroll(policy, world_model, final.select(samples), history, horizon, generator)
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ups.imagine.interleave import Proposals, continue_samples, propose, realise
+from ups.imagine.interleave import Proposals, check_samples, continue_samples, propose, realise
 from ups.imagine.protocols import (
     Observation,
     Policy,
@@ -131,10 +131,7 @@ def continue_mixed(
             "imagining on from a mix's proposals needs the state of every share, each able to "
             f"select samples (SelectableState); these proposals carry {type(final).__name__}"
         )
-    if not samples or min(samples) < 0 or max(samples) >= proposals.k:
-        raise ValueError(
-            f"samples must be indices among the {proposals.k} proposals, got {list(samples)}"
-        )
+    check_samples(samples, proposals.k)
     share_of = np.empty(proposals.k, dtype=np.intp)
     local = np.empty(proposals.k, dtype=np.intp)
     for share, (rows, _) in enumerate(final.parts):
