@@ -147,11 +147,11 @@ class IntentHead:
 @dataclass(frozen=True)
 class IntentHeadConfig:
     intent_blocks: int = field(
-        default=6,
+        default=14,
         metadata={
             "help": "decoder blocks below the intent head (chosen on generated data: fitted "
-            "on seed 0, compared on the dev split, seed 777, before any paper instruction was "
-            "read by it)"
+            "on seed 0, compared on the dev split, seed 777; 14 read the side of 91% of its "
+            "straightforward instructions, 6 85%, with the worst task and side at 83% / 72%)"
         },
     )
     intent_examples: int = field(
