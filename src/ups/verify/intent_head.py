@@ -5,8 +5,8 @@ Why it exists: asked to rate the intents it has just listed, SmolLM2-135M (adapt
 answers near one half whatever the instruction says, and neither the probabilities of its own
 hypothesis lists nor a linear read-out at each intent's line end (the item head's reading)
 does much better: on generated dev instructions they put 0.47-0.61 on the intended intent of
-a straightforward instruction. Yet the states of the instruction's own tokens, early in the
-network, do tell the sides apart. The head reads them there.
+a straightforward instruction. Yet the states of the instruction's own tokens, in the lower
+half of the network, do tell the sides apart. The head reads them there.
 
 It is a learned map, not a rule, and names no intent: each listed intent ``i`` scores
 ``s_i = (U^T m) . (V^T l_i)`` (``m`` the instruction's mean state, ``l_i`` the state where
