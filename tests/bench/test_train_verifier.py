@@ -147,6 +147,28 @@ def test_a_tiny_run_trains_the_adapter_then_the_head_and_exports_both(tmp_path: 
     assert (target / ITEM_HEAD_FILE).read_bytes() == (run / ITEM_HEAD_FILE).read_bytes()
     assert (target / INTENT_HEAD_FILE).read_bytes() == (run / INTENT_HEAD_FILE).read_bytes()
 
+    # two fits of the intent head on the same features: the first is the single fit above
+    from dataclasses import asdict, replace
+
+    from ups.bench.train_verifier import train_intent_head
+    from ups.runs import RunDir
+    from ups.verify.intent_head import IntentHead, IntentHeadEnsemble, load_intent_reader
+
+    single = IntentHead.load(run / INTENT_HEAD_FILE)
+    two = replace(config.intent_head, intent_fits=2)
+    data = training_data(tasks.verification_domains(), tasks.evaluation_instructions(), config.data)
+    run_dir = RunDir.open(run, kind="train-verifier", config=asdict(config))
+    chosen = intent_examples(data, two, seed=2)
+    fields = train_intent_head(two, run_dir, chosen, 60, config.base, seed=2, progress=False)
+    ensemble = load_intent_reader(run / INTENT_HEAD_FILE)
+    assert isinstance(ensemble, IntentHeadEnsemble) and len(ensemble.members) == 2
+    assert np.array_equal(ensemble.members[0].line_projection, single.line_projection)
+    assert not np.array_equal(ensemble.members[1].line_projection, single.line_projection)
+    assert [f["seed"] for f in fields["intent_head_each_fit"]] == [2, 3]
+    losses = [f["validation_loss"] for f in fields["intent_head_each_fit"]]
+    assert fields["intent_head_validation_loss"] == pytest.approx(sum(losses) / 2)
+    assert fields["intent_head_validation_loss"] != summary["intent_head_validation_loss"]
+
 
 def test_more_intent_prompts_than_instructions_continue_the_adapters_pool() -> None:
     """Beyond the adapter's pool the intent prompts come from the same generator gone on: the

@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from ups.config import SettingError
-from ups.verify.intent_head import IntentFeatures, IntentHead, IntentHeadConfig, fit_intent_head
+from ups.verify.intent_head import (
+    IntentFeatures,
+    IntentHead,
+    IntentHeadConfig,
+    IntentHeadEnsemble,
+    fit_intent_head,
+    load_intent_reader,
+)
 from ups.verify.item_head import ItemHead
 
 F32 = np.float32
@@ -60,6 +67,38 @@ def test_an_item_head_file_is_not_an_intent_head(tmp_path: Path) -> None:
     item = ItemHead(2, np.zeros(2, F32), np.ones(2, F32), np.ones(2, F32))
     with pytest.raises(ValueError, match="not an intent head"):
         IntentHead.load(item.save(tmp_path / "item_head.safetensors"))
+
+
+def test_an_ensemble_reads_its_members_mean_by_hand() -> None:
+    features = IntentFeatures(np.array([2.0, 7.0], F32), np.array([[1.0, 5.0], [-1.0, 3.0]], F32))
+    # scores 2 and -2 in both; the gates sigmoid(0) = 1/2 and sigmoid(-40) ~ 0
+    matched = math.exp(2) / (math.exp(2) + math.exp(-2))
+    half_open = [0.5 * matched + 0.25, 0.5 * (1 - matched) + 0.25]
+    closed = [matched, 1 - matched]
+    expected = [(a + b) / 2 for a, b in zip(half_open, closed, strict=True)]
+    ensemble = IntentHeadEnsemble((hand_head(0.0), hand_head(-40.0)))
+    assert ensemble.blocks == 3
+    assert ensemble.probabilities(features) == pytest.approx(expected, abs=1e-9)
+
+
+def test_a_file_gives_back_the_head_or_ensemble_saved_in_it(tmp_path: Path) -> None:
+    single = hand_head(0.3)
+    assert isinstance(load_intent_reader(single.save(tmp_path / "one.safetensors")), IntentHead)
+    ensemble = IntentHeadEnsemble((hand_head(0.3), hand_head(-1.0), hand_head(2.0)))
+    loaded = load_intent_reader(ensemble.save(tmp_path / "three.safetensors"))
+    assert isinstance(loaded, IntentHeadEnsemble) and len(loaded.members) == 3
+    for saved, read in zip(ensemble.members, loaded.members, strict=True):
+        assert read.blocks == 3 and np.array_equal(read.open_bias, saved.open_bias)
+    with pytest.raises(ValueError, match="not an intent head"):
+        IntentHead.load(tmp_path / "three.safetensors")
+
+
+def test_an_ensemble_needs_two_heads_of_one_block_and_width() -> None:
+    with pytest.raises(ValueError, match="at least two heads"):
+        IntentHeadEnsemble((hand_head(0.0),))
+    deeper = IntentHead(**{**hand_head(0.0).__dict__, "blocks": 4})
+    with pytest.raises(ValueError, match="same block and width"):
+        IntentHeadEnsemble((hand_head(0.0), deeper))
 
 
 def test_shapes_that_disagree_are_refused() -> None:

@@ -18,6 +18,7 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from statistics import fmean
 from typing import Any, TypeVar
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -40,6 +41,7 @@ from ups.verify.intent_head import (
     INTENT_HEAD_FILE,
     IntentFeatures,
     IntentHeadConfig,
+    IntentHeadEnsemble,
     fit_intent_head,
 )
 from ups.verify.item_head import ITEM_HEAD_FILE, ITEM_ROLES, ItemHeadConfig, fit_item_head
@@ -440,19 +442,37 @@ def train_intent_head(
         progress,
     )
     features = [IntentFeatures(r["instruction"], r["lines"]) for r in read_all]
-    fit = fit_intent_head(features, [t for _, _, t in chosen], config, seed=seed)
-    path = fit.head.save(run.file(INTENT_HEAD_FILE))
+    targets = [t for _, _, t in chosen]
+    fits = [
+        fit_intent_head(features, targets, config, seed=seed + index)
+        for index in range(config.intent_fits)
+    ]
+    heads = [fit.head for fit in fits]
+    reader = heads[0] if len(heads) == 1 else IntentHeadEnsemble(tuple(heads))
+    path = reader.save(run.file(INTENT_HEAD_FILE))
+
     return {
         "intent_head_file": INTENT_HEAD_FILE,
         "intent_head_sha256": file_sha256(path),
         "intent_head_examples": len(chosen),
+        "intent_head_fits": len(fits),
         "intent_head_instructions_beyond_the_pool": max(0, len(chosen) - pool_size),
         "intent_head_max_jaccard_to_evaluation": max(
             guard.similarity(s.text) for _, s, _ in chosen
         ),
-        "intent_head_training_loss": fit.training_loss,
-        "intent_head_validation_loss": fit.validation_loss,
-        "intent_head_best_step": fit.best_step,
+        # one fit's figures, or the mean of several fits' (each fit's are in the list below)
+        "intent_head_training_loss": fmean(fit.training_loss for fit in fits),
+        "intent_head_validation_loss": fmean(fit.validation_loss for fit in fits),
+        "intent_head_best_step": round(fmean(fit.best_step for fit in fits)),
+        "intent_head_each_fit": [
+            {
+                "seed": seed + index,
+                "training_loss": fit.training_loss,
+                "validation_loss": fit.validation_loss,
+                "best_step": fit.best_step,
+            }
+            for index, fit in enumerate(fits)
+        ],
         "seconds_intent_head_this_run": time.perf_counter() - started,
     }
 

@@ -17,6 +17,11 @@ intent ``i``'s line ends, both normalised; ``U``, ``V`` of low rank), and a gate
 
 so an instruction that commits to none of them spreads its mass evenly, whatever the number of
 intents, without the match scores having to cancel out.
+
+A fit is one draw: with other seeds (held-out share, initialisation), or the same seed on
+features that differ only by another CPU's float rounding, the fitted parameters move by up to
+0.3 and a fit's lean to one side moves from task to task. :class:`IntentHeadEnsemble` averages
+several fits' probabilities, so that a reading only some fits are sure of is not sure.
 """
 
 from __future__ import annotations
@@ -145,6 +150,71 @@ class IntentHead:
 
 
 @dataclass(frozen=True)
+class IntentHeadEnsemble:
+    """Several fits of the head on the same prompts; ``P(theta | L)`` is their mean."""
+
+    members: tuple[IntentHead, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.members) < 2:
+            raise ValueError(f"an ensemble needs at least two heads, got {len(self.members)}")
+        if len({(m.blocks, m.width) for m in self.members}) != 1:
+            raise ValueError("the heads of an ensemble must read the same block and width")
+
+    @property
+    def blocks(self) -> int:
+        return self.members[0].blocks
+
+    def probabilities(self, features: IntentFeatures) -> npt.NDArray[np.float64]:
+        """The members' mean ``P(theta_i | L)`` of each listed intent."""
+        mean: npt.NDArray[np.float64] = np.mean(
+            [m.probabilities(features) for m in self.members], axis=0
+        )
+        return mean
+
+    def save(self, path: Path) -> Path:
+        from safetensors.numpy import save_file
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tensors = {
+            f"{index}.{name}": np.ascontiguousarray(getattr(member, name))
+            for index, member in enumerate(self.members)
+            for name in _TENSORS
+        }
+        metadata = {"blocks": json.dumps(self.blocks), "members": json.dumps(len(self.members))}
+        save_file(tensors, str(path), metadata=metadata)
+        return path
+
+
+IntentReader = IntentHead | IntentHeadEnsemble
+"""What reads ``P(theta | L)`` from a prompt's states: one fit or the mean of several."""
+
+
+def load_intent_reader(path: Path) -> IntentReader:
+    """The head or ensemble a file holds (the shipped file was one head until ensembles)."""
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="numpy") as handle:
+        metadata = handle.metadata() or {}
+        keys = set(handle.keys())
+    if "members" not in metadata:
+        return IntentHead.load(path)
+    count = int(json.loads(metadata["members"]))
+    expected = {f"{index}.{name}" for index in range(count) for name in _TENSORS}
+    if "blocks" not in metadata or keys != expected:
+        raise ValueError(f"{path} is not an intent head ensemble: use a file saved by one")
+    with safe_open(str(path), framework="numpy") as handle:
+        members = tuple(
+            IntentHead(
+                int(json.loads(metadata["blocks"])),
+                **{name: handle.get_tensor(f"{index}.{name}") for name in _TENSORS},
+            )
+            for index in range(count)
+        )
+    return IntentHeadEnsemble(members)
+
+
+@dataclass(frozen=True)
 class IntentHeadConfig:
     intent_blocks: int = field(
         default=14,
@@ -172,12 +242,21 @@ class IntentHeadConfig:
         default=0.2,
         metadata={"help": "share of the prompts held out to stop on (the best validation loss)"},
     )
+    intent_fits: int = field(
+        default=3,
+        metadata={
+            "help": "fits of the head, with fit seeds seed, seed + 1, ...; more than one ships "
+            "their mean (three ruled out the named side of 0.6% of straightforward dev "
+            "instructions, one 2.9%)"
+        },
+    )
 
     def __post_init__(self) -> None:
         at_least("intent_blocks", self.intent_blocks, 1)
         at_least("intent_examples", self.intent_examples, 5)
         at_least("intent_rank", self.intent_rank, 1)
         at_least("intent_steps", self.intent_steps, 1)
+        at_least("intent_fits", self.intent_fits, 1)
         open_unit("intent_validation", self.intent_validation)
         for name in ("intent_learning_rate", "intent_weight_decay"):
             if not getattr(self, name) >= 0:

@@ -39,7 +39,12 @@ from ups.verify.backends.drafting import DraftSettings, draft_continuation
 from ups.verify.backends.spec import BackendSpec
 from ups.verify.backends.weights import converted_dir, merge_lora, resolve_source
 from ups.verify.errors import NotSupportedError
-from ups.verify.intent_head import INTENT_HEAD_FILE, IntentFeatures, IntentHead
+from ups.verify.intent_head import (
+    INTENT_HEAD_FILE,
+    IntentFeatures,
+    IntentReader,
+    load_intent_reader,
+)
 from ups.verify.item_head import ITEM_HEAD_FILE, ItemHead, item_line_ends
 from ups.verify.paths import ADAPTED_VERIFIER, ADAPTER_FILE, shipped_adapter_dir
 
@@ -85,7 +90,7 @@ class LocalModel:
         *,
         reference: Any = None,
         item_head: ItemHead | None = None,
-        intent_head: IntentHead | None = None,
+        intent_head: IntentReader | None = None,
     ) -> None:
         import torch
 
@@ -136,7 +141,8 @@ class LocalModel:
         become part of :attr:`name`, so the response cache keeps their replies apart, as does
         ``item_head`` (an :class:`~ups.verify.item_head.ItemHead` file for
         :meth:`item_distribution`) and ``intent_head`` (an
-        :class:`~ups.verify.intent_head.IntentHead` file for :meth:`intent_distribution`).
+        :class:`~ups.verify.intent_head.IntentHead` or ``IntentHeadEnsemble`` file for
+        :meth:`intent_distribution`).
         """
         import torch
         from transformers import AutoModelForCausalLM, AutoTokenizer
@@ -155,7 +161,7 @@ class LocalModel:
         decoder = LlamaDecoder.from_state_dict(model.config, model.state_dict(), DTYPES[dtype])
         name = variant_name(source.name, dtype, adapter, item_head, intent_head)
         items = None if item_head is None else ItemHead.load(item_head)
-        intents = None if intent_head is None else IntentHead.load(intent_head)
+        intents = None if intent_head is None else load_intent_reader(intent_head)
         # a bfloat16 decoder holds converted copies: the float32 model is dropped here
         reference = model if dtype == "float32" else None
         return cls(
