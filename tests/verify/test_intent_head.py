@@ -93,6 +93,14 @@ def test_a_file_gives_back_the_head_or_ensemble_saved_in_it(tmp_path: Path) -> N
         IntentHead.load(tmp_path / "three.safetensors")
 
 
+def test_an_ensembles_file_bytes_do_not_vary_from_save_to_save(tmp_path: Path) -> None:
+    """The manifest records the file's sha256, and a rerun must reproduce it. (Two metadata
+    entries were written in a different order from one save to the next.)"""
+    ensemble = IntentHeadEnsemble((hand_head(0.3), hand_head(-1.0)))
+    saved = {ensemble.save(tmp_path / f"{i}.safetensors").read_bytes() for i in range(6)}
+    assert len(saved) == 1
+
+
 def test_an_ensemble_needs_two_heads_of_one_block_and_width() -> None:
     with pytest.raises(ValueError, match="at least two heads"):
         IntentHeadEnsemble((hand_head(0.0),))

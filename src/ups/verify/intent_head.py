@@ -181,8 +181,10 @@ class IntentHeadEnsemble:
             for index, member in enumerate(self.members)
             for name in _TENSORS
         }
-        metadata = {"blocks": json.dumps(self.blocks), "members": json.dumps(len(self.members))}
-        save_file(tensors, str(path), metadata=metadata)
+        # one metadata entry: safetensors writes several in no fixed order, and a file's
+        # bytes (its sha256 in the manifest) must not depend on the run; the member count is
+        # in the tensor names
+        save_file(tensors, str(path), metadata={"blocks": json.dumps(self.blocks)})
         return path
 
 
@@ -197,9 +199,9 @@ def load_intent_reader(path: Path) -> IntentReader:
     with safe_open(str(path), framework="numpy") as handle:
         metadata = handle.metadata() or {}
         keys = set(handle.keys())
-    if "members" not in metadata:
+    if not any("." in key for key in keys):
         return IntentHead.load(path)
-    count = int(json.loads(metadata["members"]))
+    count = len(keys) // len(_TENSORS)
     expected = {f"{index}.{name}" for index in range(count) for name in _TENSORS}
     if "blocks" not in metadata or keys != expected:
         raise ValueError(f"{path} is not an intent head ensemble: use a file saved by one")
