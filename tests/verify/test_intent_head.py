@@ -91,6 +91,12 @@ def test_a_file_gives_back_the_head_or_ensemble_saved_in_it(tmp_path: Path) -> N
         assert read.blocks == 3 and np.array_equal(read.open_bias, saved.open_bias)
     with pytest.raises(ValueError, match="not an intent head"):
         IntentHead.load(tmp_path / "three.safetensors")
+    from safetensors.numpy import save_file
+
+    partial = tmp_path / "partial.safetensors"
+    save_file({"0.instruction_mean": np.zeros(2, F32)}, str(partial), metadata={"blocks": "3"})
+    with pytest.raises(ValueError, match="not an intent head ensemble"):
+        load_intent_reader(partial)
 
 
 def test_an_ensembles_file_bytes_do_not_vary_from_save_to_save(tmp_path: Path) -> None:

@@ -450,7 +450,6 @@ def train_intent_head(
     heads = [fit.head for fit in fits]
     reader = heads[0] if len(heads) == 1 else IntentHeadEnsemble(tuple(heads))
     path = reader.save(run.file(INTENT_HEAD_FILE))
-
     return {
         "intent_head_file": INTENT_HEAD_FILE,
         "intent_head_sha256": file_sha256(path),

@@ -199,18 +199,15 @@ def load_intent_reader(path: Path) -> IntentReader:
     with safe_open(str(path), framework="numpy") as handle:
         metadata = handle.metadata() or {}
         keys = set(handle.keys())
-    if not any("." in key for key in keys):
-        return IntentHead.load(path)
-    count = len(keys) // len(_TENSORS)
-    expected = {f"{index}.{name}" for index in range(count) for name in _TENSORS}
-    if "blocks" not in metadata or keys != expected:
-        raise ValueError(f"{path} is not an intent head ensemble: use a file saved by one")
-    with safe_open(str(path), framework="numpy") as handle:
+        if not any("." in key for key in keys):
+            return IntentHead.load(path)
+        count = len(keys) // len(_TENSORS)
+        expected = {f"{index}.{name}" for index in range(count) for name in _TENSORS}
+        if "blocks" not in metadata or keys != expected:
+            raise ValueError(f"{path} is not an intent head ensemble: use a file saved by one")
+        blocks = int(json.loads(metadata["blocks"]))
         members = tuple(
-            IntentHead(
-                int(json.loads(metadata["blocks"])),
-                **{name: handle.get_tensor(f"{index}.{name}") for name in _TENSORS},
-            )
+            IntentHead(blocks, **{name: handle.get_tensor(f"{index}.{name}") for name in _TENSORS})
             for index in range(count)
         )
     return IntentHeadEnsemble(members)
