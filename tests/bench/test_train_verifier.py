@@ -127,7 +127,9 @@ def test_a_tiny_run_trains_the_adapter_then_the_head_and_exports_both(tmp_path: 
         data=DataConfig(instructions=60, examples=24),  # 6 of them vanilla or option-given-intent
         adapter=AdapterConfig(top_layers=1, rank=2, epochs=1, accumulation=4, dtype="float32"),
         item_head=ItemHeadConfig(head_blocks=3, head_examples=6, head_steps=20),
-        intent_head=IntentHeadConfig(intent_blocks=2, intent_examples=70, intent_steps=20),
+        intent_head=IntentHeadConfig(
+            intent_blocks=2, intent_examples=70, intent_steps=20, intent_fits=2
+        ),
     )
     run = tmp_path / "run"
     summary = train_verifier(config, run, progress=False)
@@ -147,27 +149,27 @@ def test_a_tiny_run_trains_the_adapter_then_the_head_and_exports_both(tmp_path: 
     assert (target / ITEM_HEAD_FILE).read_bytes() == (run / ITEM_HEAD_FILE).read_bytes()
     assert (target / INTENT_HEAD_FILE).read_bytes() == (run / INTENT_HEAD_FILE).read_bytes()
 
-    # two fits of the intent head on the same features: the first is the single fit above
+    # the two fits (seeds 2 and 3, the mean's losses); one fit on the same features is the first
     from dataclasses import asdict, replace
 
     from ups.bench.train_verifier import train_intent_head
     from ups.runs import RunDir
     from ups.verify.intent_head import IntentHead, IntentHeadEnsemble, load_intent_reader
 
-    single = IntentHead.load(run / INTENT_HEAD_FILE)
-    two = replace(config.intent_head, intent_fits=2)
-    data = training_data(tasks.verification_domains(), tasks.evaluation_instructions(), config.data)
-    run_dir = RunDir.open(run, kind="train-verifier", config=asdict(config))
-    chosen = intent_examples(data, two, seed=2)
-    fields = train_intent_head(two, run_dir, chosen, 60, config.base, seed=2, progress=False)
     ensemble = load_intent_reader(run / INTENT_HEAD_FILE)
     assert isinstance(ensemble, IntentHeadEnsemble) and len(ensemble.members) == 2
+    assert [f["seed"] for f in summary["intent_head_each_fit"]] == [2, 3]
+    losses = [f["validation_loss"] for f in summary["intent_head_each_fit"]]
+    assert summary["intent_head_validation_loss"] == pytest.approx(sum(losses) / 2)
+    one = replace(config.intent_head, intent_fits=1)
+    data = training_data(tasks.verification_domains(), tasks.evaluation_instructions(), config.data)
+    run_dir = RunDir.open(run, kind="train-verifier", config=asdict(config))
+    chosen = intent_examples(data, one, seed=2)
+    fields = train_intent_head(one, run_dir, chosen, 60, config.base, seed=2, progress=False)
+    single = IntentHead.load(run / INTENT_HEAD_FILE)
     assert np.array_equal(ensemble.members[0].line_projection, single.line_projection)
     assert not np.array_equal(ensemble.members[1].line_projection, single.line_projection)
-    assert [f["seed"] for f in fields["intent_head_each_fit"]] == [2, 3]
-    losses = [f["validation_loss"] for f in fields["intent_head_each_fit"]]
-    assert fields["intent_head_validation_loss"] == pytest.approx(sum(losses) / 2)
-    assert fields["intent_head_validation_loss"] != summary["intent_head_validation_loss"]
+    assert fields["intent_head_validation_loss"] == losses[0]
 
 
 def test_more_intent_prompts_than_instructions_continue_the_adapters_pool() -> None:
