@@ -130,12 +130,7 @@ class IntentHead:
         return result
 
     def save(self, path: Path) -> Path:
-        from safetensors.numpy import save_file
-
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tensors = {name: np.ascontiguousarray(getattr(self, name)) for name in _TENSORS}
-        save_file(tensors, str(path), metadata={"blocks": json.dumps(self.blocks)})
-        return path
+        return _save_heads(path, {"": self}, self.blocks)
 
     @classmethod
     def load(cls, path: Path) -> IntentHead:
@@ -173,19 +168,24 @@ class IntentHeadEnsemble:
         return mean
 
     def save(self, path: Path) -> Path:
-        from safetensors.numpy import save_file
+        members = {f"{index}.": member for index, member in enumerate(self.members)}
+        return _save_heads(path, members, self.blocks)
 
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tensors = {
-            f"{index}.{name}": np.ascontiguousarray(getattr(member, name))
-            for index, member in enumerate(self.members)
-            for name in _TENSORS
-        }
-        # one metadata entry: safetensors writes several in no fixed order, and a file's
-        # bytes (its sha256 in the manifest) must not depend on the run; the member count is
-        # in the tensor names
-        save_file(tensors, str(path), metadata={"blocks": json.dumps(self.blocks)})
-        return path
+
+def _save_heads(path: Path, heads: dict[str, IntentHead], blocks: int) -> Path:
+    """Write each head's tensors under its prefix's names (``""`` for a lone head) with one
+    metadata entry: safetensors writes several in no fixed order, and a file's bytes (its sha256
+    in the manifest) must not depend on the run; an ensemble's member count is in the names."""
+    from safetensors.numpy import save_file
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {
+        f"{prefix}{name}": np.ascontiguousarray(getattr(head, name))
+        for prefix, head in heads.items()
+        for name in _TENSORS
+    }
+    save_file(tensors, str(path), metadata={"blocks": json.dumps(blocks)})
+    return path
 
 
 IntentReader = IntentHead | IntentHeadEnsemble
